@@ -208,7 +208,9 @@ def _world(args: argparse.Namespace) -> int:
     if not args.no_servos:
         from sitl.world import make_servo_chain
 
-        chain, servo_port, note = make_servo_chain(world, args.servo_ids, args.servo_baud)
+        chain, servo_port, note = make_servo_chain(
+            world, args.servo_ids, args.servo_baud, serve_in_thread=False
+        )
         if chain is not None:
             world.servos = chain
             closers.append(chain)

@@ -4,7 +4,13 @@ Composition (``build_world``): a ``VehicleSim`` (physics at 500 Hz), the ``Fligh
 with a GCS link and a companion link, optionally the simulated servo chain (``sitl.servos``)
 and the simulated IMU (``sitl.imu``) on ptys, and the truth log. ``World.step()`` advances
 everything by one physics step; ``run_realtime`` paces the steps on ``time.monotonic()``,
-serving the sockets in ``select`` while it waits, and measures how late each step was.
+serving the sockets (and the servo pty of a chain started with ``serve=False``) in one
+``select`` while it waits, and measures how late each step was and the process's CPU.
+
+Cost: the hot paths run on plain floats (numpy's per-call cost dominates on 3-vectors); the
+arithmetic is that of the array forms they replaced (tests/sitl/_reference.py keeps those
+as the tests' oracles), except that a few 3×3 products are now summed in index order, which differs
+from numpy's ``@`` by an ulp (tests/sitl/test_world_fast.py pins the trajectory).
 
 The true end effector in NED at every step is
     ee_ned = p_ned + R(q_ned_from_frd) · (mount_offset_frd + R(q_frd_from_base) · FK(θ_true)),
@@ -19,6 +25,7 @@ The joint load torques come from the effective gravity g − a_base in the base 
 
 from __future__ import annotations
 
+import gc
 import math
 import select
 import signal
@@ -41,7 +48,7 @@ from sitl.autopilot.fc import FlightController, UdpLink
 from sitl.servos.arm_load import THETA_STOP_RAD, joint_stop_torque_nm
 from sitl.truth import TruthLogger
 from sitl.vehicle.arm import ArmMassModel, arm_mass_model
-from sitl.vehicle.multirotor import GRAVITY_M_S2, quat_to_matrix
+from sitl.vehicle.multirotor import GRAVITY_M_S2, _floats, quat_to_matrix
 from sitl.vehicle.sim import VehicleSim
 
 __all__ = ["Mount", "World", "PaceStats", "run_realtime", "parse_mount", "MountError"]
@@ -140,6 +147,8 @@ class World:
         self.arm = arm or arm_mass_model(geometry)
         self._offset = np.array(mount.offset_frd_m)
         self._r_fb = quat_to_matrix(np.array(mount.q_frd_from_base))
+        self._offset_t = tuple(float(v) for v in mount.offset_frd_m)
+        self._r_fb_rows = tuple(tuple(row) for row in self._r_fb.tolist())
         self.theta_rad = np.array([0.5, 0.5, 0.5])
         self.k = 0
         self.t0_s = 0.0
@@ -154,7 +163,7 @@ class World:
         self._imu_stalled = 0
         self._q_fb = np.array(mount.q_frd_from_base, dtype=float)
         self._load_nm = [0.0, 0.0, 0.0]
-        self._com_prev: list[np.ndarray] = []  # moving CoM in FRD at the last two steps
+        self._com_prev: list[tuple[float, float, float]] = []  # moving CoM, FRD, last 2 steps
         self._acc_lp = [0.0, 0.0, 0.0]  # low-passed c̈ (FRD, m/s²)
         self.arm_reaction_force_frd_n = np.zeros(3)
         self._update_com()
@@ -165,36 +174,51 @@ class World:
 
     def _update_com(self, *, reaction: bool = False) -> None:
         """CoM shift of the arm into the vehicle; with ``reaction`` (every step while the
-        servos move the arm) also the inertial reaction force/torque of the moving mass."""
+        servos move the arm) also the inertial reaction force/torque of the moving mass.
+
+        Plain-float arithmetic (numpy's per-call cost dominates on 3-vectors): the products
+        with the mount rotation are summed in index order, which equals numpy's ``@`` bit for
+        bit when the mount is axis-aligned (the default and the demo's: entries 0, ±1) and to
+        an ulp otherwise; everything else is elementwise, so identical."""
         if not self.has_arm:
             return
         m_total = self.sim.config.params.mass_kg
         try:
-            com_b = self.arm.com_moving_base_m(tuple(self.theta_rad))
+            com_b = self.arm.com_moving_base_m(self.theta_rad.tolist())
         except (ValueError, TypeError):
             self._com_prev.clear()  # no pose: restart the differences when it is back
             return
-        com_frd = self._offset + self._r_fb @ com_b
-        c = (self.arm.fixed_mass_kg * self._offset + self.arm.moving_mass_kg * com_frd) / m_total
-        self.sim.body.com_offset_frd_m = c
+        b0, b1, b2 = _floats(com_b)
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._r_fb_rows
+        o0, o1, o2 = self._offset_t
+        c0 = o0 + (r00 * b0 + r01 * b1 + r02 * b2)
+        c1 = o1 + (r10 * b0 + r11 * b1 + r12 * b2)
+        c2 = o2 + (r20 * b0 + r21 * b1 + r22 * b2)
+        mf, mm = self.arm.fixed_mass_kg, self.arm.moving_mass_kg
+        self.sim.body.com_offset_frd_m = np.array(
+            [(mf * o0 + mm * c0) / m_total, (mf * o1 + mm * c1) / m_total,
+             (mf * o2 + mm * c2) / m_total]
+        )  # fmt: skip
         if not reaction:
             return
         hist = self._com_prev
-        if len(hist) == 2 and np.all(np.isfinite(com_frd)):
+        com_frd = (c0, c1, c2)
+        if len(hist) == 2 and math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2):
             dt = self.sim.dt_s
             k = 1.0 - math.exp(-dt / self.REACTION_TAU_S)
-            m_a = self.arm.moving_mass_kg
-            acc = (com_frd - 2.0 * hist[1] + hist[0]) / (dt * dt)
+            m_a = mm
+            h1, h0 = hist[1], hist[0]
+            dt2 = dt * dt
             lp = self._acc_lp
             lim = self.MAX_REACTION_ACCEL_M_S2  # a jump of the pose is no acceleration
             for i in range(3):
-                lp[i] += k * (min(lim, max(-lim, float(acc[i]))) - lp[i])
+                acc = (com_frd[i] - 2.0 * h1[i] + h0[i]) / dt2
+                lp[i] += k * (min(lim, max(-lim, acc)) - lp[i])
             fx, fy, fz = -m_a * lp[0], -m_a * lp[1], -m_a * lp[2]
-            cx, cy, cz = (float(v) for v in com_frd)
             body = self.sim.body
             body.external_force_frd_n = np.array([fx, fy, fz])
             body.external_torque_frd_nm = np.array(
-                [cy * fz - cz * fy, cz * fx - cx * fz, cx * fy - cy * fx]
+                [c1 * fz - c2 * fy, c2 * fx - c0 * fz, c0 * fy - c1 * fx]
             )
             self.arm_reaction_force_frd_n = body.external_force_frd_n
             hist.pop(0)
@@ -204,12 +228,36 @@ class World:
 
     def effective_gravity_base_m_s2(self) -> tuple[float, float, float]:
         """g − a_base in the base frame (m/s²); a_base = the vehicle's acceleration (the
-        rotational terms ω̇ × r and ω × (ω × r) of the offset mount are neglected)."""
+        rotational terms ω̇ × r and ω × (ω × r) of the offset mount are neglected).
+
+        Plain floats: R(q)ᵀ v summed in index order (tests/sitl/_reference.py has the
+        numpy form; they agree to an ulp, pinned by tests/sitl/test_world_fast.py)."""
         s = self.sim.body.state
-        g_eff_ned = np.array([0.0, 0.0, GRAVITY_M_S2]) - s.accel_ned_m_s2
-        r_nf = quat_to_matrix(s.q_ned_from_frd)
-        g = self._r_fb.T @ (r_nf.T @ g_eff_ned)
-        return (float(g[0]), float(g[1]), float(g[2]))
+        an, ae, ad = _floats(s.accel_ned_m_s2)
+        gn, ge, gd = 0.0 - an, 0.0 - ae, GRAVITY_M_S2 - ad
+        qw, qx, qy, qz = _floats(s.q_ned_from_frd)
+        # columns of R(q) = rows of Rᵀ (kinematics.transforms.rotation_matrix's entries)
+        fx = (
+            (1 - 2 * (qy * qy + qz * qz)) * gn
+            + 2 * (qx * qy + qw * qz) * ge
+            + 2 * (qx * qz - qw * qy) * gd
+        )
+        fy = (
+            2 * (qx * qy - qw * qz) * gn
+            + (1 - 2 * (qx * qx + qz * qz)) * ge
+            + 2 * (qy * qz + qw * qx) * gd
+        )
+        fz = (
+            2 * (qx * qz + qw * qy) * gn
+            + 2 * (qy * qz - qw * qx) * ge
+            + (1 - 2 * (qx * qx + qy * qy)) * gd
+        )
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._r_fb_rows
+        return (
+            r00 * fx + r10 * fy + r20 * fz,
+            r01 * fx + r11 * fy + r21 * fz,
+            r02 * fx + r12 * fy + r22 * fz,
+        )
 
     # Mechanical joint stops (θ, rad) of the upper links, as a stiff spring-damper: with the
     # torque off the arm falls onto them instead of through the singular stretched pose.
@@ -219,28 +267,34 @@ class World:
         self, positions_rad: Any, velocities_rad_s: Any, accelerations_rad_s2: Any
     ) -> Any:
         """The servo chain's ``load_torque_fn``: servo-frame angles (θ = angle − π)."""
-        theta = [float(v) - math.pi for v in positions_rad]
-        lo, hi = THETA_STOP_RAD
+        p0, p1, p2 = positions_rad
+        pi = math.pi
+        th0, th1, th2 = float(p0) - pi, float(p1) - pi, float(p2) - pi
         # The inverse dynamics is evaluated once per world step (the chain sub-steps at
         # 0.5 ms): the load is a 2 ms zero-order hold, the stops are evaluated every call.
         if self._load_k != self.k:
             self._load_k = self.k
             try:
-                self._load_nm = list(
-                    self.arm.joint_torques_nm(
-                        theta, velocities_rad_s, accelerations_rad_s2, self._g_eff_base
-                    )
+                tau = self.arm.joint_torques_nm(
+                    [th0, th1, th2], velocities_rad_s, accelerations_rad_s2, self._g_eff_base
                 )
+                # plain floats (exact): the per-substep sums below then skip numpy scalars
+                self._load_nm = [v if math.isfinite(v) else 0.0 for v in map(float, tau)]
             except (ValueError, ArithmeticError):  # infeasible pose (e.g. while homing)
                 self._load_nm = [0.0, 0.0, 0.0]
-        tau = self._load_nm
-        out = []
-        for t, th, w in zip(tau, theta, velocities_rad_s, strict=True):
-            if not math.isfinite(t):
-                t = 0.0
-            t += joint_stop_torque_nm(th, w, (lo, hi))
-            out.append(min(self.MAX_LOAD_NM, max(-self.MAX_LOAD_NM, t)))
-        return out
+        t0, t1, t2 = self._load_nm
+        lo, hi = THETA_STOP_RAD
+        w0, w1, w2 = velocities_rad_s
+        lim = self.MAX_LOAD_NM
+        # joint_stop_torque_nm only where it is not zero (+ 0.0 as before: same signed zeros)
+        t0 += joint_stop_torque_nm(th0, w0, (lo, hi)) if (th0 > hi or th0 < lo) else 0.0
+        t1 += joint_stop_torque_nm(th1, w1, (lo, hi)) if (th1 > hi or th1 < lo) else 0.0
+        t2 += joint_stop_torque_nm(th2, w2, (lo, hi)) if (th2 > hi or th2 < lo) else 0.0
+        return [
+            min(lim, max(-lim, t0)),
+            min(lim, max(-lim, t1)),
+            min(lim, max(-lim, t2)),
+        ]
 
     # ----------------------------------------------------------- stepping
     def t_of_step(self, k: int) -> float:
@@ -304,18 +358,43 @@ class World:
             self._imu_next_t += 1.0 / float(imu.rate_hz)
 
     def _ee(self) -> None:
+        """Base origin and true plate in NED for the truth log (plain floats: R(q) v summed
+        in index order, an ulp from numpy's ``@``; the log keeps 7 digits)."""
         s = self.sim.body.state
-        r_nf = quat_to_matrix(s.q_ned_from_frd)
-        self.base_ned_m = s.position_ned_m + r_nf @ self._offset
+        qw, qx, qy, qz = _floats(s.q_ned_from_frd)
+        r00 = 1 - 2 * (qy * qy + qz * qz)
+        r01 = 2 * (qx * qy - qw * qz)
+        r02 = 2 * (qx * qz + qw * qy)
+        r10 = 2 * (qx * qy + qw * qz)
+        r11 = 1 - 2 * (qx * qx + qz * qz)
+        r12 = 2 * (qy * qz - qw * qx)
+        r20 = 2 * (qx * qz - qw * qy)
+        r21 = 2 * (qy * qz + qw * qx)
+        r22 = 1 - 2 * (qx * qx + qy * qy)
+        pn, pe, pd = _floats(s.position_ned_m)
+        o0, o1, o2 = self._offset_t
+        bn = pn + (r00 * o0 + r01 * o1 + r02 * o2)
+        be = pe + (r10 * o0 + r11 * o1 + r12 * o2)
+        bd = pd + (r20 * o0 + r21 * o1 + r22 * o2)
+        self.base_ned_m = np.array([bn, be, bd])
         if not self.has_arm:
             self.ee_ned_m = np.full(3, np.nan)
             return
         try:
-            self._plate_base = np.array(fk(self.geometry, tuple(self.theta_rad)))
+            plate = fk(self.geometry, self.theta_rad.tolist())
         except (ValueError, TypeError):
             self.ee_ned_m = np.full(3, np.nan)
             return
-        self.ee_ned_m = self.base_ned_m + r_nf @ (self._r_fb @ self._plate_base)
+        self._plate_base = np.array(plate)
+        x0, x1, x2 = _floats(plate)
+        (f00, f01, f02), (f10, f11, f12), (f20, f21, f22) = self._r_fb_rows
+        v0 = f00 * x0 + f01 * x1 + f02 * x2
+        v1 = f10 * x0 + f11 * x1 + f12 * x2
+        v2 = f20 * x0 + f21 * x1 + f22 * x2
+        self.ee_ned_m = np.array(
+            [bn + (r00 * v0 + r01 * v1 + r02 * v2), be + (r10 * v0 + r11 * v1 + r12 * v2),
+             bd + (r20 * v0 + r21 * v1 + r22 * v2)]
+        )  # fmt: skip
 
     def _log(self, t: float) -> None:
         assert self.truth is not None
@@ -324,9 +403,11 @@ class World:
         self._ee()
         th = self.theta_rad if self.has_arm else np.full(3, np.nan)
         w = self.sim.wind.wind_ned_m_s
+        f = _floats  # plain floats format faster than numpy scalars (the same text)
         self.truth.write(
-            [t, *s.position_ned_m, *s.velocity_ned_m_s, *s.q_ned_from_frd, *self.base_ned_m,
-             *self.ee_ned_m, *th, *e.position_ned_m, *e.q_ned_from_frd, *w, self.lag_s]
+            [t, *f(s.position_ned_m), *f(s.velocity_ned_m_s), *f(s.q_ned_from_frd),
+             *f(self.base_ned_m), *f(self.ee_ned_m), *f(th), *f(e.position_ned_m),
+             *f(e.q_ned_from_frd), *f(w), self.lag_s]
         )  # fmt: skip
 
 
@@ -365,23 +446,56 @@ def run_realtime(
     for fd, fn in extra_fds or []:
         fds[fd] = fn
     rlist = list(fds)
+    # A servo chain started with serve=False is served here, in the same select: no
+    # server thread, no GIL hand-over per packet; its replies go out at their wire times.
+    chain = world.servos if getattr(world.servos, "serves_in_caller", False) else None
     dt = world.sim.dt_s
+    # Everything built so far (modules, the world) lives as long as the process: out of
+    # the cyclic collector's sight, its rare full passes stay short (no pace-lag spike).
+    gc.freeze()
     start = clock()
     cpu0 = time.process_time()
     world.t0_s = start - world.k * dt
     end = None if duration_s is None else start + duration_s
     busy = 0.0
+    select_ = select.select
+
+    def wait(until: float, now: float) -> float:
+        """Serve the fds until the monotonic time ``until`` (once, without waiting, if it
+        has passed); returns the time after."""
+        while True:
+            wake = until
+            ready = rlist
+            cfd = None
+            if chain is not None:
+                due = chain.next_write_s()
+                if due is not None and due < wake:
+                    wake = due
+                cfd = chain.fileno()
+                if cfd is not None:
+                    ready = [*rlist, cfd]
+            r, _, _ = select_(ready, [], [], max(0.0, wake - now))
+            for fd in r:
+                if chain is not None and fd is cfd:
+                    chain.serve_readable()
+                else:
+                    fds[fd]()
+            now = clock()
+            if chain is not None:
+                chain.write_due(now)
+            if now >= until:
+                return now
+
     try:
         while not stopping["flag"] and not stop():
             target = world.t_of_step(world.k + 1)
             if end is not None and target > end:
                 break
             now = clock()
-            while now < target:
-                r, _, _ = select.select(rlist, [], [], target - now)
-                for fd in r:
-                    fds[fd]()
-                now = clock()
+            if now < target:
+                now = wait(target, now)
+            elif chain is not None:
+                chain.write_due(now)
             lag = now - target
             if lag > max_lag_s:
                 stats.slips += 1
@@ -391,12 +505,11 @@ def run_realtime(
             stats.add(lag)
             t_busy = clock()
             if lag > dt:  # behind: still serve the sockets, without waiting
-                r, _, _ = select.select(rlist, [], [], 0)
-                for fd in r:
-                    fds[fd]()
+                wait(t_busy, t_busy)
             world.step()
             busy += clock() - t_busy
     finally:
+        gc.unfreeze()
         for sig, handler in old.items():
             signal.signal(sig, handler)
         stats.wall_s = clock() - start
@@ -419,8 +532,11 @@ def _reader(fc: FlightController | None, link: UdpLink) -> Callable[[], None]:
 
 
 # ----------------------------------------------------------------------------- plug-ins
-def make_servo_chain(world: World, ids_text: str, baudrate: int) -> tuple[Any, str | None, str]:
-    """The simulated servo chain of ``sitl.servos`` on a pty, or (None, None, why)."""
+def make_servo_chain(
+    world: World, ids_text: str, baudrate: int, *, serve_in_thread: bool = True
+) -> tuple[Any, str | None, str]:
+    """The simulated servo chain of ``sitl.servos`` on a pty, or (None, None, why).
+    ``serve_in_thread=False``: ``run_realtime`` serves its pty in its own select."""
     try:
         ids = [int(v) for v in ids_text.split(",")]
     except ValueError:
@@ -436,7 +552,8 @@ def make_servo_chain(world: World, ids_text: str, baudrate: int) -> tuple[Any, s
         ids, baudrate=baudrate, model_number=1030, clock=time.monotonic,
         load_torque_fn=world.servo_load_torques_nm,
     )  # fmt: skip
-    chain.start(run_physics=False)  # the world steps its physics on the one clock
+    # the world steps its physics on the one clock
+    chain.start(run_physics=False, serve=serve_in_thread)
     return chain, str(chain.port), ""
 
 

@@ -94,6 +94,42 @@ class _Stream:
     next_t_s: float
 
 
+class _Streams(dict[int, _Stream]):
+    """A link's streams by message id, remembering the earliest due time (``tick`` skips a
+    link with nothing due without looking at every stream); any change marks it stale."""
+
+    next_due_s = -math.inf
+    stale = True
+
+    def __setitem__(self, key: int, value: _Stream) -> None:
+        self.stale = True
+        super().__setitem__(key, value)
+
+    def __delitem__(self, key: int) -> None:
+        self.stale = True
+        super().__delitem__(key)
+
+    def pop(self, *args: Any) -> Any:
+        self.stale = True
+        return super().pop(*args)
+
+    def clear(self) -> None:
+        self.stale = True
+        super().clear()
+
+    def update(self, *args: Any, **kwargs: Any) -> None:
+        self.stale = True
+        super().update(*args, **kwargs)
+
+    def setdefault(self, key: int, default: Any = None) -> Any:
+        self.stale = True
+        return super().setdefault(key, default)
+
+    def popitem(self) -> tuple[int, _Stream]:
+        self.stale = True
+        return super().popitem()
+
+
 @dataclass(slots=True)
 class UdpLink:
     """One MAVLink channel: a bound UDP socket, its peers, parser, encoders and streams."""
@@ -103,7 +139,7 @@ class UdpLink:
     default_streams_hz: dict[str, float]
     peers: list[tuple[str, int]] = field(default_factory=list)
     seen: set[tuple[int, int]] = field(default_factory=set)
-    streams: dict[int, _Stream] = field(default_factory=dict)
+    streams: dict[int, _Stream] = field(default_factory=_Streams)
     parser: Any = None
     encoder: Any = None
     mocap_encoder: Any = None
@@ -372,12 +408,19 @@ class FlightController:
         for link in self.links:
             if not link.peers:
                 continue
-            for msg_id, stream in link.streams.items():
+            streams = link.streams
+            cached = streams if isinstance(streams, _Streams) else None
+            if cached is not None and not cached.stale and t_s + 1e-9 < cached.next_due_s:
+                continue  # nothing due on this link (the same test as below, on the minimum)
+            for msg_id, stream in streams.items():
                 if t_s + 1e-9 >= stream.next_t_s:
                     stream.next_t_s += stream.interval_s
                     if stream.next_t_s < t_s:
                         stream.next_t_s = t_s + stream.interval_s
                     self._send(link, self._streamable[msg_id])
+            if cached is not None:
+                cached.next_due_s = min((x.next_t_s for x in streams.values()), default=math.inf)
+                cached.stale = False
         mocap_hz = self.params["SIM_MOC_HZ"].value
         if mocap_hz > 0 and t_s + 1e-9 >= self._mocap_next_t_s:
             self._mocap_next_t_s += 1.0 / mocap_hz

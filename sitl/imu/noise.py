@@ -125,32 +125,38 @@ class ImuNoiseModel:
         return np.asarray(self.accel_turn_on_m_s2 + self._gm_a + self._rw_a, dtype=np.float64)
 
     def apply(self, t_s: float, f_m_s2: F64, w_rad_s: F64) -> tuple[F64, F64]:
-        """One noisy sample; call at the model's rate (the biases step by 1/rate_hz)."""
+        """One noisy sample; call at the model's rate (the biases step by 1/rate_hz).
+
+        One draw of 18 normals (the same stream as six draws of 3) and plain-float sums in
+        the order of the array expressions of tests/sitl/_reference.py: identical results."""
         p = self.params
-        rng = self._rng
         dt = 1.0 / self.rate_hz
         a = math.exp(-dt / p.bias_tau_s)
         k = math.sqrt(1.0 - a * a)
-        self._gm_g = a * self._gm_g + k * p.gyro_bias_instability_rad_s * rng.normal(0, 1, 3)
-        self._gm_a = a * self._gm_a + k * p.accel_bias_instability_m_s2 * rng.normal(0, 1, 3)
+        z = self._rng.standard_normal(18).tolist()
         sq = math.sqrt(dt)
-        self._rw_g = self._rw_g + p.gyro_rate_random_walk_rad_s2_sqrt_hz * sq * rng.normal(0, 1, 3)
-        self._rw_a = self._rw_a + p.accel_random_walk_m_s3_sqrt_hz * sq * rng.normal(0, 1, 3)
         sf = math.sqrt(self.rate_hz)
-        ph = 2 * math.pi * p.vibration_hz * t_s + self._vib_phase
-        vib = np.sin(ph)
-        f = (
-            np.asarray(f_m_s2, dtype=np.float64)
-            + self.accel_bias_m_s2()
-            + p.accel_noise_density_m_s2_sqrt_hz * sf * rng.normal(0, 1, 3)
-            + p.vibration_accel_m_s2 * vib[0:3]
+        kg, ka = k * p.gyro_bias_instability_rad_s, k * p.accel_bias_instability_m_s2
+        rg, ra = p.gyro_rate_random_walk_rad_s2_sqrt_hz * sq, p.accel_random_walk_m_s3_sqrt_hz * sq
+        gm_g = [a * x + kg * n for x, n in zip(self._gm_g.tolist(), z[0:3], strict=True)]
+        gm_a = [a * x + ka * n for x, n in zip(self._gm_a.tolist(), z[3:6], strict=True)]
+        rw_g = [x + rg * n for x, n in zip(self._rw_g.tolist(), z[6:9], strict=True)]
+        rw_a = [x + ra * n for x, n in zip(self._rw_a.tolist(), z[9:12], strict=True)]
+        self._gm_g, self._gm_a = np.array(gm_g), np.array(gm_a)
+        self._rw_g, self._rw_a = np.array(rw_g), np.array(rw_a)
+        vib = np.sin(2 * math.pi * p.vibration_hz * t_s + self._vib_phase).tolist()
+        na, ng = p.accel_noise_density_m_s2_sqrt_hz * sf, p.gyro_noise_density_rad_s_sqrt_hz * sf
+        va, vg = p.vibration_accel_m_s2, p.vibration_gyro_rad_s
+        ta, tg = self.accel_turn_on_m_s2.tolist(), self.gyro_turn_on_rad_s.tolist()
+        fi = np.asarray(f_m_s2, dtype=np.float64).tolist()
+        wi = np.asarray(w_rad_s, dtype=np.float64).tolist()
+        f = np.array(
+            [fi[i] + (ta[i] + gm_a[i] + rw_a[i]) + na * z[12 + i] + va * vib[i] for i in range(3)]
         )
-        w = (
-            np.asarray(w_rad_s, dtype=np.float64)
-            + self.gyro_bias_rad_s()
-            + p.gyro_noise_density_rad_s_sqrt_hz * sf * rng.normal(0, 1, 3)
-            + p.vibration_gyro_rad_s * vib[3:6]
-        )
+        w = np.array(
+            [wi[i] + (tg[i] + gm_g[i] + rw_g[i]) + ng * z[15 + i] + vg * vib[3 + i]
+             for i in range(3)]
+        )  # fmt: skip
         return f, w
 
     def apply_batch(self, t_s: F64, f_m_s2: F64, w_rad_s: F64) -> tuple[F64, F64, F64]:

@@ -2,11 +2,15 @@
 
 ``SimulatedServoChain(ids, baudrate=...)`` creates the servos; ``start()`` opens a pty (raw
 mode; ``.port`` is the slave path, open it like /dev/ttyUSB0) and serves Protocol 2.0
-packets in a thread blocked in ``select``. Physics either runs in its own thread stepped
-by the clock (``start(run_physics=True)``, the default) or is stepped by the caller with
-``step(dt_s)`` (a one-process world). Replies are paced as on the wire: an instruction has
-fully arrived ``n × 10 / baud`` after its first byte, each servo answers after its Return
-Delay Time, in turn, and a packet is written when its last byte would have been sent.
+packets in a thread blocked in ``select`` — or, with ``start(serve=False)``, from the
+caller's own loop (``fileno()``, ``serve_readable()``, ``next_write_s()``, ``write_due(now)``:
+the world does this, one thread, no GIL hand-over per packet). Physics either runs in its own
+thread stepped by the clock (``start(run_physics=True)``, the default) or is stepped by the
+caller with ``step(dt_s)`` (a one-process world). Replies are paced as on the wire: an
+instruction has fully arrived ``n × 10 / baud`` after its first byte, each servo answers
+after its Return Delay Time, in turn, and a packet is written when its last byte would have
+been sent (served from the caller, the replies to one instruction go out together when the
+last one is through, as a USB adapter delivers them in one chunk).
 
 Load: ``load_torque_fn(positions_rad, velocities_rad_s, accelerations_rad_s2)`` returns the
 torque (N·m) each servo must supply to the arm (its inverse dynamics), servo frame, in id
@@ -22,11 +26,13 @@ unplugged), like /dev/serial/by-id/…: a driver configured with it reconnects a
 from __future__ import annotations
 
 import math
+import operator
 import os
 import select
 import threading
 import time
 import tty
+from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 
 from drivers.dynamixel import protocol as p
@@ -36,8 +42,14 @@ from .model import ServoModel
 
 __all__ = ["SimulatedServoChain", "LoadTorqueFn"]
 
+_THETA = operator.attrgetter("theta_rad")
+_OMEGA = operator.attrgetter("omega_rad_s")
+_ALPHA = operator.attrgetter("alpha_rad_s2")
 LoadTorqueFn = Callable[[Sequence[float], Sequence[float], Sequence[float]], Sequence[float]]
 _MAX_SUBSTEP_S = 0.5e-3
+# Up to this many substeps (a 2 ms world step is 4) run under one lock without yielding; a
+# longer catch-up yields between substeps so the packet server is not held up.
+_SUBSTEPS_UNDER_ONE_LOCK = 4
 
 
 class SimulatedServoChain:
@@ -74,6 +86,7 @@ class SimulatedServoChain:
             sid: ServoModel(sid, model_number=model_number, initial_position_rad=init[k])
             for k, sid in enumerate(self.ids)
         }
+        self._ordered = [self.servos[i] for i in self.ids]  # id order (the models persist)
         self.lock = threading.RLock()
         self.port: str | None = None
         self.link_path = link_path
@@ -89,6 +102,11 @@ class SimulatedServoChain:
         self._corrupt: dict[int, int] = {}
         self.packets_served = 0
         self.replugged = threading.Event()
+        self._started = False
+        self.serves_in_caller = False  # start(serve=False): the caller serves the pty
+        self._pending: deque[tuple[float, bytes]] = deque()  # (monotonic due time, packet)
+        self._read_pause_until = 0.0
+        self._unpublished = False  # stepped since the Present* fields were last written
 
     # ---- lifecycle -------------------------------------------------------------------
 
@@ -119,8 +137,11 @@ class SimulatedServoChain:
             except FileNotFoundError:
                 pass
 
-    def start(self, *, run_physics: bool = True) -> SimulatedServoChain:
-        if self._threads:
+    def start(self, *, run_physics: bool = True, serve: bool = True) -> SimulatedServoChain:
+        """Open the pty and start serving. ``serve=False``: no server thread; the caller
+        selects on ``fileno()``, calls ``serve_readable()`` when it is readable and
+        ``write_due(now)`` at ``next_write_s()`` (a one-thread world: no GIL hand-overs)."""
+        if self._started:
             return self
         self._stop.clear()
         self._wake_r, self._wake_w = os.pipe()
@@ -131,17 +152,22 @@ class SimulatedServoChain:
             os.close(self._wake_w)
             self._wake_r = self._wake_w = -1
             raise
-        t = threading.Thread(target=self._serve, name="servo-chain-pty", daemon=True)
-        self._threads.append(t)
+        self.serves_in_caller = not serve
+        if serve:
+            t = threading.Thread(target=self._serve, name="servo-chain-pty", daemon=True)
+            self._threads.append(t)
         if run_physics:
             self._threads.append(
                 threading.Thread(target=self._physics, name="servo-chain-physics", daemon=True)
             )
         for th in self._threads:
             th.start()
+        self._started = True
         return self
 
     def close(self) -> None:
+        self._started = False
+        self._pending.clear()
         self._stop.set()
         self._wake()
         for th in self._threads:
@@ -235,7 +261,37 @@ class SimulatedServoChain:
             return
         n = max(1, math.ceil(dt_s / _MAX_SUBSTEP_S - 1e-9))
         h = dt_s / n
-        servos = [self.servos[i] for i in self.ids]
+        servos = self._ordered
+        if n <= _SUBSTEPS_UNDER_ONE_LOCK:
+            # The normal step of a world (2 ms: 4 substeps, ~0.1 ms of CPU): one lock for all
+            # of it and no GIL hand-over between substeps. ``time.sleep(0)`` costs ~30 µs of
+            # CPU and ~90 µs of wall time each (a timer-slack sleep and two context switches):
+            # at 4 per step it was a fifth of a world's CPU. Same arithmetic, same order.
+            load_fn = self.load_torque_fn
+            with self.lock:
+                self._check_watchdog()
+                for s in servos:
+                    s._config()  # table changes since the last step (instructions, pokes)
+                for _ in range(n):
+                    if load_fn is not None:
+                        loads = load_fn(
+                            list(map(_THETA, servos)),
+                            list(map(_OMEGA, servos)),
+                            list(map(_ALPHA, servos)),
+                        )
+                        for s, tau in zip(servos, loads, strict=True):
+                            # the settings decoded once per step (under the lock nobody
+                            # else writes the tables; an alarm raised in a substep clears
+                            # _cfg_snap and so forces a fresh decode)
+                            s.step_with(s._cfg if s._cfg_snap else s._config(), h, float(tau))
+                    else:
+                        for s in servos:
+                            s.step_with(s._cfg if s._cfg_snap else s._config(), h, 0.0)
+                # Present* are written when next looked at (``_publish_pending``: before any
+                # instruction is executed, or present_ticks/field): the same bytes as at
+                # the end of this step, since nothing moves in between.
+                self._unpublished = True
+            return
         with self.lock:
             self._check_watchdog()
         for k in range(n):
@@ -256,11 +312,20 @@ class SimulatedServoChain:
                 if k == n - 1 or k % 4 == 3:  # Present* fresh to ≤ 2 ms even in a catch-up
                     for s in servos:
                         s.publish()
+                    self._unpublished = False
             if n > 1:
                 # drop the GIL between substeps: the server thread, woken by the release of
                 # the lock (or waiting for the GIL), gets in now instead of after the whole
                 # catch-up (releasing and at once re-taking the lock would starve it)
                 time.sleep(0)
+
+    def _publish_pending(self) -> None:
+        """Write the Present* fields of the last step if they are not yet (call holding the
+        lock)."""
+        if self._unpublished:
+            self._unpublished = False
+            for s in self._ordered:
+                s.publish()
 
     def _check_watchdog(self) -> None:
         now = self.clock()
@@ -311,7 +376,59 @@ class SimulatedServoChain:
                     break
                 self._handle(item, t_rx)
 
+    # ---- serving from the caller's loop (start(serve=False)) ---------------------------
+
+    def fileno(self) -> int | None:
+        """The pty master to select on for reading (None while unplugged or pausing after
+        a read error)."""
+        if self._read_pause_until and time.monotonic() < self._read_pause_until:
+            return None
+        return self._master
+
+    def serve_readable(self) -> None:
+        """Read what has arrived on the pty and handle it (replies are queued at their wire
+        times: ``next_write_s``/``write_due``)."""
+        master = self._master
+        if master is None:
+            return
+        try:
+            data = os.read(master, 4096)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self._read_pause_until = time.monotonic() + 0.005  # as the server thread's nap
+            return
+        t_rx = time.monotonic()
+        self._parser.feed(data)
+        while True:
+            item = self._parser.pop()
+            if item is None:
+                break
+            self._handle(item, t_rx)
+
+    def next_write_s(self) -> float | None:
+        """Monotonic time the next queued reply is due (None: nothing queued)."""
+        pending = self._pending
+        return pending[0][0] if pending else None
+
+    def write_due(self, now_s: float) -> None:
+        """Write the queued replies due by now_s (a packet goes out when its last byte would
+        have been sent, as from the server thread)."""
+        pending = self._pending
+        while pending and pending[0][0] <= now_s:
+            packet = pending.popleft()[1]
+            master = self._master
+            if master is None:
+                continue
+            try:
+                os.write(master, packet)
+            except OSError:
+                pass
+
     def _send_at(self, t: float, packet: bytes) -> None:
+        if self.serves_in_caller:
+            self._pending.append((t, packet))
+            return
         delay = t - time.monotonic()
         if delay > 0:
             time.sleep(delay)
@@ -365,6 +482,14 @@ class SimulatedServoChain:
             self.packets_served += 1
             replies = self._execute(item)
         self._line_free_t = wire_end
+        if self.serves_in_caller and len(replies) > 1:
+            # The servos' replies to one instruction go out in one write when the last of
+            # them would be through (as a USB adapter hands them over in one chunk): the
+            # transaction completes at the same time, with one write and one wake-up.
+            for rdt, pkt in replies:
+                self._line_free_t = (self._line_free_t + rdt) + len(pkt) * self.byte_s
+            self._send_at(self._line_free_t, b"".join(pkt for _, pkt in replies))
+            return
         for rdt, pkt in replies:
             t0 = self._line_free_t + rdt
             self._line_free_t = t0 + len(pkt) * self.byte_s
@@ -383,6 +508,7 @@ class SimulatedServoChain:
         return [s]
 
     def _execute(self, pkt: p.Packet) -> list[tuple[float, bytes]]:
+        self._publish_pending()  # every instruction sees the Present* of the last step
         ins, sid, prm = pkt.instruction, pkt.servo_id, pkt.params
         out: list[tuple[float, bytes]] = []
         s: ServoModel | None
@@ -505,6 +631,7 @@ class SimulatedServoChain:
 
     def present_ticks(self) -> tuple[int, ...]:
         with self.lock:
+            self._publish_pending()
             return tuple(
                 int.from_bytes(self.servos[i].table[132:136], "little", signed=True)
                 for i in self.ids
@@ -513,6 +640,7 @@ class SimulatedServoChain:
     def field(self, servo_id: int, name: str) -> int:
         f = XM430.by_name(name)
         with self.lock:
+            self._publish_pending()
             t = self.servos[servo_id].table
             return int.from_bytes(t[f.address : f.address + f.size], "little", signed=f.signed)
 

@@ -27,7 +27,9 @@ Overload: PWM saturated and the shaft below half speed toward the goal for 2 s (
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
+from typing import Any
 
 from drivers.dynamixel.control_table import (
     CONTROL_TABLE_SIZE,
@@ -97,7 +99,17 @@ _INDIRECT_DATA.update(
     }
 )
 _VALID_MODES = {int(m) for m in OperatingMode}
+# 1 where an address is an Indirect Data byte; the spans of the Indirect Address entries
+_IS_INDIRECT_DATA = bytes(1 if a in _INDIRECT_DATA else 0 for a in range(CONTROL_TABLE_SIZE))
+_INDIRECT_ADDRESS_SPANS = tuple(
+    (min(v for k, v in _INDIRECT_DATA.items() if (k >= 634) == hi),
+     max(v for k, v in _INDIRECT_DATA.items() if (k >= 634) == hi) + 2)
+    for hi in (False, True)
+)  # fmt: skip
 _PRESENT = XM430.PRESENT_POSITION.address
+_CONFIG_END = 120  # the physics' settings live below the Present* fields (120…)
+# Realtime Tick(120) … Present Temperature(146), as ``publish`` writes them
+_PRESENT_BLOCK = struct.Struct("<HBBHHIIIIHB")
 
 
 class ServoModel:
@@ -125,6 +137,9 @@ class ServoModel:
         self.temperature_c = self.motor.ambient_c + 5.0
         self.registered: tuple[int, bytes] | None = None
         self.time_s = 0.0
+        self._cfg_snap = b""
+        self._cfg: tuple[Any, ...] = ()
+        self._indirect_cache: dict[tuple[int, int], tuple[bytes, list[int]]] = {}
         self._reset_controller()
         self.publish()
 
@@ -186,9 +201,19 @@ class ServoModel:
         """(status error number, data)."""
         if length < 0 or address < 0 or address + length > CONTROL_TABLE_SIZE:
             return StatusError.ACCESS, b""
-        if not any(a in _INDIRECT_DATA for a in range(address, address + length)):
-            return 0, bytes(self.table[address : address + length])
-        return 0, bytes(self.table[self._resolve(a)] for a in range(address, address + length))
+        end = address + length
+        if 1 not in _IS_INDIRECT_DATA[address:end]:
+            return 0, bytes(self.table[address:end])
+        # through Indirect Data: the resolved addresses, cached until an Indirect Address
+        # entry changes (the driver reads its 12-byte state block this way every tick)
+        t = self.table
+        (a0, a1), (b0, b1) = _INDIRECT_ADDRESS_SPANS
+        key = t[a0:a1] + t[b0:b1]
+        hit = self._indirect_cache.get((address, length))
+        if hit is None or hit[0] != key:
+            hit = (bytes(key), [self._resolve(a) for a in range(address, end)])
+            self._indirect_cache[(address, length)] = hit
+        return 0, bytes(map(t.__getitem__, hit[1]))
 
     def check_write(self, address: int, data: bytes) -> int:
         """Validate a write without applying it; a status error number (0 = fine)."""
@@ -287,6 +312,7 @@ class ServoModel:
         self.reboot()
 
     def raise_alarm(self, bits: int) -> None:
+        self._cfg_snap = b""  # the settings changed (torque may be cut): decode them again
         self.table[XM430.HARDWARE_ERROR_STATUS.address] |= bits & 0xFF
         if self.hardware_error & self._get(XM430.SHUTDOWN):
             self.table[XM430.TORQUE_ENABLE.address] = 0
@@ -339,99 +365,175 @@ class ServoModel:
         self._traj_v = v_new
         self._traj_ticks += step
 
+    def _config(self) -> tuple[Any, ...]:
+        """The control-table settings the physics reads, decoded once per change of the table
+        (bytes 0–119: EEPROM and the RAM settings up to Goal Position; the Present* fields the
+        physics writes start at 120). Comparing a 120-byte snapshot per step is far cheaper
+        than the ~15 ``int.from_bytes`` decodes it replaces, and it sees every write, however
+        made (instructions, indirect addresses, alarms, direct table pokes)."""
+        snap = self.table[0:_CONFIG_END]
+        if snap == self._cfg_snap:
+            return self._cfg
+        pv = self._get(XM430.PROFILE_VELOCITY)
+        pa = self._get(XM430.PROFILE_ACCELERATION)
+        cfg = (
+            self.table[XM430.TORQUE_ENABLE.address] == 1
+            and self._get(XM430.OPERATING_MODE) in (3, 4, 5),
+            float(self._get(XM430.GOAL_POSITION)),
+            self._get(XM430.HOMING_OFFSET),
+            self._get(XM430.POSITION_P_GAIN) / 128.0,
+            self._get(XM430.POSITION_I_GAIN) / 65536.0,
+            self._get(XM430.POSITION_D_GAIN) / 16.0,
+            self._get(XM430.FEEDFORWARD_1ST_GAIN) / 4.0,
+            self._get(XM430.FEEDFORWARD_2ND_GAIN) / 4.0,
+            float(min(self._get(XM430.PWM_LIMIT), abs(self._get(XM430.GOAL_PWM)))),
+            pv,
+            pv * VELOCITY_UNIT_RAD_S / RAD_PER_TICK,
+            pa * PROFILE_ACCEL_UNIT_RAD_S2 / RAD_PER_TICK if pa else math.inf,
+            self._get(XM430.MIN_VOLTAGE_LIMIT),
+            self._get(XM430.MAX_VOLTAGE_LIMIT),
+            self._get(XM430.MOVING_THRESHOLD) * VELOCITY_UNIT_RAD_S,
+        )
+        self._cfg_snap = bytes(snap)
+        self._cfg = cfg
+        return cfg
+
     def step(self, dt_s: float, load_torque_nm: float = 0.0) -> None:
-        """Advance by dt_s (≤ 1 ms recommended; the chain subdivides)."""
+        """Advance by dt_s (≤ 1 ms recommended; the chain subdivides).
+
+        The settings come from ``_config`` (decoded once per table change); the arithmetic,
+        its order and so every result are those of the reference step (every setting read
+        from the table each call) in tests/sitl/_reference.py, pinned by
+        tests/sitl/test_world_fast.py."""
+        self.step_with(self._config(), dt_s, load_torque_nm)
+
+    def step_with(self, cfg: tuple[Any, ...], dt_s: float, load_torque_nm: float) -> None:
+        """``step`` with the settings of ``_config()`` passed in (the chain decodes them once
+        per step of the chain; an alarm raised here invalidates them). The profile and the
+        shaft dynamics of that reference inlined on local variables: the same operations
+        in the same order."""
         m = self.motor
+        (
+            active, goal, homing, kp, ki, kd, kff1, kff2, limit, pv, vmax, amax,
+            vmin10, vmax10, _,
+        ) = cfg  # fmt: skip
         cycles = dt_s / 1e-3
-        if self.torque_enabled and self._get(XM430.OPERATING_MODE) in (3, 4, 5):
-            self._profile(float(self._get(XM430.GOAL_POSITION)), dt_s)
-            present = round(self._position_ticks())
-            e = self._traj_ticks - present
-            kp = self._get(XM430.POSITION_P_GAIN) / 128.0
-            ki = self._get(XM430.POSITION_I_GAIN) / 65536.0
-            kd = self._get(XM430.POSITION_D_GAIN) / 16.0
-            kff1 = self._get(XM430.FEEDFORWARD_1ST_GAIN) / 4.0
-            kff2 = self._get(XM430.FEEDFORWARD_2ND_GAIN) / 4.0
-            limit = float(min(self._get(XM430.PWM_LIMIT), abs(self._get(XM430.GOAL_PWM))))
-            self._integral += e * cycles
+        w = self.omega_rad_s
+        if active:
+            # ---- profile (``_profile``): velocity-based trapezoid toward the goal (ticks)
+            tt = self._traj_ticks
+            d = goal - tt
+            if pv == 0:
+                tv = d / dt_s if d else 0.0
+                ta = 0.0
+                tt = goal
+            else:
+                tv = self._traj_v
+                if d == 0.0 and tv == 0.0:
+                    ta = 0.0
+                else:
+                    v = tv
+                    v_des = (
+                        math.copysign(min(vmax, math.sqrt(2.0 * amax * abs(d))), d) if d else 0.0
+                    )
+                    dv = v_des - v
+                    max_dv = amax * dt_s
+                    if abs(dv) > max_dv:
+                        dv = math.copysign(max_dv, dv)
+                    v_new = v + dv
+                    step = v_new * dt_s
+                    if d == 0.0 or (step * d > 0 and abs(step) >= abs(d)):
+                        ta = -v / dt_s
+                        tv = 0.0
+                        tt = goal
+                    else:
+                        ta = dv / dt_s
+                        tv = v_new
+                        tt += step
+            self._traj_ticks = tt
+            self._traj_v = tv
+            self._traj_a = ta
+            # ---- position PID + feed-forward → PWM → motor torque
+            present = round(self.theta_rad / RAD_PER_TICK + homing)
+            e = tt - present
+            integral = self._integral + e * cycles
             if ki > 0:
                 cap = limit / ki
-                self._integral = min(max(self._integral, -cap), cap)
-            d = (e - self._prev_err) / cycles if cycles > 0 else 0.0
+                integral = min(max(integral, -cap), cap)
+            self._integral = integral
+            de = (e - self._prev_err) / cycles if cycles > 0 else 0.0
             self._prev_err = e
-            pwm = (
-                kp * e
-                + ki * self._integral
-                + kd * d
-                + kff1 * self._traj_v * 1e-3
-                + kff2 * self._traj_a * 1e-6
-            )
+            pwm = kp * e + ki * integral + kd * de + kff1 * tv * 1e-3 + kff2 * ta * 1e-6
             pwm = min(max(pwm, -limit), limit)
             self._pwm = pwm
-            tau_m = self.motor_torque_nm(pwm, self.omega_rad_s)
-            saturated = (
-                abs(pwm) >= 0.95 * limit
-                and math.copysign(1.0, pwm) * self.omega_rad_s < 0.5 * m.no_load_speed_rad_s
+            nl = m.no_load_speed_rad_s
+            tau_m = m.stall_torque_nm * (
+                (self.supply_voltage_v / m.rated_voltage_v) * (pwm / 885.0) - w / nl
             )
+            saturated = abs(pwm) >= 0.95 * limit and math.copysign(1.0, pwm) * w < 0.5 * nl
             self._saturated_s = self._saturated_s + dt_s if saturated else 0.0
         else:
             self._pwm = 0.0
             tau_m = 0.0
             self._saturated_s = 0.0
-            self._traj_ticks = self._position_ticks()
+            self._traj_ticks = self.theta_rad / RAD_PER_TICK + homing
             self._traj_v = 0.0
+        # ---- shaft dynamics, current, temperature
+        fr_nm = m.friction_nm
         drive = tau_m - load_torque_nm
-        w = self.omega_rad_s
-        if abs(w) < 1e-4 and abs(drive) <= m.friction_nm:
+        if abs(w) < 1e-4 and abs(drive) <= fr_nm:
             alpha = -w / dt_s  # static friction holds
         else:
-            fr = m.friction_nm * (
-                math.copysign(1.0, w) if abs(w) >= 1e-4 else math.copysign(1.0, drive)
-            )
+            fr = fr_nm * (math.copysign(1.0, w) if abs(w) >= 1e-4 else math.copysign(1.0, drive))
             alpha = (drive - fr) / m.inertia_kg_m2
             w_new = w + alpha * dt_s
-            if w != 0.0 and w_new * w < 0 and abs(drive) <= m.friction_nm:
+            if w != 0.0 and w_new * w < 0 and abs(drive) <= fr_nm:
                 alpha = -w / dt_s  # friction stops it, does not reverse it
-        self.omega_rad_s = w + alpha * dt_s
+        w = w + alpha * dt_s
+        self.omega_rad_s = w
         self.alpha_rad_s2 = alpha
-        self.theta_rad += self.omega_rad_s * dt_s
-        self._current_a = tau_m * m.stall_current_a / m.stall_torque_nm
+        self.theta_rad += w * dt_s
+        current = tau_m * m.stall_current_a / m.stall_torque_nm
+        self._current_a = current
         # thermal: dT/dt = (P·Rth − (T − Tamb)) / τth, P = i²·R_winding
-        r_w = m.rated_voltage_v / m.stall_current_a
-        p_w = self._current_a**2 * r_w
-        self.temperature_c += (
-            p_w * m.thermal_resistance_k_w - (self.temperature_c - m.ambient_c)
-        ) * (dt_s / m.thermal_time_constant_s)
+        temp = self.temperature_c
+        p_w = current**2 * (m.rated_voltage_v / m.stall_current_a)
+        temp += (p_w * m.thermal_resistance_k_w - (temp - m.ambient_c)) * (
+            dt_s / m.thermal_time_constant_s
+        )
+        self.temperature_c = temp
         self.time_s += dt_s
         if self._saturated_s > 2.0:
             self.raise_alarm(HardwareError.OVERLOAD)
-        if self.temperature_c > self.table[XM430.TEMPERATURE_LIMIT.address]:
+        if temp > self.table[XM430.TEMPERATURE_LIMIT.address]:
             self.raise_alarm(HardwareError.OVERHEATING)
         v10 = round(self.supply_voltage_v * 10)
-        if not self._get(XM430.MIN_VOLTAGE_LIMIT) <= v10 <= self._get(XM430.MAX_VOLTAGE_LIMIT):
+        if not vmin10 <= v10 <= vmax10:
             self.raise_alarm(HardwareError.INPUT_VOLTAGE)
 
     def publish(self) -> None:
-        """Copy the physical state into the Present* fields (quantised)."""
-        t = self.table
-        ticks = round(self._position_ticks())
-        t[_PRESENT : _PRESENT + 4] = (ticks & 0xFFFFFFFF).to_bytes(4, "little")
+        """Copy the physical state into the Present* fields (quantised): bytes 120–146 in one
+        ``struct.pack_into`` (the same bytes as field by field)."""
+        cfg = self._config()
+        ticks = round(self.theta_rad / RAD_PER_TICK + cfg[2])
         vel = round(self.omega_rad_s / VELOCITY_UNIT_RAD_S)
-        t[128:132] = (vel & 0xFFFFFFFF).to_bytes(4, "little")
         cur = max(-32768, min(32767, round(self._current_a / 2.69e-3)))
-        t[126:128] = (cur & 0xFFFF).to_bytes(2, "little")
-        pwm = round(self._pwm)
-        t[124:126] = (pwm & 0xFFFF).to_bytes(2, "little")
-        t[136:140] = (
-            round(self._traj_v * RAD_PER_TICK / VELOCITY_UNIT_RAD_S) & 0xFFFFFFFF
-        ).to_bytes(4, "little")
-        t[140:144] = (round(self._traj_ticks) & 0xFFFFFFFF).to_bytes(4, "little")
-        t[144:146] = round(self.supply_voltage_v * 10).to_bytes(2, "little")
-        t[146] = max(0, min(255, round(self.temperature_c)))
-        t[120:122] = (int(self.time_s * 1000) % 32768).to_bytes(2, "little")
-        moving = abs(self.omega_rad_s) > self._get(XM430.MOVING_THRESHOLD) * VELOCITY_UNIT_RAD_S
-        t[122] = 1 if moving else 0
-        t[123] = (1 if abs(self._traj_ticks - ticks) < 1 else 0) | (2 if self._traj_v else 0)
+        moving = abs(self.omega_rad_s) > cfg[14]
+        _PRESENT_BLOCK.pack_into(
+            self.table,
+            120,
+            int(self.time_s * 1000) % 32768,
+            1 if moving else 0,
+            (1 if abs(self._traj_ticks - ticks) < 1 else 0) | (2 if self._traj_v else 0),
+            round(self._pwm) & 0xFFFF,
+            cur & 0xFFFF,
+            vel & 0xFFFFFFFF,
+            ticks & 0xFFFFFFFF,
+            round(self._traj_v * RAD_PER_TICK / VELOCITY_UNIT_RAD_S) & 0xFFFFFFFF,
+            round(self._traj_ticks) & 0xFFFFFFFF,
+            round(self.supply_voltage_v * 10),
+            max(0, min(255, round(self.temperature_c))),
+        )
 
     def is_eeprom(self, address: int) -> bool:
         return address < EEPROM_END

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl.vehicle.multirotor import GRAVITY_M_S2, HexParams
+from sitl.vehicle.multirotor import GRAVITY_M_S2, HexParams, _floats
 
 __all__ = ["ControllerGains", "CascadedController"]
 
@@ -70,12 +70,16 @@ class CascadedController:
         self, position_sp_ned_m: np.ndarray, position_ned_m: np.ndarray
     ) -> np.ndarray:
         g = self.gains
-        v = g.pos_p * (position_sp_ned_m - position_ned_m)
-        vh = math.hypot(v[0], v[1])
+        s0, s1, s2 = _floats(position_sp_ned_m)
+        p0, p1, p2 = _floats(position_ned_m)
+        k = g.pos_p
+        v0, v1, v2 = k * (s0 - p0), k * (s1 - p1), k * (s2 - p2)  # = pos_p · (sp − p)
+        vh = math.hypot(v0, v1)
         if vh > g.max_vel_xy_m_s:
-            v[0:2] *= g.max_vel_xy_m_s / vh
-        v[2] = min(max(v[2], -g.max_vel_up_m_s), g.max_vel_down_m_s)
-        return v
+            f = g.max_vel_xy_m_s / vh
+            v0 *= f
+            v1 *= f
+        return np.array([v0, v1, min(max(v2, -g.max_vel_up_m_s), g.max_vel_down_m_s)])
 
     def update(
         self,
@@ -96,9 +100,11 @@ class CascadedController:
         g = self.gains
         m = self.params.mass_kg
         # Velocity PID → acceleration setpoint (NED).
-        e0 = float(velocity_sp_ned_m_s[0] - velocity_ned_m_s[0])
-        e1 = float(velocity_sp_ned_m_s[1] - velocity_ned_m_s[1])
-        e2 = float(velocity_sp_ned_m_s[2] - velocity_ned_m_s[2])
+        s0, s1, s2 = _floats(velocity_sp_ned_m_s)
+        u0, u1, u2 = _floats(velocity_ned_m_s)
+        e0 = s0 - u0
+        e1 = s1 - u1
+        e2 = s2 - u2
         pe = self._prev_vel_err
         d0 = (e0 - pe[0]) / dt_s
         d1 = (e1 - pe[1]) / dt_s
@@ -133,7 +139,7 @@ class CascadedController:
         b0, b1, b2 = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0  # zb × xb
         sw, sx, sy, sz = _rot_to_quat(x0, b0, z0, x1, b1, z1, x2, b2, z2)
         self.q_sp = np.array([sw, sx, sy, sz])
-        qw, qx, qy, qz = (float(c) for c in q_ned_from_frd)
+        qw, qx, qy, qz = _floats(q_ned_from_frd)
         # Collective: f projected onto the current body −z (third column of R(q)).
         rz0 = 2 * (qx * qz + qw * qy)
         rz1 = 2 * (qy * qz - qw * qx)
@@ -151,7 +157,7 @@ class CascadedController:
         r1 = min(mr[1], max(-mr[1], 2.0 * ap[1] * ey))
         r2 = min(mr[2], max(-mr[2], 2.0 * ap[2] * ez))
         # Rate PID → torques.
-        w0, w1, w2 = (float(c) for c in rates_frd_rad_s)
+        w0, w1, w2 = _floats(rates_frd_rad_s)
         q0, q1, q2 = r0 - w0, r1 - w1, r2 - w2
         pr = self._prev_rate_err
         dr0, dr1, dr2 = (q0 - pr[0]) / dt_s, (q1 - pr[1]) / dt_s, (q2 - pr[2]) / dt_s

@@ -28,6 +28,7 @@ Frames: NED position/velocity, q_ned_from_frd (w, x, y, z), FRD rates, FRD speci
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -108,7 +109,7 @@ class DelayLine:
         return self._buf[(self._i - k) % len(self._buf)]
 
 
-def _small_rot(q: np.ndarray, e: np.ndarray) -> np.ndarray:
+def _small_rot(q: Sequence[float] | np.ndarray, e: Sequence[float] | np.ndarray) -> np.ndarray:
     """q ⊗ δq(e), e a small rotation vector (rad) in the body frame, normalised."""
     bw, bx, by, bz = 1.0, 0.5 * e[0], 0.5 * e[1], 0.5 * e[2]
     qw, qx, qy, qz = q
@@ -206,25 +207,36 @@ class EstimateModel:
         return row
 
     def step(self, truth_row: np.ndarray) -> EstimatedState:
-        """Push the current truth row (layout: p, v, q, ω, f) and compute the estimate."""
+        """Push the current truth row (layout: p, v, q, ω, f) and compute the estimate.
+
+        The 21 Gauss–Markov channels advance in numpy; the sums per output are taken on
+        plain floats in the same order as the array expressions of the reference form in
+        tests/sitl/_reference.py (so the results are identical); each output is one array."""
         self.delay.push(truth_row)
         n = self._normals()
         gm = self._gm
         gm *= self._a
         gm += self._b * n[: self._N]
         s = self.settings
-        c = self._CH
         est = self.estimate
-        rp = self.delay.at(self._pos_lag)
-        ra = self.delay.at(self._att_lag)
-        est.position_ned_m = rp[_P] + gm[c["pos_bias"]] + gm[c["pos_noise"]]
-        est.velocity_ned_m_s = rp[_V] + gm[c["vel_noise"]]
-        est.q_ned_from_frd = _small_rot(ra[_Q], gm[c["att_bias"]] + gm[c["att_noise"]])
-        w = n[self._N : self._N + 3] * s.gyro_noise_rad_s
-        est.gyro_frd_rad_s = ra[_W] + gm[c["gyro_bias"]] + w
-        est.rates_frd_rad_s = ra[_W] + gm[c["gyro_bias"]] + 0.3 * w  # filtered gyro
-        est.accel_frd_m_s2 = (
-            ra[_F] + gm[c["accel_bias"]] + n[self._N + 3 : self._N + 6] * s.accel_noise_m_s2
+        rp = self.delay.at(self._pos_lag).tolist()
+        ra = self.delay.at(self._att_lag).tolist()
+        g = gm.tolist()
+        nz = n[self._N : self._N + 6].tolist()
+        # channels: pos_noise 0-2, pos_bias 3-5, vel_noise 6-8, att_noise 9-11,
+        # att_bias 12-14, gyro_bias 15-17, accel_bias 18-20
+        est.position_ned_m = np.array(
+            [rp[0] + g[3] + g[0], rp[1] + g[4] + g[1], rp[2] + g[5] + g[2]]
+        )
+        est.velocity_ned_m_s = np.array([rp[3] + g[6], rp[4] + g[7], rp[5] + g[8]])
+        est.q_ned_from_frd = _small_rot(ra[6:10], (g[12] + g[9], g[13] + g[10], g[14] + g[11]))
+        gn, an = s.gyro_noise_rad_s, s.accel_noise_m_s2
+        w0, w1, w2 = nz[0] * gn, nz[1] * gn, nz[2] * gn
+        b0, b1, b2 = ra[10] + g[15], ra[11] + g[16], ra[12] + g[17]
+        est.gyro_frd_rad_s = np.array([b0 + w0, b1 + w1, b2 + w2])
+        est.rates_frd_rad_s = np.array([b0 + 0.3 * w0, b1 + 0.3 * w1, b2 + 0.3 * w2])  # filtered
+        est.accel_frd_m_s2 = np.array(
+            [ra[13] + g[18] + nz[3] * an, ra[14] + g[19] + nz[4] * an, ra[15] + g[20] + nz[5] * an]
         )
         return est
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -74,6 +75,15 @@ class HexParams:
         a[2] = pos[:, 0]
         a[3] = spin * self.yaw_moment_per_thrust_m
         return a
+
+
+def _floats(v: Any) -> list[float]:
+    """A small array (or sequence) as plain Python floats (exact; ``ndarray.tolist`` is ~10×
+    cheaper than a ``float()`` per element)."""
+    try:
+        return v.tolist()  # type: ignore[no-any-return]
+    except AttributeError:
+        return [float(c) for c in v]
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -132,10 +142,15 @@ class Multirotor:
         p = self.params
         s = self.state
         alpha = 1.0 - math.exp(-dt_s / p.motor_time_constant_s)
-        cmd = np.minimum(np.maximum(thrust_cmd_n, 0.0), p.motor_max_thrust_n)
-        s.motor_thrust_n += alpha * (cmd - s.motor_thrust_n)
-        thrust, tx, ty, tz = (float(v) for v in self._alloc @ s.motor_thrust_n)  # FRD
-        qw, qx, qy, qz = (float(v) for v in s.q_ned_from_frd)
+        tmax = p.motor_max_thrust_n
+        # motor lag per motor, on plain floats (the same elementwise arithmetic as
+        # m += α (clip(cmd, 0, max) − m) on arrays)
+        s.motor_thrust_n = np.array(
+            [m + alpha * (min(max(c, 0.0), tmax) - m)
+             for c, m in zip(_floats(thrust_cmd_n), s.motor_thrust_n.tolist(), strict=True)]
+        )  # fmt: skip
+        thrust, tx, ty, tz = _floats(self._alloc @ s.motor_thrust_n)  # FRD
+        qw, qx, qy, qz = _floats(s.q_ned_from_frd)
         # R(q) = [[r00 r01 r02], [r10 r11 r12], [r20 r21 r22]], v_ned = R v_frd.
         r00 = 1 - 2 * (qy * qy + qz * qz)
         r01 = 2 * (qx * qy - qw * qz)
@@ -149,24 +164,25 @@ class Multirotor:
         m = p.mass_kg
         g0 = GRAVITY_M_S2
         # Forces (NED): thrust along body −z, drag on the air-relative velocity, gravity.
-        vn, ve, vd = (float(v) for v in s.velocity_ned_m_s)
-        un = vn - float(wind_ned_m_s[0])
-        ue = ve - float(wind_ned_m_s[1])
-        ud = vd - float(wind_ned_m_s[2])
+        vn, ve, vd = _floats(s.velocity_ned_m_s)
+        wn, we, wd = _floats(wind_ned_m_s)
+        un = vn - wn
+        ue = ve - we
+        ud = vd - wd
         k = 0.5 * AIR_DENSITY_KG_M3
         kh = k * p.drag_area_horizontal_m2 * math.hypot(un, ue)
         fd = -k * p.drag_area_vertical_m2 * abs(ud) * ud - p.inflow_damping_n_s_m * ud
-        ex, ey, ez = (float(v) for v in self.external_force_frd_n)
+        ex, ey, ez = _floats(self.external_force_frd_n)
         an = (-r02 * thrust - kh * un + r00 * ex + r01 * ey + r02 * ez) / m
         ae = (-r12 * thrust - kh * ue + r10 * ex + r11 * ey + r12 * ez) / m
         ad = (-r22 * thrust + fd + r20 * ex + r21 * ey + r22 * ez) / m + g0
         # Torques (FRD): rotors, gravity at the CoM (r_cm × m g_frd), damping, gyroscopic.
         gx, gy, gz = r20 * m * g0, r21 * m * g0, r22 * m * g0  # R^T (0, 0, m g)
-        cx, cy, cz = (float(v) for v in self.com_offset_frd_m)
-        wx, wy, wz = (float(v) for v in s.rates_frd_rad_s)
+        cx, cy, cz = _floats(self.com_offset_frd_m)
+        wx, wy, wz = _floats(s.rates_frd_rad_s)
         ix, iy, iz = p.inertia_kg_m2
         damp = p.angular_damping_nm_s
-        qx_, qy_, qz_ = (float(v) for v in self.external_torque_frd_nm)
+        qx_, qy_, qz_ = _floats(self.external_torque_frd_nm)
         mx = tx + cy * gz - cz * gy - (wy * iz * wz - wz * iy * wy) - damp * wx + qx_
         my = ty + cz * gx - cx * gz - (wz * ix * wx - wx * iz * wz) - damp * wy + qy_
         mz = tz + cx * gy - cy * gx - (wx * iy * wy - wy * ix * wx) - damp * wz + qz_
@@ -192,7 +208,8 @@ class Multirotor:
         ve += dt_s * ae
         vd += dt_s * ad
         s.velocity_ned_m_s = np.array([vn, ve, vd])
-        s.position_ned_m = np.array([pos[0] + dt_s * vn, pos[1] + dt_s * ve, pos[2] + dt_s * vd])
+        pn, pe, pd = _floats(pos)
+        s.position_ned_m = np.array([pn + dt_s * vn, pe + dt_s * ve, pd + dt_s * vd])
         s.accel_ned_m_s2 = np.array([an, ae, ad])
         fn, fe, fdn = an, ae, ad - g0  # specific force = a − g, into FRD with R^T
         s.specific_force_frd_m_s2 = np.array(

@@ -157,22 +157,24 @@ class WindModel:
         l_w = h
         a_uv = math.exp(-dt_s * v_ref / l_uv)
         a_w = math.exp(-dt_s * v_ref / l_w)
-        n = self._normal3()
+        n0, n1, n2, n3 = self._normal3().tolist()  # plain floats: the same values
         t = self._turb
-        t[0] = a_uv * t[0] + math.sqrt(1.0 - a_uv * a_uv) * n[0]
-        t[1] = a_uv * t[1] + math.sqrt(1.0 - a_uv * a_uv) * n[1]
-        t[2] = a_w * t[2] + math.sqrt(1.0 - a_w * a_w) * n[2]
+        t0, t1, t2, t3 = t.tolist()
+        t0 = a_uv * t0 + math.sqrt(1.0 - a_uv * a_uv) * n0
+        t1 = a_uv * t1 + math.sqrt(1.0 - a_uv * a_uv) * n1
+        t2 = a_w * t2 + math.sqrt(1.0 - a_w * a_w) * n2
         a_d = math.exp(-dt_s / s.direction_tau_s)
-        t[3] = a_d * t[3] + math.sqrt(1.0 - a_d * a_d) * n[3]
+        t3 = a_d * t3 + math.sqrt(1.0 - a_d * a_d) * n3
+        t[:] = (t0, t1, t2, t3)
         # Air moves toward direction + 180°; the mean direction meanders (σ, τ).
-        to_rad = math.radians(s.direction_deg + 180.0 + s.direction_sigma_deg * t[3])
+        to_rad = math.radians(s.direction_deg + 180.0 + s.direction_sigma_deg * t3)
         c, sn = math.cos(to_rad), math.sin(to_rad)
         su = s.turbulence_m_s
-        u = s.speed_m_s + su * t[0]
-        v = su * t[1]
+        u = s.speed_m_s + su * t0
+        v = su * t1
         north = c * u - sn * v
         east = sn * u + c * v
-        down = 0.6 * su * t[2]
+        down = 0.6 * su * t2
         # Discrete gusts.
         if s.gust_rate_hz > 0.0 and s.gust_m_s > 0.0:
             if self._rng.random() < s.gust_rate_hz * dt_s:
@@ -192,5 +194,5 @@ class WindModel:
                     alive.append(g)
             self._gusts = alive
         w = self.wind_ned_m_s
-        w[0], w[1], w[2] = north, east, down
+        w[:] = (north, east, down)
         return w
