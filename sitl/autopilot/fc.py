@@ -84,6 +84,14 @@ _EARTH_R_M = 6378137.0
 _MAG_NED_GAUSS = np.array([0.21, 0.01, 0.43])
 
 
+def _pack(msg: Any, encoder: Any) -> bytes:
+    """One frame of ``msg`` from ``encoder``'s ids, advancing its sequence number as
+    ``MAVLink.send`` does (a real autopilot numbers its frames; receivers count loss by it)."""
+    data: bytes = msg.pack(encoder)
+    encoder.seq = (encoder.seq + 1) % 256
+    return data
+
+
 class AutopilotError(RuntimeError):
     """Setup error of the simulated autopilot (bad port, bad flavour)."""
 
@@ -430,23 +438,23 @@ class FlightController:
             for link in self.links:
                 if link.peers:
                     for msg in msgs:
-                        link.send(msg.pack(link.mocap_encoder))
+                        link.send(_pack(msg, link.mocap_encoder))
             if t_s >= self._mocap_hb_next_t_s:
                 self._mocap_hb_next_t_s = t_s + 1.0
                 hb = mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)
                 for link in self.links:
                     if link.peers:
-                        link.send(hb.pack(link.mocap_encoder))
+                        link.send(_pack(hb, link.mocap_encoder))
 
     def _send(self, link: UdpLink, name: str) -> None:
         msg = self._cache.get(name)
         if msg is None:
             msg = self._builders[name]()
             self._cache[name] = msg
-        link.send(msg.pack(link.encoder))
+        link.send(_pack(msg, link.encoder))
 
     def _send_msg(self, link: UdpLink, msg: Any) -> None:
-        link.send(msg.pack(link.encoder))
+        link.send(_pack(msg, link.encoder))
 
     # ------------------------------------------------------------------ receive
     def handle_readable(self, link: UdpLink) -> None:

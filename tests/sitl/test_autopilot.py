@@ -112,6 +112,12 @@ def test_heartbeat_streams_and_version(autopilot: dict[str, str], flavor: str) -
             assert name in got, name
         assert "SIM_STATE" not in got
         assert len(got["ATTITUDE"]) > 80  # onboard mode: 100 Hz
+    # The FC numbers its frames, as a real autopilot does (receivers count loss by it):
+    # the autopilot component's frames advance by one each, modulo 256, nothing lost on
+    # the loopback (pymavlink keeps the per-source count of gaps it saw)
+    fc_frames = [x for v in got.values() for x in v if x.get_srcComponent() == 1]
+    assert len({x.get_seq() for x in fc_frames}) == min(256, len(fc_frames)) > 50
+    assert m.mav_loss == 0, m.mav_loss
     m.mav.command_long_send(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0)  # REQUEST_MESSAGE
     av = m.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=2)
     assert av is not None and av.capabilities & 8192  # MAV_PROTOCOL_CAPABILITY_MAVLINK2
