@@ -1004,7 +1004,7 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
     lever = _imu_lever_arm(cfg) if imu_reader is not None else None
 
     def poll(_now: float) -> list[Any]:
-        out = link.poll(0.0)
+        out = link.poll(0.0, until_sample=True)
         if imu_reader is not None:
             samples = imu_reader.poll()
             out.extend(samples if lever is None else [lever.apply(x) for x in samples])

@@ -12,8 +12,11 @@ What is measured
     unrelated messages/s (NAMED_VALUE_FLOAT, SERVO_OUTPUT_RAW, SYS_STATUS) shares the link.
 
 Receivers, side by side in the same run
-    fast:     ``AutopilotLink.poll`` (select, non-blocking recvfrom, header pre-filter,
-              ``mav.decode`` of wanted frames only).
+    fast:     ``AutopilotLink.poll(0.0, until_sample=True)`` called as the service's loop
+              does (``poll`` until a call returns nothing, then ``select`` on the socket):
+              non-blocking recvfrom, header pre-filter, direct frame → sample decoding of
+              the autopilot's pose frames, the sample handed over without the final empty
+              read of the drain. Latency is taken when ``poll`` returns the sample.
     baseline: a plain ``mavutil`` loop, ``recv_match(type=..., blocking=True)`` and the same
               sample construction.
 
@@ -29,6 +32,7 @@ import gc
 import json
 import multiprocessing as mp
 import os
+import select
 import socket
 import struct
 import sys
@@ -59,9 +63,11 @@ def _sender(port: int, pose_hz: float, flood_rate: float, duration_s: float, con
     ]
     n_pose = int(duration_s * pose_hz)
     poses = [
-        mavlink.MAVLink_attitude_quaternion_message(i, 1.0, 0.0, 0.0, 0.0, 0.01, 0.02, 0.03).pack(
-            mav
-        )
+        # the sequence number also in rollspeed (exact in float32): the receiver reads it from
+        # the AttitudeSample that AutopilotLink.poll hands out
+        mavlink.MAVLink_attitude_quaternion_message(
+            i, 1.0, 0.0, 0.0, 0.0, float(i), 0.02, 0.03
+        ).pack(mav)
         for i in range(n_pose)
     ]
     for _ in range(5):
@@ -144,16 +150,23 @@ def _one_run(kind: str, pose_hz: float, flood_rate: float, duration_s: float) ->
         parent.send("go")
         deadline = time.monotonic() + duration_s + 2.0
         mono_ns = time.monotonic_ns
+        if kind == "fast":
+            link_poll = link.poll
+            fds = [link.reader.fileno()]
         sock_recv = conn.port.recv
         while time.monotonic() < deadline and len(recv_ns) < n_pose:
             if kind == "fast":
-                # AutopilotLink.poll() with the message kept, to read its sequence number
-                link.reader.wait(0.01)
-                for msg, rx in link.reader.read():
-                    smp = link.handle_message(msg, rx)
-                    if type(smp) is AttitudeSample:
-                        recv_ns[msg.time_boot_ms] = mono_ns()
-                link.service(time.monotonic())
+                # as companion/service.py's loop: poll(0.0) until a call returns nothing,
+                # then block in select on the link's socket (the pose hand-over as the
+                # service would use it: until_sample, see AutopilotLink.poll)
+                got = link_poll(0.0, until_sample=True)
+                if got:
+                    t_ns = mono_ns()
+                    for smp in got:
+                        if type(smp) is AttitudeSample:
+                            recv_ns[int(smp.rates_frd_rad_s[0])] = t_ns
+                else:
+                    select.select(fds, [], [], 0.01)
             elif kind == "floor":
                 # nothing but the wake-up: stamp first, then only look at the frame's id/seq
                 try:

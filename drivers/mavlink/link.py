@@ -19,6 +19,14 @@ Reading fast (:class:`MessageReader`)
     ``mav.parse_buffer``. Each message gets ``rx_t_s``: the local clock when its datagram
     was read.
 
+The pose path (:meth:`MessageReader.read_samples`, used by ``AutopilotLink.poll`` on UDP)
+    Datagrams land in one preallocated buffer (``recvfrom_into``); the autopilot's unsigned
+    ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED and HIGHRES_IMU frames go from the
+    frame straight to the sample (CRC, one ``struct.unpack_from`` of the fields used, the
+    sample built by setting its slots): no message object, no field dict. Everything else
+    takes the path above, in arrival order. ``poll(until_sample=True)`` hands the sample
+    over as soon as its datagram is decoded, before the rest of the drain.
+
 Autopilot (:class:`AutopilotLink`)
     Latches the first HEARTBEAT whose autopilot field is not MAV_AUTOPILOT_INVALID (ArduPilot
     or PX4 detected from it), asks for the configured rates with MAV_CMD_SET_MESSAGE_INTERVAL
@@ -38,12 +46,13 @@ import math
 import os
 import select
 import socket
+import struct
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from drivers.mavlink.timesync import TimesyncEstimator
 from drivers.samples import (
@@ -73,6 +82,7 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+_T = TypeVar("_T")
 
 Sample = (
     AttitudeSample
@@ -348,6 +358,151 @@ def _fast_table(mavlink: Any, ids: Iterable[int]) -> dict[int, tuple[Any, ...]]:
     return table
 
 
+# The leading fields of each directly decoded message (wire order, before any array or
+# extension field), as the direct decoders unpack them; checked against pymavlink's
+# definition in _direct_table.
+_DIRECT_CORE: dict[int, tuple[str, tuple[str, ...]]] = {
+    31: ("<I7f", ("time_boot_ms", "q1", "q2", "q3", "q4", "rollspeed", "pitchspeed", "yawspeed")),
+    32: ("<I6f", ("time_boot_ms", "x", "y", "z", "vx", "vy", "vz")),
+    30: ("<I6f", ("time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")),
+    105: ("<Q6f", ("time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro")),
+}
+
+
+def _direct_table(
+    mavlink: Any, decoders: Mapping[int, Callable[[tuple[Any, ...], float], Any]]
+) -> dict[int, tuple[Any, ...]]:
+    """Per message id: (crc_extra byte, core Struct, core size, decoder) for
+    :meth:`MessageReader.read_samples`; an id whose pymavlink definition does not start
+    with the expected fields (another dialect) is left out (it takes the generic path)."""
+    table: dict[int, tuple[Any, ...]] = {}
+    for mid, dec in decoders.items():
+        cls = mavlink.mavlink_map.get(mid)
+        fmt, names = _DIRECT_CORE[mid]
+        if cls is None or tuple(cls.ordered_fieldnames[: len(names)]) != names:
+            continue
+        core = struct.Struct(fmt)
+        full = struct.Struct(cls.unpacker.format)
+        probe = bytes(range(1, full.size + 1))
+        if full.unpack(probe)[: len(names)] != core.unpack_from(probe):
+            continue
+        table[mid] = (bytes([cls.crc_extra]), core, core.size, dec)
+    return table
+
+
+def _direct_decoders(
+    link: AutopilotLink,
+) -> dict[int, Callable[[tuple[Any, ...], float], Any]]:
+    """Frame → sample for the autopilot's high-rate streams: (core fields, rx) → sample.
+
+    Each mirrors ``handle_message`` → ``_from_autopilot`` for its id exactly (the same float
+    operations in the same order, so equal samples; tested): the arrival counted for the
+    rate tracker, then validated (``dropped_samples``). Finite checks: ``(a + b + …) * 0.0
+    == 0.0`` holds iff all are finite (float32 fields cannot overflow a double sum; inf − inf
+    and NaN give NaN). Closures over what they need: no attribute look-ups of the link on
+    the way (it is the cold path right after a wake-up).
+    """
+    ts = link.timesync
+    sqrt = math.sqrt
+    inf = math.inf
+    new_att = _builder(AttitudeSample)
+    new_pos = _builder(PositionSample)
+    new_imu = _builder(ImuSample)
+
+    def arrivals(mid: int) -> Callable[[float], None]:
+        r = link._id_to_rate.get(mid)
+        return (lambda _rx: None) if r is None else r.arrivals.append
+
+    def drop() -> None:
+        link.dropped_samples += 1
+
+    arr31, arr32, arr30, arr105 = arrivals(31), arrivals(32), arrivals(30), arrivals(105)
+
+    def local_s(remote_us: float, rx: float) -> float:
+        # AutopilotLink.local_time_s without its look-ups: ts._best is the estimator's
+        # current estimate (same package)
+        est = ts._best
+        if est is None:
+            return rx
+        t: float = (remote_us * 1000.0 - est.offset_ns) * 1e-9
+        return t if t <= rx else rx
+
+    def attitude_q(f: tuple[Any, ...], rx: float) -> AttitudeSample | None:
+        tb, w, x, y, z, p, q, r = f
+        arr31(rx)
+        n = sqrt(w * w + x * x + y * y + z * z)
+        if not 1e-6 <= n < inf or (p + q + r) * 0.0 != 0.0:
+            drop()
+            return None
+        t = local_s(tb * 1000.0, rx)
+        return new_att(t, rx, (w / n, x / n, y / n, z / n), (p, q, r), "autopilot")
+
+    def local_position(f: tuple[Any, ...], rx: float) -> PositionSample | None:
+        tb, x, y, z, vx, vy, vz = f
+        arr32(rx)
+        if (x + y + z + vx + vy + vz) * 0.0 != 0.0:
+            drop()
+            return None
+        t = local_s(tb * 1000.0, rx)
+        return new_pos(t, rx, (x, y, z), (vx, vy, vz), "autopilot")
+
+    def attitude(f: tuple[Any, ...], rx: float) -> AttitudeSample | None:
+        tb, roll, pitch, yaw, p, q, r = f
+        arr30(rx)
+        if (roll + pitch + yaw + p + q + r) * 0.0 != 0.0:
+            drop()
+            return None
+        t = link.local_time_s(tb * 1000.0, rx)
+        return new_att(t, rx, from_euler_zyx(roll, pitch, yaw), (p, q, r), "autopilot")
+
+    def highres_imu(f: tuple[Any, ...], rx: float) -> ImuSample | None:
+        tu, ax, ay, az, gx, gy, gz = f
+        arr105(rx)
+        if (ax + ay + az + gx + gy + gz) * 0.0 != 0.0:
+            drop()
+            return None
+        t = local_s(tu, rx)
+        return new_imu(t, rx, (ax, ay, az), (gx, gy, gz), "frd", "autopilot")
+
+    return {31: attitude_q, 32: local_position, 30: attitude, 105: highres_imu}
+
+
+def _builder(cls: type[_T]) -> Callable[..., _T]:
+    """A constructor of the frozen, slotted dataclass ``cls`` that sets its slots directly
+    (about half the cost of the dataclass ``__init__``, which calls ``object.__setattr__``
+    per field), positional arguments in field order, defaults as declared: the same object
+    (equal, frozen, same repr). ``cls`` itself if that does not apply to it."""
+    import dataclasses
+
+    fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+    if (
+        "__post_init__" in vars(cls)
+        or "__slots__" not in vars(cls)
+        or any(not f.init or f.default_factory is not dataclasses.MISSING for f in fields)
+    ):
+        return cls
+    ns: dict[str, Any] = {"_new": object.__new__, "_cls": cls}
+    params = []
+    for k, f in enumerate(fields):
+        ns[f"_s{k}"] = getattr(cls, f.name).__set__
+        if f.default is dataclasses.MISSING:
+            params.append(f.name)
+        else:
+            ns[f"_d{k}"] = f.default
+            params.append(f"{f.name}=_d{k}")
+    binds = ", ".join(f"_s{k}=_s{k}" for k in range(len(fields)))
+    lines = [f"def build({', '.join(params)}, *, _new=_new, _cls=_cls, {binds}):"]
+    lines.append("    o = _new(_cls)")
+    lines += [f"    _s{k}(o, {f.name})" for k, f in enumerate(fields)]
+    lines.append("    return o")
+    exec("\n".join(lines), ns)  # noqa: S102 - generated from the class's own field names
+    return ns["build"]  # type: ignore[no-any-return]
+
+
+def _keep(msg: Any, rx: float) -> tuple[Any, float]:
+    return msg, rx
+
+
 class MessageReader:
     """Non-blocking reader of one connection: ``read()`` → [(message, rx_t_s)].
 
@@ -392,6 +547,9 @@ class MessageReader:
         except (OSError, ValueError, TypeError, AttributeError):
             self._poller = None
         self._udp_broadcast = bool(getattr(conn, "broadcast", False))
+        self._last_client: Any = None
+        self._buf = bytearray(65536)
+        self._client_refresh_s = -math.inf
 
     def fileno(self) -> int:
         return int(self.conn.fd) if self._sock is None else self._sock.fileno()
@@ -410,7 +568,7 @@ class MessageReader:
         return bool(r)
 
     def read(self) -> list[tuple[Any, float]]:
-        out = self._read_udp(self._sock) if self._sock is not None else self._read_stream()
+        out = self._read_udp() if self._sock is not None else self._read_stream()
         hooks = getattr(self.conn, "message_hooks", None)
         if hooks and out:  # mavutil's hooks (e.g. a tlog writer) see what was decoded
             for m, _ in out:
@@ -418,39 +576,77 @@ class MessageReader:
                     h(self.conn, m)
         return out
 
-    def _read_udp(self, sock: socket.socket) -> list[tuple[Any, float]]:
+    def _read_udp(self) -> list[tuple[Any, float]]:
+        """Everything waiting on the UDP socket as (message, rx_t_s): :meth:`read_samples`
+        with no direct decoders and a handler that keeps each message as it is."""
         out: list[tuple[Any, float]] = []
+        self.read_samples(_keep, {}, None, out)
+        return out
+
+    def read_samples(
+        self,
+        handle: Callable[[Any, float], Any],
+        direct: Mapping[int, tuple[Any, ...]],
+        direct_src: tuple[int, int] | None,
+        out: list[Any],
+        until_sample: bool = False,
+    ) -> bool:
+        """UDP only: read datagrams and append their samples to ``out``, in arrival order.
+
+        Unsigned frames from ``direct_src`` (system, component) whose id is in ``direct`` go
+        straight from the frame to a sample: CRC, one ``struct.unpack_from`` of the fields the
+        decoder needs, ``decoder(fields, rx)`` (no message object); every other frame is
+        decoded as by :meth:`read` and given to ``handle(msg, rx)``, whose non-None result is
+        appended. With ``until_sample``, returns True right after the first datagram that
+        yielded a sample (the rest stays queued in the socket: call again while it is
+        readable), else False once the socket is empty (or ``max_datagrams`` were read).
+        Requires no ``conn.message_hooks`` (they need message objects: use :meth:`read`).
+        """
+        sock = self._sock
+        assert sock is not None
+        recvfrom_into = sock.recvfrom_into
+        data = self._buf  # every datagram lands here: no 64 KiB bytes object per read
+        clock = self.clock
         mav = self.conn.mav
         wanted = self.wanted
         fast_tbl = self._fast
+        crc16 = self._crc
+        hooks = self.frame_hooks
         if mav.signing.secret_key is not None and not getattr(
             mav.signing, "delta_accept_unsigned", False
         ):
             fast_tbl = {}  # everything must be signed: let pymavlink check every frame
+            direct = {}
+        src_sys, src_comp = direct_src if direct_src is not None else (-1, -1)
+        server = self._udp_server
+        append = out.append
         for _ in range(self.max_datagrams):
             try:
-                data, addr = sock.recvfrom(65535)
+                n, addr = recvfrom_into(data)
             except BlockingIOError:
-                break
+                return False
             except OSError as e:
                 if e.errno not in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
                     self.socket_errors += 1
                     log.warning("UDP receive failed: %s", e)
-                break
-            rx = self.clock()
-            if self._udp_server:
-                self.conn.clients.add(addr)
-                self.conn.clients_last_alive[addr] = time.time()
+                return False
+            rx = clock()
+            if server:  # before the frames: a handler may answer this client at once
+                if addr != self._last_client or rx >= self._client_refresh_s:
+                    self._client_seen(addr, rx)
             elif self._udp_broadcast:
                 self.conn.last_address = addr
-            n = len(data)
-            i = 0
+            n_out = len(out)
+            i = 0  # data[n:] is stale: every index below is checked against n
             while i < n:
                 if data[i] != 0xFD or n - i < 12:
                     if data[i] == 0xFE:
                         self.v1_frames += 1
                     else:
-                        self._fallback(data[i:], rx, out)
+                        for m, mrx in self._fallback_msgs(bytes(data[i:n]), rx):
+                            s = handle(m, mrx)
+                            if s is not None:
+                                append(s)
                     break
                 plen = data[i + 1]
                 iflags = data[i + 2]
@@ -459,31 +655,65 @@ class MessageReader:
                     self.bad_frames += 1  # truncated
                     break
                 msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-                for fh in self.frame_hooks:
-                    fh(data[i : i + flen])
+                if hooks:
+                    frame = bytes(data[i : i + flen])
+                    for fh in hooks:
+                        fh(frame)
                 if wanted is not None and msg_id not in wanted:
                     self.skipped_frames += 1
                     i += flen
                     continue
-                fast = fast_tbl.get(msg_id)
-                if fast is not None and not iflags & 1:
-                    m = self._fast_decode(fast, data, i, plen, msg_id)
-                    if m is None:
-                        self.bad_frames += 1
-                    else:
-                        out.append((m, rx))
-                else:
-                    try:
-                        m = mav.decode(bytearray(data[i : i + flen]))
-                    except Exception:  # noqa: BLE001 - MAVError, struct.error: a bad frame
-                        self.bad_frames += 1
-                    else:
-                        if m.get_type() in ("BAD_DATA", "UNKNOWN"):
+                if not iflags & 1:
+                    d = direct.get(msg_id)
+                    if d is not None and data[i + 5] == src_sys and data[i + 6] == src_comp:
+                        crc_extra, core, core_size, decoder = d
+                        end = i + 10 + plen
+                        if crc16(data[i + 1 : end] + crc_extra) != data[end] | (data[end + 1] << 8):
                             self.bad_frames += 1
                         else:
-                            out.append((m, rx))
+                            if plen >= core_size:
+                                t = core.unpack_from(data, i + 10)
+                            else:  # MAVLink 2 trims trailing zeros
+                                t = core.unpack(data[i + 10 : end] + bytes(core_size - plen))
+                            s = decoder(t, rx)
+                            if s is not None:
+                                append(s)
+                        i += flen
+                        continue
+                    fast = fast_tbl.get(msg_id)
+                    if fast is not None:
+                        m = self._fast_decode(fast, bytes(data[i : i + flen]), 0, plen, msg_id)
+                        if m is None:
+                            self.bad_frames += 1
+                        else:
+                            s = handle(m, rx)
+                            if s is not None:
+                                append(s)
+                        i += flen
+                        continue
+                try:
+                    m = mav.decode(data[i : i + flen])  # a bytearray copy
+                except Exception:  # noqa: BLE001 - MAVError, struct.error: a bad frame
+                    self.bad_frames += 1
+                else:
+                    if m.get_type() in ("BAD_DATA", "UNKNOWN"):
+                        self.bad_frames += 1
+                    else:
+                        s = handle(m, rx)
+                        if s is not None:
+                            append(s)
                 i += flen
-        return out
+            if until_sample and len(out) > n_out:
+                return True
+        return False
+
+    def _client_seen(self, addr: Any, rx: float) -> None:
+        # pymavlink's udpin bookkeeping (who to answer, client timeouts in wall-clock s):
+        # refreshed at most every 50 ms per address, not on every datagram
+        self._last_client = addr
+        self._client_refresh_s = rx + 0.05
+        self.conn.clients.add(addr)
+        self.conn.clients_last_alive[addr] = time.time()
 
     def _fast_decode(
         self, fast: tuple[Any, ...], data: bytes, i: int, plen: int, msg_id: int
@@ -502,6 +732,11 @@ class MessageReader:
         t = unpacker.unpack(payload)
         fields = {f: (t[a] if k == 1 else list(t[a : a + k])) for f, a, k in slices}
         return FastMessage(msg_id, name, data[i + 5], data[i + 6], fields, data[i : end + 2])
+
+    def _fallback_msgs(self, chunk: bytes, rx: float) -> list[tuple[Any, float]]:
+        out: list[tuple[Any, float]] = []
+        self._fallback(chunk, rx, out)
+        return out
 
     def _fallback(self, chunk: bytes, rx: float, out: list[tuple[Any, float]]) -> None:
         try:
@@ -681,6 +916,12 @@ class AutopilotLink:
         self._next_service_s = -math.inf
         self.announce = announce
         self._next_announce_s = -math.inf
+        self._early_ok = True  # the last poll drained the socket (see poll)
+        # frame → sample without a message object, for the autopilot's high-rate streams
+        # (MessageReader.read_samples); same results as handle_message (tested)
+        self._direct: dict[int, tuple[Any, ...]] = {}
+        if self.reader._fast:  # fastcrc present
+            self._direct = _direct_table(mavlink_module().mavlink, _direct_decoders(self))
 
     # ---- public ----------------------------------------------------------------------
     @property
@@ -699,14 +940,40 @@ class AutopilotLink:
             for r in self._rates.values()
         ]
 
-    def poll(self, timeout_s: float = 0.0) -> list[Sample]:
-        """Wait up to ``timeout_s`` for data, read everything waiting, return its samples."""
-        self.reader.wait(timeout_s)
+    def poll(self, timeout_s: float = 0.0, *, until_sample: bool = False) -> list[Sample]:
+        """Wait up to ``timeout_s`` for data, read what is waiting, return its samples.
+
+        By default everything waiting is read (up to ``reader.max_datagrams`` datagrams).
+
+        ``until_sample=True`` (UDP; the service's select loop): the call may return as soon
+        as a datagram has yielded a sample — all frames of that datagram handled, the
+        messages of the datagrams before it handed to ``other_sink`` in order — so the pose
+        reaches the caller without waiting for the rest of the drain (at least its final,
+        empty read) and the housekeeping. Only one call in two may do so: the call after an
+        early return reads everything waiting and runs :meth:`service`, as the default
+        does. So nothing piles up and housekeeping is never starved, even for a caller
+        that calls once per wake-up, and a backlog of N pose datagrams costs the caller at
+        most one extra round (the oldest pose early, then all the rest), not N. What an
+        early return leaves stays in the socket: its fileno stays readable.
+        """
+        reader = self.reader
+        if timeout_s > 0:
+            reader.wait(timeout_s)
         out: list[Sample] = []
-        for msg, rx in self.reader.read():
-            s = self.handle_message(msg, rx)
-            if s is not None:
-                out.append(s)
+        if reader._sock is not None and not getattr(self.conn, "message_hooks", None):
+            src = None
+            if self.system_id is not None and self.component_id is not None:
+                src = (self.system_id, self.component_id)
+            early = until_sample and self._early_ok
+            if reader.read_samples(self.handle_message, self._direct, src, out, early):
+                self._early_ok = False  # the next call drains and does the housekeeping
+                return out
+            self._early_ok = True
+        else:  # streams, or mavutil message hooks (a .tlog) that need message objects
+            for msg, rx in reader.read():
+                s = self.handle_message(msg, rx)
+                if s is not None:
+                    out.append(s)
         self.service(self.clock())
         return out
 
