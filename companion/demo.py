@@ -27,9 +27,10 @@ Scenarios:
    IMU alone.
 Each reports ``disturbance_rms_m``: the RMS (per axis, NED) of the base's true motion.
 
-The runs of the plan go ``parallel`` at a time (one world per two cores, at most 3,
-``DELTA_DEMO_PARALLEL`` overrides; each world keeps real time only with about a core to
-itself): every run is its own world with the same seed and wind.
+The runs of the plan go ``parallel`` at a time (1.5 per core, at most 3;
+``DELTA_DEMO_PARALLEL`` overrides): every run is its own world with the same seed and wind.
+"off" uses no pose, so one run of it serves the three hold tables; every run waits the same
+settling time after the arm is up, so all are scored over the same stretch of the wind.
 """
 
 from __future__ import annotations
@@ -64,6 +65,7 @@ CALIB_GEOMETRY = {"L_m": 0.1558, "l_m": 0.2450, "R_m": 0.0844, "r_m": 0.038}
 MOCAP_PLATE_NOISE_M = 0.0003
 IMU_CROSSOVER_HZ = float(os.environ.get("DELTA_DEMO_IMU_CROSSOVER_HZ", "1.0"))
 IMU_FILTER_SETTLE_S = 8.0
+OFF_POSE_SOURCE = "autopilot"  # "off" ignores the pose; its one run uses the default source
 
 ALL_SCENARIOS = (
     "tracking",
@@ -338,6 +340,7 @@ def run_one(
             world, comp, gcs = _start(spec, world_args, folder, env)
         c = ArmCommand
         if spec.scenario == "tracking":
+            gcs.pump(spec.settle_s)  # scored over the same stretch of wind as the holds
             acks["trajectory"] = gcs.command(
                 c.TRAJECTORY, [1, float(TrajectoryKind.SINUSOID), 0.0, 1.0]
             )
@@ -437,6 +440,19 @@ def _disturbance(truth: Any, t0: float, t1: float) -> list[float]:
     return [float(v) for v in np.sqrt((d * d).mean(axis=0))]
 
 
+def _hold_capture_t(r: RunResult) -> float:
+    """When the companion took the hold point: its first HOLD_WORLD tick after the GCS's
+    HOLD_CURRENT (monotonic s, the truth log's clock)."""
+    from .ticklog import read_ticks
+
+    if r.t_hold is None:
+        raise DemoError(f"{r.folder.name}: HOLD_CURRENT was never acknowledged (acks {r.acks})")
+    for k in read_ticks(r.tick_log):
+        if k.get("mode") == "HOLD_WORLD" and k["t"] >= r.t_hold - 1.0:
+            return float(k["t"])
+    raise DemoError(f"{r.folder.name}: no HOLD_WORLD tick after HOLD_CURRENT")
+
+
 def score_hold(r: RunResult) -> dict[str, Any]:
     from .analyze import load_truth
 
@@ -451,13 +467,19 @@ def score_hold(r: RunResult) -> dict[str, Any]:
         raise DemoError(f"{r.folder.name}: the simulator fell behind real time for the whole run")
     t = t_all[keep]
     ee = truth.at(t)
-    if r.spec.pose_source == "imu" and r.t_hold is not None:
-        # IMU only: no world position exists; the goal is where the plate truly was when
-        # the hold began (the GCS's HOLD_CURRENT)
-        goal = np.repeat(truth.at(np.array([r.t_hold])), len(t), axis=0)
-    else:
-        goal = _arr(ticks, "goal_w")
+    t_capture = _hold_capture_t(r)
+    # The GCS said "hold the current end-effector position": the goal is where the plate
+    # truly was when the companion took it (its first HOLD_WORLD tick), the same reference
+    # for every controller and pose source (for "off", which uses no pose, and for IMU
+    # only, which has no world position, it is the only one). It includes the error of the
+    # companion's own capture of that point (one pose sample, FK of measured joints).
+    goal = np.repeat(truth.at(np.array([t_capture])), len(t), axis=0)
     out = _stats(ee - goal)
+    out["t_capture"] = t_capture
+    if r.spec.pose_source != "imu" and r.spec.controller != "off":
+        # beside it: against the world goal the companion itself set from its pose source
+        # (this adds the pose source's own bias at the moment of the hold)
+        out["vs_own_goal"] = _stats(ee - _arr(ticks, "goal_w"))
     out["disturbance_rms_m"] = _disturbance(truth, t[0], t[-1])
     out["clamped_fraction"] = float(np.mean([(k["flags"] & 1) != 0 for k in ticks]))
     out["health"] = {**_health(r), "scored_fraction": float(keep.mean())}
@@ -605,18 +627,24 @@ def run_demo(
         ("hold_world_imu_only", "imu"),
     ]
     plan: list[RunSpec] = []
-    for name, src in reversed(holds):  # the IMU runs (longest settle) first
-        if name in scenarios:
-            # IMU only: ours' high-pass must settle before it is used; the other two wait
-            # as long so that all three are scored over the same stretch of the seeded wind
-            settle = imu_settle_s if src == "imu" else 2.5
+    wanted_holds = [(name, src) for name, src in holds if name in scenarios]
+    if wanted_holds:
+        # "off" uses no pose at all (its base-frame goal is frozen when the hold begins), so
+        # one run of it serves every pose source's table. Every hold run waits the IMU
+        # filter's settling time (its high-pass and gyro bias must settle before it is used)
+        # so that all of them are scored over the same stretch of the seeded wind.
+        plan.append(
+            RunSpec("hold", "off", OFF_POSE_SOURCE, duration_s, seed, wind, flavor, False,
+                    imu_settle_s)
+        )  # fmt: skip
+        for _name, src in reversed(wanted_holds):  # the IMU runs (slowest start) first
             plan += [
-                RunSpec("hold", c, src, duration_s, seed, wind, flavor, False, settle)
-                for c in ("off", "thesis", "ours")
+                RunSpec("hold", c, src, duration_s, seed, wind, flavor, False, imu_settle_s)
+                for c in ("thesis", "ours")
             ]
     if "tracking" in scenarios or "fk_vs_truth" in scenarios:
         plan += [
-            RunSpec("tracking", c, "autopilot", duration_s, seed, wind, flavor, True)
+            RunSpec("tracking", c, "autopilot", duration_s, seed, wind, flavor, True, imu_settle_s)
             for c in ("thesis", "ours")
         ]
     _run_plan(plan, out, parallel, results, progress)
@@ -644,8 +672,10 @@ def run_demo(
     for name, src in holds:
         if name not in scenarios:
             continue
-        runs = run_all("hold", ("off", "thesis", "ours"), src)
+        runs = {"off": results[f"hold-{OFF_POSE_SOURCE}-off"]}
+        runs.update(run_all("hold", ("thesis", "ours"), src))
         sec = {c: score_hold(r) for c, r in runs.items()}
+        sec["off"]["note"] = "one run of off (it uses no pose) shared by the three hold tables"
         sec["pose_source"] = src
         sec["thesis_table_6_3_rmse_m"] = list(THESIS_TABLES["hold_world"])
         sec["ratio_ours_to_thesis_way"] = _ratio(sec["ours"]["rmse_m"], sec["thesis"]["rmse_m"])
@@ -714,14 +744,17 @@ def _print_disturbance_note(s: dict[str, Any], sec: dict[str, Any]) -> None:
     if disturbance_below_goal(s, sec):
         print(
             "   (below 1 cm RMS on a horizontal axis: most of the hover's motion is slower "
-            "than 0.3 Hz and a short window misses it; --duration 25 or more meets it)"
+            "than 0.3 Hz and a short window misses it; the default --duration 25 meets it)"
         )
 
 
 def print_tables(s: dict[str, Any]) -> None:
     print(f"delta-companion demo — seed {s['seed']}, wind {s['wind']}, {s['flavor']}, "
           f"{s['duration_s']:.0f} s per run ({s['elapsed_s']:.0f} s in all)")  # fmt: skip
-    print("RMSE per axis in mm (x y z); disturbance = RMS of the base's true motion")
+    print(
+        "RMSE per axis in mm (x y z); disturbance = RMS of the base's true motion; holds "
+        "are scored against where the plate truly was when HOLD_CURRENT was acknowledged"
+    )
     if "tracking" in s:
         t = s["tracking"]
         print("\n1. Tracking the thesis sinusoid: commanded vs FK of measured (Table 6.1)")
@@ -751,19 +784,21 @@ def print_tables(s: dict[str, Any]) -> None:
         _print_disturbance_note(s, h)
         print(f"   thesis Table 6.3     {_fmt3(h['thesis_table_6_3_rmse_m'])}")
         for c in ("off", "thesis", "ours"):
-            print(f"   {c:<20} {_fmt3(h[c]['rmse_m'])}")
+            label = {"off": "off (one shared run)", "thesis": "thesis way (here)"}.get(c, c)
+            print(f"   {label:<20} {_fmt3(h[c]['rmse_m'])}")
         print(f"   ours / thesis way    {_fmt3(h['ratio_ours_to_thesis_way'], 1)}")
         print(f"   ours / off           {_fmt3(h['ratio_ours_to_off'], 1)}")
         _print_health(h)
 
 
 def _parallel_from_env(cpu_count: int | None = None) -> int:
-    """Worlds run at a time: ``DELTA_DEMO_PARALLEL`` (1–3), else one per two cores (at most
-    3). Each world alone uses about half of one core and must keep real time at 500 Hz; on
-    a 2-core machine two at a time fell behind real time for 30–95 % of the scored samples,
-    so there the runs go one after another."""
+    """Worlds run at a time: ``DELTA_DEMO_PARALLEL`` (1–3), else 1.5 per core (at most 3).
+
+    One world with its companion costs about 45 % of a core (world ≈ 25 %, companion ≈ 20 %
+    at 200 Hz): three at a time on 2 cores kept real time (world pace p99 1–3 ms, 90–99 % of
+    the scored samples kept); one core gets one at a time."""
     cores = os.cpu_count() if cpu_count is None else cpu_count
-    raw = os.environ.get("DELTA_DEMO_PARALLEL", str(max(1, min(3, (cores or 1) // 2))))
+    raw = os.environ.get("DELTA_DEMO_PARALLEL", str(max(1, min(3, (3 * (cores or 1)) // 2))))
     try:
         n = int(raw)
     except ValueError:
@@ -783,6 +818,9 @@ def run_demo_cli(args: argparse.Namespace) -> int:
     if not 2.0 <= args.duration <= 120.0:
         print("delta-companion demo: --duration must be in [2, 120] s", file=sys.stderr)
         return 2
+    if not 0.0 <= args.settle <= 60.0:
+        print("delta-companion demo: --settle must be in [0, 60] s", file=sys.stderr)
+        return 2
 
     def progress(msg: str) -> None:
         if not args.json:
@@ -799,6 +837,7 @@ def run_demo_cli(args: argparse.Namespace) -> int:
             progress=progress,
             plots=not args.no_plots,
             parallel=_parallel_from_env(),
+            imu_settle_s=args.settle,
         )
     except DemoError as e:
         print(f"delta-companion demo: {e}", file=sys.stderr)

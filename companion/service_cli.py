@@ -55,13 +55,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         choices=("calm", "light", "moderate", "gusty"),
         help="wind preset of `sitl world` (default moderate)",
     )
-    d.add_argument("--duration", type=float, default=6.0, help="scored seconds per run (default 6)")
+    d.add_argument(
+        "--duration",
+        type=float,
+        default=25.0,
+        help="scored seconds per run (default 25: the hover's slow motion needs ≥ 20 s "
+        "windows for ≥ 1 cm RMS per horizontal axis)",
+    )
     d.add_argument("--flavor", default="ardupilot", choices=("ardupilot", "px4"))
     d.add_argument("--out", default="demo-out", help="folder for logs, plots and summary")
     d.add_argument(
         "--scenarios",
         default="tracking,fk_vs_truth,hold_world,hold_world_autopilot,hold_world_imu_only",
         help="comma-separated subset",
+    )
+    d.add_argument(
+        "--settle",
+        type=float,
+        default=8.0,
+        help="seconds every run waits after the arm is up before its hold or trajectory "
+        "(the IMU filter's settling; the same for all runs so all face the same wind; default 8)",
     )
     d.add_argument("--no-plots", action="store_true")
     d.set_defaults(handler=_demo)

@@ -30,6 +30,8 @@ def test_demo_json_contract_and_hold_world(tmp_path):
             "3",
             "--scenarios",
             "tracking,hold_world",
+            "--settle",
+            "2",
             "--no-plots",
             "--out",
             str(tmp_path / "demo"),
@@ -71,8 +73,8 @@ def test_parallel_setting_from_env(monkeypatch):
     from companion import demo
 
     monkeypatch.delenv("DELTA_DEMO_PARALLEL", raising=False)
-    # one world per two cores: 2 cores cannot keep two worlds at real time
-    assert [demo._parallel_from_env(n) for n in (1, 2, 3, 4, 6, 16)] == [1, 1, 1, 2, 3, 3]
+    # 1.5 worlds (with their companions) per core, at most 3
+    assert [demo._parallel_from_env(n) for n in (1, 2, 3, 4, 6, 16)] == [1, 3, 3, 3, 3, 3]
     monkeypatch.setenv("DELTA_DEMO_PARALLEL", "2")
     assert demo._parallel_from_env() == 2
     for bad in ("0", "4", "two"):
