@@ -48,7 +48,7 @@ from sitl.autopilot.fc import FlightController, UdpLink
 from sitl.servos.arm_load import THETA_STOP_RAD, joint_stop_torque_nm
 from sitl.truth import TruthLogger
 from sitl.vehicle.arm import ArmMassModel, arm_mass_model
-from sitl.vehicle.multirotor import GRAVITY_M_S2, _floats, quat_to_matrix
+from sitl.vehicle.multirotor import GRAVITY_M_S2, _floats, quat_to_matrix, rotation_floats
 from sitl.vehicle.sim import VehicleSim
 
 __all__ = ["Mount", "World", "PaceStats", "run_realtime", "parse_mount", "MountError"]
@@ -235,23 +235,10 @@ class World:
         s = self.sim.body.state
         an, ae, ad = _floats(s.accel_ned_m_s2)
         gn, ge, gd = 0.0 - an, 0.0 - ae, GRAVITY_M_S2 - ad
-        qw, qx, qy, qz = _floats(s.q_ned_from_frd)
-        # columns of R(q) = rows of Rᵀ (kinematics.transforms.rotation_matrix's entries)
-        fx = (
-            (1 - 2 * (qy * qy + qz * qz)) * gn
-            + 2 * (qx * qy + qw * qz) * ge
-            + 2 * (qx * qz - qw * qy) * gd
-        )
-        fy = (
-            2 * (qx * qy - qw * qz) * gn
-            + (1 - 2 * (qx * qx + qz * qz)) * ge
-            + 2 * (qy * qz + qw * qx) * gd
-        )
-        fz = (
-            2 * (qx * qz + qw * qy) * gn
-            + 2 * (qy * qz - qw * qx) * ge
-            + (1 - 2 * (qx * qx + qy * qy)) * gd
-        )
+        q00, q01, q02, q10, q11, q12, q20, q21, q22 = rotation_floats(s.q_ned_from_frd)
+        fx = q00 * gn + q10 * ge + q20 * gd  # Rᵀ (g − a): the FRD components
+        fy = q01 * gn + q11 * ge + q21 * gd
+        fz = q02 * gn + q12 * ge + q22 * gd
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._r_fb_rows
         return (
             r00 * fx + r10 * fy + r20 * fz,
@@ -361,16 +348,7 @@ class World:
         """Base origin and true plate in NED for the truth log (plain floats: R(q) v summed
         in index order, an ulp from numpy's ``@``; the log keeps 7 digits)."""
         s = self.sim.body.state
-        qw, qx, qy, qz = _floats(s.q_ned_from_frd)
-        r00 = 1 - 2 * (qy * qy + qz * qz)
-        r01 = 2 * (qx * qy - qw * qz)
-        r02 = 2 * (qx * qz + qw * qy)
-        r10 = 2 * (qx * qy + qw * qz)
-        r11 = 1 - 2 * (qx * qx + qz * qz)
-        r12 = 2 * (qy * qz - qw * qx)
-        r20 = 2 * (qx * qz - qw * qy)
-        r21 = 2 * (qy * qz + qw * qx)
-        r22 = 1 - 2 * (qx * qx + qy * qy)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_floats(s.q_ned_from_frd)
         pn, pe, pd = _floats(s.position_ned_m)
         o0, o1, o2 = self._offset_t
         bn = pn + (r00 * o0 + r01 * o1 + r02 * o2)

@@ -452,7 +452,7 @@ def _direct_decoders(
         if (roll + pitch + yaw + p + q + r) * 0.0 != 0.0:
             drop()
             return None
-        t = link.local_time_s(tb * 1000.0, rx)
+        t = local_s(tb * 1000.0, rx)
         return new_att(t, rx, from_euler_zyx(roll, pitch, yaw), (p, q, r), "autopilot")
 
     def highres_imu(f: tuple[Any, ...], rx: float) -> ImuSample | None:

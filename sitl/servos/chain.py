@@ -361,20 +361,23 @@ class SimulatedServoChain:
                     pass
             if master is None or master not in r:
                 continue
-            try:
-                data = os.read(master, 4096)
-            except (BlockingIOError, InterruptedError):
-                continue
-            except OSError:
+            if not self._read_from(master):
                 time.sleep(0.005)
-                continue
-            t_rx = time.monotonic()
-            self._parser.feed(data)
-            while True:
-                item = self._parser.pop()
-                if item is None:
-                    break
-                self._handle(item, t_rx)
+
+    def _read_from(self, master: int) -> bool:
+        """Read what has arrived on the pty and handle every complete packet in it; False
+        after a read error (the caller naps: an unplugged pty reads as an error)."""
+        try:
+            data = os.read(master, 4096)
+        except (BlockingIOError, InterruptedError):
+            return True
+        except OSError:
+            return False
+        t_rx = time.monotonic()
+        self._parser.feed(data)
+        while (item := self._parser.pop()) is not None:
+            self._handle(item, t_rx)
+        return True
 
     # ---- serving from the caller's loop (start(serve=False)) ---------------------------
 
@@ -389,22 +392,8 @@ class SimulatedServoChain:
         """Read what has arrived on the pty and handle it (replies are queued at their wire
         times: ``next_write_s``/``write_due``)."""
         master = self._master
-        if master is None:
-            return
-        try:
-            data = os.read(master, 4096)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
+        if master is not None and not self._read_from(master):
             self._read_pause_until = time.monotonic() + 0.005  # as the server thread's nap
-            return
-        t_rx = time.monotonic()
-        self._parser.feed(data)
-        while True:
-            item = self._parser.pop()
-            if item is None:
-                break
-            self._handle(item, t_rx)
 
     def next_write_s(self) -> float | None:
         """Monotonic time the next queued reply is due (None: nothing queued)."""

@@ -333,38 +333,6 @@ class ServoModel:
             - omega_rad_s / m.no_load_speed_rad_s
         )
 
-    def _profile(self, goal: float, dt_s: float) -> None:
-        """Velocity-based trapezoid toward ``goal`` (ticks); updates the trajectory."""
-        pv = self._get(XM430.PROFILE_VELOCITY)
-        pa = self._get(XM430.PROFILE_ACCELERATION)
-        d = goal - self._traj_ticks
-        if pv == 0:
-            self._traj_v = d / dt_s if d else 0.0
-            self._traj_a = 0.0
-            self._traj_ticks = goal
-            return
-        vmax = pv * VELOCITY_UNIT_RAD_S / RAD_PER_TICK
-        amax = pa * PROFILE_ACCEL_UNIT_RAD_S2 / RAD_PER_TICK if pa else math.inf
-        v = self._traj_v
-        if d == 0.0 and v == 0.0:
-            self._traj_a = 0.0
-            return
-        v_des = math.copysign(min(vmax, math.sqrt(2.0 * amax * abs(d))), d) if d else 0.0
-        dv = v_des - v
-        max_dv = amax * dt_s
-        if abs(dv) > max_dv:
-            dv = math.copysign(max_dv, dv)
-        v_new = v + dv
-        step = v_new * dt_s
-        if d == 0.0 or (step * d > 0 and abs(step) >= abs(d)):
-            self._traj_a = -v / dt_s
-            self._traj_v = 0.0
-            self._traj_ticks = goal
-            return
-        self._traj_a = dv / dt_s
-        self._traj_v = v_new
-        self._traj_ticks += step
-
     def _config(self) -> tuple[Any, ...]:
         """The control-table settings the physics reads, decoded once per change of the table
         (bytes 0–119: EEPROM and the RAM settings up to Goal Position; the Present* fields the
@@ -420,7 +388,7 @@ class ServoModel:
         cycles = dt_s / 1e-3
         w = self.omega_rad_s
         if active:
-            # ---- profile (``_profile``): velocity-based trapezoid toward the goal (ticks)
+            # ---- profile: velocity-based trapezoid toward the goal (ticks)
             tt = self._traj_ticks
             d = goal - tt
             if pv == 0:

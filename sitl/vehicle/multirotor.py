@@ -86,6 +86,24 @@ def _floats(v: Any) -> list[float]:
         return [float(c) for c in v]
 
 
+def rotation_floats(q: Any) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """R(q) of a unit quaternion (w, x, y, z), row by row, as plain floats: v_ned = R v_frd
+    for q_ned_from_frd (the entries of ``kinematics.transforms.rotation_matrix``; numpy's
+    per-call cost dominates on one 3×3)."""
+    qw, qx, qy, qz = _floats(q)
+    return (
+        1 - 2 * (qy * qy + qz * qz),
+        2 * (qx * qy - qw * qz),
+        2 * (qx * qz + qw * qy),
+        2 * (qx * qy + qw * qz),
+        1 - 2 * (qx * qx + qz * qz),
+        2 * (qy * qz - qw * qx),
+        2 * (qx * qz - qw * qy),
+        2 * (qy * qz + qw * qx),
+        1 - 2 * (qx * qx + qy * qy),
+    )
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """R (3×3) of a unit quaternion (w, x, y, z): v_ned = R @ v_frd for q_ned_from_frd
     (``kinematics.transforms.rotation_matrix``, the project's one convention)."""
@@ -152,15 +170,7 @@ class Multirotor:
         thrust, tx, ty, tz = _floats(self._alloc @ s.motor_thrust_n)  # FRD
         qw, qx, qy, qz = _floats(s.q_ned_from_frd)
         # R(q) = [[r00 r01 r02], [r10 r11 r12], [r20 r21 r22]], v_ned = R v_frd.
-        r00 = 1 - 2 * (qy * qy + qz * qz)
-        r01 = 2 * (qx * qy - qw * qz)
-        r02 = 2 * (qx * qz + qw * qy)
-        r10 = 2 * (qx * qy + qw * qz)
-        r11 = 1 - 2 * (qx * qx + qz * qz)
-        r12 = 2 * (qy * qz - qw * qx)
-        r20 = 2 * (qx * qz - qw * qy)
-        r21 = 2 * (qy * qz + qw * qx)
-        r22 = 1 - 2 * (qx * qx + qy * qy)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_floats((qw, qx, qy, qz))
         m = p.mass_kg
         g0 = GRAVITY_M_S2
         # Forces (NED): thrust along body −z, drag on the air-relative velocity, gravity.

@@ -12,13 +12,51 @@ import numpy as np
 
 from drivers.dynamixel.control_table import XM430, HardwareError
 from sitl.imu.noise import F64, ImuNoiseModel
-from sitl.servos.model import _PRESENT, RAD_PER_TICK, VELOCITY_UNIT_RAD_S, ServoModel
+from sitl.servos.model import (
+    _PRESENT,
+    PROFILE_ACCEL_UNIT_RAD_S2,
+    RAD_PER_TICK,
+    VELOCITY_UNIT_RAD_S,
+    ServoModel,
+)
 from sitl.vehicle.estimate import _F, _P, _Q, _V, _W, EstimatedState, EstimateModel, _small_rot
 from sitl.vehicle.multirotor import GRAVITY_M_S2, quat_to_matrix
 from sitl.world import World
 
 
 class ReferenceServo(ServoModel):
+    def _profile(self, goal: float, dt_s: float) -> None:
+        """Velocity-based trapezoid toward ``goal`` (ticks); updates the trajectory."""
+        pv = self._get(XM430.PROFILE_VELOCITY)
+        pa = self._get(XM430.PROFILE_ACCELERATION)
+        d = goal - self._traj_ticks
+        if pv == 0:
+            self._traj_v = d / dt_s if d else 0.0
+            self._traj_a = 0.0
+            self._traj_ticks = goal
+            return
+        vmax = pv * VELOCITY_UNIT_RAD_S / RAD_PER_TICK
+        amax = pa * PROFILE_ACCEL_UNIT_RAD_S2 / RAD_PER_TICK if pa else math.inf
+        v = self._traj_v
+        if d == 0.0 and v == 0.0:
+            self._traj_a = 0.0
+            return
+        v_des = math.copysign(min(vmax, math.sqrt(2.0 * amax * abs(d))), d) if d else 0.0
+        dv = v_des - v
+        max_dv = amax * dt_s
+        if abs(dv) > max_dv:
+            dv = math.copysign(max_dv, dv)
+        v_new = v + dv
+        step = v_new * dt_s
+        if d == 0.0 or (step * d > 0 and abs(step) >= abs(d)):
+            self._traj_a = -v / dt_s
+            self._traj_v = 0.0
+            self._traj_ticks = goal
+            return
+        self._traj_a = dv / dt_s
+        self._traj_v = v_new
+        self._traj_ticks += step
+
     def step_reference(self, dt_s: float, load_torque_nm: float = 0.0) -> None:
         """The reference step (every setting read from the table each call): what ``step``
         must equal bit for bit."""
