@@ -308,7 +308,11 @@ def _fly(ms, url: str, takeoff_alt_m: float, Action, Telemetry) -> dict[str, flo
     assert system is not None, "MAVSDK discovered no autopilot"
     tel, act = Telemetry(system), Action(system)
     end = time.monotonic() + 5.0
-    while time.monotonic() < end and not tel.health_all_ok():
+    # as a ground-station script does: wait for health and for the first position (health can
+    # turn ok from SYS_STATUS a moment before the first GLOBAL_POSITION_INT has arrived)
+    while time.monotonic() < end and not (
+        tel.health_all_ok() and math.isfinite(tel.position().latitude_deg)
+    ):
         time.sleep(0.1)
     out = {"health_ok": float(tel.health_all_ok()), "lat": tel.position().latitude_deg}
     act.arm()
