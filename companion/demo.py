@@ -753,7 +753,7 @@ def print_tables(s: dict[str, Any]) -> None:
           f"{s['duration_s']:.0f} s per run ({s['elapsed_s']:.0f} s in all)")  # fmt: skip
     print(
         "RMSE per axis in mm (x y z); disturbance = RMS of the base's true motion; holds "
-        "are scored against where the plate truly was when HOLD_CURRENT was acknowledged"
+        "are scored against where the plate truly was when the companion took the point"
     )
     if "tracking" in s:
         t = s["tracking"]
