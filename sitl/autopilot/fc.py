@@ -102,42 +102,6 @@ class _Stream:
     next_t_s: float
 
 
-class _Streams(dict[int, _Stream]):
-    """A link's streams by message id, remembering the earliest due time (``tick`` skips a
-    link with nothing due without looking at every stream); any change marks it stale."""
-
-    next_due_s = -math.inf
-    stale = True
-
-    def __setitem__(self, key: int, value: _Stream) -> None:
-        self.stale = True
-        super().__setitem__(key, value)
-
-    def __delitem__(self, key: int) -> None:
-        self.stale = True
-        super().__delitem__(key)
-
-    def pop(self, *args: Any) -> Any:
-        self.stale = True
-        return super().pop(*args)
-
-    def clear(self) -> None:
-        self.stale = True
-        super().clear()
-
-    def update(self, *args: Any, **kwargs: Any) -> None:
-        self.stale = True
-        super().update(*args, **kwargs)
-
-    def setdefault(self, key: int, default: Any = None) -> Any:
-        self.stale = True
-        return super().setdefault(key, default)
-
-    def popitem(self) -> tuple[int, _Stream]:
-        self.stale = True
-        return super().popitem()
-
-
 @dataclass(slots=True)
 class UdpLink:
     """One MAVLink channel: a bound UDP socket, its peers, parser, encoders and streams."""
@@ -147,7 +111,10 @@ class UdpLink:
     default_streams_hz: dict[str, float]
     peers: list[tuple[str, int]] = field(default_factory=list)
     seen: set[tuple[int, int]] = field(default_factory=set)
-    streams: dict[int, _Stream] = field(default_factory=_Streams)
+    streams: dict[int, _Stream] = field(default_factory=dict)
+    # earliest next_t_s of the streams (tick skips a link with nothing due); -inf after any
+    # change to ``streams`` (FlightController._set_stream), recomputed by the next tick
+    next_due_s: float = -math.inf
     parser: Any = None
     encoder: Any = None
     mocap_encoder: Any = None
@@ -381,31 +348,37 @@ class FlightController:
         )
 
     # ------------------------------------------------------------------ streams
+    def _set_stream(self, link: UdpLink, msg_id: int, stream: _Stream | None) -> None:
+        """Start (or re-time) one stream of a link, or stop it (None)."""
+        if stream is None:
+            link.streams.pop(msg_id, None)
+        else:
+            link.streams[msg_id] = stream
+        link.next_due_s = -math.inf
+
     def _reset_streams(self, link: UdpLink, t_s: float) -> None:
         link.streams.clear()
+        link.next_due_s = -math.inf
         for name, hz in link.default_streams_hz.items():
             if hz > 0 and name in _MSG_IDS:
-                link.streams[_MSG_IDS[name]] = _Stream(1.0 / hz, t_s)
+                self._set_stream(link, _MSG_IDS[name], _Stream(1.0 / hz, t_s))
 
     def set_message_interval(self, link: UdpLink, msg_id: int, interval_us: float) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL on one link; returns the MAV_RESULT."""
         if msg_id not in self._streamable or not math.isfinite(interval_us):
             return DENIED
         if interval_us == -1:
-            link.streams.pop(msg_id, None)
+            self._set_stream(link, msg_id, None)
             return ACCEPTED
         if interval_us == 0:
             hz = link.default_streams_hz.get(self._streamable[msg_id], 0.0)
-            if hz > 0:
-                link.streams[msg_id] = _Stream(1.0 / hz, self._now)
-            else:
-                link.streams.pop(msg_id, None)
+            self._set_stream(link, msg_id, _Stream(1.0 / hz, self._now) if hz > 0 else None)
             return ACCEPTED
         if interval_us < 0 or interval_us > _MAX_INTERVAL_US:
             return DENIED  # MESSAGE_INTERVAL.interval_us is an int32
         # Capped at the loop rate (the physics step), as ArduPilot caps at its loop rate.
         interval_s = max(interval_us * 1e-6, self.sim.dt_s)
-        link.streams[msg_id] = _Stream(interval_s, self._now)
+        self._set_stream(link, msg_id, _Stream(interval_s, self._now))
         return ACCEPTED
 
     def tick(self, t_s: float) -> None:
@@ -416,19 +389,16 @@ class FlightController:
         for link in self.links:
             if not link.peers:
                 continue
-            streams = link.streams
-            cached = streams if isinstance(streams, _Streams) else None
-            if cached is not None and not cached.stale and t_s + 1e-9 < cached.next_due_s:
+            if t_s + 1e-9 < link.next_due_s:
                 continue  # nothing due on this link (the same test as below, on the minimum)
+            streams = link.streams
             for msg_id, stream in streams.items():
                 if t_s + 1e-9 >= stream.next_t_s:
                     stream.next_t_s += stream.interval_s
                     if stream.next_t_s < t_s:
                         stream.next_t_s = t_s + stream.interval_s
                     self._send(link, self._streamable[msg_id])
-            if cached is not None:
-                cached.next_due_s = min((x.next_t_s for x in streams.values()), default=math.inf)
-                cached.stale = False
+            link.next_due_s = min((x.next_t_s for x in streams.values()), default=math.inf)
         mocap_hz = self.params["SIM_MOC_HZ"].value
         if mocap_hz > 0 and t_s + 1e-9 >= self._mocap_next_t_s:
             self._mocap_next_t_s += 1.0 / mocap_hz
@@ -617,10 +587,9 @@ class FlightController:
         rate = int(msg.req_message_rate)
         for n in names:
             mid = _MSG_IDS[n]
-            if not msg.start_stop or rate <= 0:
-                link.streams.pop(mid, None)
-            else:
-                link.streams[mid] = _Stream(1.0 / min(rate, 1.0 / self.sim.dt_s), self._now)
+            on = msg.start_stop and rate > 0
+            stream = _Stream(1.0 / min(rate, 1.0 / self.sim.dt_s), self._now) if on else None
+            self._set_stream(link, mid, stream)
 
     # ------------------------------------------------------------------ commands
     def _command(self, link: UdpLink, msg: Any, src: tuple[int, int], *, is_int: bool) -> None:
