@@ -15,6 +15,7 @@ from companion.commands import ArmMode
 from companion.mavlink_component import WANTED_IDS, ArmComponent
 from companion.params import ParamStore, default_param_defs
 from drivers.mavlink.link import AutopilotLink, open_connection
+from tests._proc import stop_process
 from tests.companion.test_component_fakes import FakeHandler
 
 
@@ -73,9 +74,4 @@ def test_gcs_commands_routed_through_autopilot(tmp_path):
             th.join(2)
         if conn is not None:
             conn.close()
-        p.terminate()
-        try:
-            p.wait(5)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+        stop_process(p)

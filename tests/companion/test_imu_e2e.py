@@ -5,7 +5,6 @@ and compensates the drone's motion; scored against the world's truth log."""
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -14,19 +13,9 @@ import numpy as np
 import pytest
 
 from companion.ticklog import read_ticks
+from tests._proc import stop_process
 
 pytest.importorskip("sitl.world")
-
-
-def _stop(proc):
-    if proc is None or proc.poll() is not None:
-        return
-    proc.send_signal(signal.SIGTERM)
-    try:
-        proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
 
 
 @pytest.mark.slow
@@ -75,8 +64,8 @@ def test_run_imu_only_reads_the_xsens_pty_and_compensates(tmp_path):
         gcs.pump(5.0)
         t_end = time.monotonic()
     finally:
-        _stop(comp)
-        _stop(world)
+        stop_process(comp, timeout_s=10)
+        stop_process(world, timeout_s=10)
         if gcs is not None:
             gcs.close()
     assert comp.returncode == 0, (tmp_path / "comp.err").read_text()[-2000:]

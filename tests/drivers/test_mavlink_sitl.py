@@ -12,6 +12,7 @@ import pytest
 
 from drivers.mavlink.link import AutopilotLink, open_connection
 from drivers.samples import AttitudeSample, ImuSample, OdometrySample, PositionSample
+from tests._proc import stop_process
 
 
 def _start_sitl(flavor: str, *extra: str) -> tuple[subprocess.Popen, dict]:
@@ -60,9 +61,4 @@ def test_link_on_simulated_autopilot(flavor):
         assert mocap, "no mocap ODOMETRY decoded"
     finally:
         conn.close()
-        p.terminate()
-        try:
-            p.wait(5)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+        stop_process(p)

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from tests._proc import stop_process
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -160,12 +162,7 @@ def test_sitl_servos_fault_commands_on_stdin(tmp_path) -> None:  # type: ignore[
         sdk.closePort()
         assert "error" in cmd("explode 1")
     finally:
-        proc.terminate()
-        try:
-            rc = proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            rc = proc.wait(timeout=5)
+        rc = stop_process(proc)
     assert rc == 0
     assert not os.path.lexists(link)
 
