@@ -11,7 +11,8 @@ Follows Xsens' "MT Low Level Communication Protocol Documentation" (document MT0
   ``XDI (uint16 BE) | size (uint8) | payload``.
 * §"Output configuration" / XDI table (data identifiers, group | type | precision bits,
   coordinate-system bits 0x000C: 0x0 ENU, 0x4 NED, 0x8 NWU; precision bits 0x0003:
-  0 float32, 3 float64 — only float32 is decoded here):
+  0 float32 (4 bytes), 1 fp12.20 (4 bytes: int32 / 2^20), 2 fp16.32 (6 bytes: the 32-bit
+  fraction, then the signed 16-bit integer part), 3 float64 (8 bytes) — all four decoded):
 
   ====================  =======  =====================================
   XDI_PacketCounter     0x1020   uint16
@@ -25,15 +26,28 @@ Follows Xsens' "MT Low Level Communication Protocol Documentation" (document MT0
   All multi-byte values big-endian. Identifiers and framing were checked against recorded
   MTi-300 MTData2 messages (tests/drivers/test_imu_xsens.py holds one as a golden frame).
 
-Frames: the "imu" frame of the produced ``ImuSample`` is the device's sensor frame S as
-configured (with NED output, x forward / y right / z down on the device's housing marks).
-Its mounting relative to the arm's base is ``q_base_from_imu`` (config); ``imu_to_frd``
-in ``drivers.imu.convert`` brings samples into the drone's FRD. A quaternion reported with
-ENU coordinates is converted to q_ned_from_S here.
+* §"Error" (MID 0x42): one data byte, the error code (``ERROR_CODES``). Codes that mean the
+  device stopped measuring (``STOPS_MEASURING``) make the reader a pose-source fault: it
+  yields no samples (the pose goes stale) and asks the device to measure again
+  (GoToMeasurement, once a second) until it acknowledges.
+
+Frames: the "imu" frame of the produced ``ImuSample`` is the device's NED-output sensor
+frame: x along the housing's x mark, y = −(housing y), z = −(housing z), i.e. x forward,
+y right, z down when the housing's z mark points up. Each data group is converted by its
+own coordinate bits: vectors flagged ENU or NWU are in the housing frame (x, y, z marks)
+and become (x, −y, −z); a quaternion q_L_from_housing with L = ENU or NWU becomes
+q_ned_from_imu = q_ned_from_L ⊗ q_L_from_housing ⊗ q_housing_from_imu. The mounting
+relative to the arm's base is ``q_base_from_imu`` (config); ``imu_to_frd`` in
+``drivers.imu.convert`` brings samples into the drone's FRD.
+
+Data the driver does not use (another data id, e.g. Euler angles or temperature) is
+counted per data id in ``XsensImuReader.unused_data_ids`` and logged once per id; an
+MTData2 without acceleration or rate of turn is counted in ``incomplete`` and logged once.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 import time
@@ -54,6 +68,17 @@ __all__ = [
     "XDI_ACCELERATION",
     "XDI_RATE_OF_TURN",
     "XDI_STATUS_WORD",
+    "MID_ERROR",
+    "MID_GOTO_MEASUREMENT_ACK",
+    "ERROR_CODES",
+    "STOPS_MEASURING",
+    "PRECISIONS",
+    "PRECISION_BITS",
+    "DATA_LOST",
+    "xdi_name",
+    "describe_error",
+    "decode_floats",
+    "encode_floats",
     "XbusError",
     "XbusFrameError",
     "XbusChecksumError",
@@ -71,9 +96,15 @@ __all__ = [
     "open_imu",
 ]
 
+log = logging.getLogger(__name__)
+
 PREAMBLE = 0xFA
 BID_MASTER = 0xFF
 MID_MTDATA2 = 0x36
+MID_MTDATA_LEGACY = 0x32  # 2nd/3rd-generation MTi / MTi-G: not supported
+MID_ERROR = 0x42
+MID_GOTO_MEASUREMENT = 0x10
+MID_GOTO_MEASUREMENT_ACK = 0x11
 EXT_LEN = 0xFF
 MAX_EXT_LEN = 2048
 
@@ -93,9 +124,82 @@ COORD_NWU = 0x8
 
 SAMPLE_TIME_FINE_HZ = 10_000.0
 
+# precision bits → (name, bytes per value)
+PRECISIONS: dict[int, tuple[str, int]] = {
+    0x0: ("float32", 4),
+    0x1: ("fp1220", 4),
+    0x2: ("fp1632", 6),
+    0x3: ("float64", 8),
+}
+PRECISION_BITS = {name: bits for bits, (name, _) in PRECISIONS.items()}
+
+# MID 0x42 error codes (Xsens result values); the first four answer a message the device
+# could not take, the overflow ones report lost data while measuring goes on
+ERROR_CODES: dict[int, str] = {
+    0x03: "invalid period",
+    0x04: "invalid message",
+    0x18: "measurement failure",
+    0x19: "measurement failure",
+    0x1A: "measurement failure",
+    0x1B: "measurement failure",
+    0x1C: "measurement failure",
+    0x1D: "measurement failure",
+    0x1E: "timer overflow during measurement",
+    0x20: "invalid baud rate",
+    0x21: "invalid parameter",
+    0x28: "device error (try updating the firmware)",
+    0x29: "data overflow: more data than the baud rate carries",
+    0x2A: "sample buffer overflow during a communication outage",
+}
+STOPS_MEASURING = frozenset({0x18, 0x19, 0x1A, 0x1B, 0x1C, 0x1D, 0x1E, 0x28})
+DATA_LOST = frozenset({0x29, 0x2A})
+
+# names of the data ids, for messages (group | type, without precision/coordinate bits)
+XDI_NAMES: dict[int, str] = {
+    0x0810: "Temperature",
+    0x1010: "UtcTime",
+    0x1020: "PacketCounter",
+    0x1030: "ITOW",
+    0x1060: "SampleTimeFine",
+    0x1070: "SampleTimeCoarse",
+    0x2010: "Quaternion",
+    0x2020: "RotationMatrix",
+    0x2030: "EulerAngles",
+    0x3010: "BaroPressure",
+    0x4010: "DeltaV",
+    0x4020: "Acceleration",
+    0x4030: "FreeAcceleration",
+    0x4040: "AccelerationHR",
+    0x5020: "AltitudeEllipsoid",
+    0x5030: "PositionEcef",
+    0x5040: "LatLon",
+    0x7010: "GnssPvtData",
+    0x8020: "RateOfTurn",
+    0x8030: "DeltaQ",
+    0x8040: "RateOfTurnHR",
+    0xA010: "RawAccGyrMagTemp",
+    0xC020: "MagneticField",
+    0xD010: "VelocityXYZ",
+    0xE010: "StatusByte",
+    0xE020: "StatusWord",
+}
+
+
+def describe_error(code: int) -> str:
+    """'0x28 (device error …)' for a MID 0x42 code."""
+    return f"{code:#04x} ({ERROR_CODES.get(code, 'unknown error code')})"
+
+
+def xdi_name(xdi: int) -> str:
+    """'Acceleration (0x4024)' for a data id."""
+    return f"{XDI_NAMES.get(xdi & XDI_TYPE_MASK, 'unknown')} ({xdi:#06x})"
+
+
 _S2 = math.sqrt(0.5)
 Q_NED_FROM_ENU: Quat = (0.0, _S2, _S2, 0.0)  # (e, n, u) → (n, e, d)
 Q_NED_FROM_NWU: Quat = (0.0, 1.0, 0.0, 0.0)  # 180° about x: (n, w, u) → (n, e, d)
+# the housing frame (x, y, z marks; ENU/NWU output) from the NED-output sensor frame "imu"
+Q_HOUSING_FROM_IMU: Quat = (0.0, 1.0, 0.0, 0.0)  # 180° about x
 
 
 class XbusError(Exception):
@@ -119,10 +223,13 @@ class XbusMessage:
 
 @dataclass(frozen=True, slots=True)
 class MtData:
-    """The MTData2 fields this project uses (None where the message lacks them).
+    """The MTData2 fields this project uses (None where the message lacks them), as sent.
 
-    acceleration_m_s2 and rate_of_turn_rad_s are in the sensor frame; quaternion is
-    (w, x, y, z) q_L_from_S with L given by ``coordinates`` ("ENU", "NED", "NWU").
+    acceleration_m_s2 and rate_of_turn_rad_s are in the sensor frame of their own
+    coordinate bits; quaternion is (w, x, y, z) q_L_from_S with L given by ``coordinates``
+    ("ENU", "NED", "NWU"). ``acceleration_coordinates`` / ``rate_of_turn_coordinates`` are
+    None when equal to ``coordinates`` (NED: S = the "imu" frame; ENU/NWU: S = the housing
+    frame, see the module docstring). ``unused`` lists the data ids present but not used.
     """
 
     packet_counter: int | None = None
@@ -132,6 +239,9 @@ class MtData:
     rate_of_turn_rad_s: tuple[float, float, float] | None = None
     status_word: int | None = None
     coordinates: str = "NED"
+    acceleration_coordinates: str | None = None
+    rate_of_turn_coordinates: str | None = None
+    unused: tuple[int, ...] = ()
 
 
 def checksum(body: bytes) -> int:
@@ -205,46 +315,118 @@ _COORD_NAMES = {COORD_ENU: "ENU", COORD_NED: "NED", COORD_NWU: "NWU"}
 _COORD_BITS = {v: k for k, v in _COORD_NAMES.items()}
 
 
-def encode_mtdata(d: MtData) -> bytes:
-    """MTData2 DATA carrying the fields of d that are set (float32, d.coordinates)."""
+def encode_floats(values: Sequence[float], precision: str = "float32") -> bytes:
+    """Values in one of the four precisions (big-endian; fixed point rounded)."""
+    if precision == "float32":
+        return struct.pack(f">{len(values)}f", *values)
+    if precision == "float64":
+        return struct.pack(f">{len(values)}d", *values)
+    out = bytearray()
+    for v in values:
+        if precision == "fp1220":
+            out += struct.pack(">i", max(-(2**31), min(2**31 - 1, round(v * 2**20))))
+        elif precision == "fp1632":
+            n = max(-(2**47), min(2**47 - 1, round(v * 2**32)))
+            out += struct.pack(">Ih", n & 0xFFFFFFFF, n >> 32)
+        else:
+            raise XbusFrameError(f"precision must be one of {sorted(PRECISION_BITS)}")
+    return bytes(out)
+
+
+def decode_floats(payload: bytes, precision_bits: int, count: int) -> tuple[float, ...]:
+    """``count`` values of the precision given by the XDI's bits 0x0003; XbusFrameError if
+    the payload is not exactly that long."""
+    name, size = PRECISIONS[precision_bits & XDI_PRECISION_MASK]
+    if len(payload) != size * count:
+        raise XbusFrameError(f"{name} × {count} needs {size * count} bytes, got {len(payload)}")
+    if name == "float32":
+        return struct.unpack(f">{count}f", payload)
+    if name == "float64":
+        return struct.unpack(f">{count}d", payload)
+    if name == "fp1220":
+        return tuple(v / 2**20 for v in struct.unpack(f">{count}i", payload))
+    out = []
+    for k in range(count):
+        frac, whole = struct.unpack_from(">Ih", payload, 6 * k)
+        out.append(whole + frac / 2**32)
+    return tuple(out)
+
+
+def encode_mtdata(d: MtData, *, precision: str = "float32") -> bytes:
+    """MTData2 DATA carrying the fields of d that are set, each group with its own
+    coordinate bits, the vectors and quaternion in ``precision``."""
+    pb = PRECISION_BITS[precision]
     c = _COORD_BITS[d.coordinates]
+    ca = _COORD_BITS[d.acceleration_coordinates or d.coordinates]
+    cw = _COORD_BITS[d.rate_of_turn_coordinates or d.coordinates]
     pk: list[tuple[int, bytes]] = []
     if d.packet_counter is not None:
         pk.append((XDI_PACKET_COUNTER, struct.pack(">H", d.packet_counter & 0xFFFF)))
     if d.sample_time_fine is not None:
         pk.append((XDI_SAMPLE_TIME_FINE, struct.pack(">I", d.sample_time_fine & 0xFFFFFFFF)))
     if d.quaternion is not None:
-        pk.append((XDI_QUATERNION | c, struct.pack(">4f", *d.quaternion)))
+        pk.append((XDI_QUATERNION | c | pb, encode_floats(d.quaternion, precision)))
     if d.acceleration_m_s2 is not None:
-        pk.append((XDI_ACCELERATION | c, struct.pack(">3f", *d.acceleration_m_s2)))
+        pk.append((XDI_ACCELERATION | ca | pb, encode_floats(d.acceleration_m_s2, precision)))
     if d.rate_of_turn_rad_s is not None:
-        pk.append((XDI_RATE_OF_TURN | c, struct.pack(">3f", *d.rate_of_turn_rad_s)))
+        pk.append((XDI_RATE_OF_TURN | cw | pb, encode_floats(d.rate_of_turn_rad_s, precision)))
     if d.status_word is not None:
         pk.append((XDI_STATUS_WORD, struct.pack(">I", d.status_word & 0xFFFFFFFF)))
     return encode_mtdata2(pk)
 
 
 def parse_mtdata(data: bytes) -> MtData:
-    """The fields of an MTData2 DATA field; unknown or non-float32 packets are skipped."""
+    """The fields of an MTData2 DATA field, in any precision; other data ids are listed in
+    ``unused``. Raises XbusFrameError for a truncated message or a used packet whose size
+    does not fit its precision."""
     vals: dict[str, object] = {}
-    coords = "NED"
+    coords = None
+    c_acc = c_rot = None
+    unused: list[int] = []
     for xdi, p in decode_mtdata2(data):
         base = xdi & XDI_TYPE_MASK
-        prec = xdi & XDI_PRECISION_MASK
+        cbits = xdi & XDI_COORD_MASK
         if base == XDI_PACKET_COUNTER and len(p) == 2:
             vals["packet_counter"] = struct.unpack(">H", p)[0]
         elif base == XDI_SAMPLE_TIME_FINE and len(p) == 4:
             vals["sample_time_fine"] = struct.unpack(">I", p)[0]
         elif base == XDI_STATUS_WORD and len(p) == 4:
             vals["status_word"] = struct.unpack(">I", p)[0]
-        elif prec == 0 and base == XDI_QUATERNION and len(p) == 16:
-            vals["quaternion"] = struct.unpack(">4f", p)
-            coords = _COORD_NAMES.get(xdi & XDI_COORD_MASK, "ENU")
-        elif prec == 0 and base == XDI_ACCELERATION and len(p) == 12:
-            vals["acceleration_m_s2"] = struct.unpack(">3f", p)
-        elif prec == 0 and base == XDI_RATE_OF_TURN and len(p) == 12:
-            vals["rate_of_turn_rad_s"] = struct.unpack(">3f", p)
-    return MtData(coordinates=coords, **vals)  # type: ignore[arg-type]
+        elif base == XDI_QUATERNION and cbits in _COORD_NAMES:
+            vals["quaternion"] = decode_floats(p, xdi, 4)
+            coords = _COORD_NAMES[cbits]
+        elif base == XDI_ACCELERATION and cbits in _COORD_NAMES:
+            vals["acceleration_m_s2"] = decode_floats(p, xdi, 3)
+            c_acc = _COORD_NAMES[cbits]
+        elif base == XDI_RATE_OF_TURN and cbits in _COORD_NAMES:
+            vals["rate_of_turn_rad_s"] = decode_floats(p, xdi, 3)
+            c_rot = _COORD_NAMES[cbits]
+        else:
+            unused.append(xdi)
+    if coords is None:
+        coords = c_acc or c_rot or "NED"
+    return MtData(
+        coordinates=coords,
+        acceleration_coordinates=None if c_acc in (None, coords) else c_acc,
+        rate_of_turn_coordinates=None if c_rot in (None, coords) else c_rot,
+        unused=tuple(unused),
+        **vals,  # type: ignore[arg-type]
+    )
+
+
+def _vector_to_imu(v: Sequence[float], coords: str) -> tuple[float, float, float]:
+    """A sensor-frame vector flagged ``coords`` in the "imu" frame (NED-output axes)."""
+    if coords == "NED":
+        return (float(v[0]), float(v[1]), float(v[2]))
+    return (float(v[0]), -float(v[1]), -float(v[2]))  # housing (ENU/NWU) → imu
+
+
+def _quaternion_to_ned(q: Quat, coords: str) -> Quat:
+    """q_L_from_S flagged ``coords`` as q_ned_from_imu."""
+    if coords == "NED":
+        return q
+    q_ned_from_l = Q_NED_FROM_ENU if coords == "ENU" else Q_NED_FROM_NWU
+    return normalize(multiply(multiply(q_ned_from_l, q), Q_HOUSING_FROM_IMU))
 
 
 class XbusStreamParser:
@@ -337,7 +519,8 @@ class XbusStreamParser:
 
 
 class SerialTransport(Protocol):
-    """What the reader needs of a pyserial ``Serial`` (or a test double)."""
+    """What the reader needs of a pyserial ``Serial`` (or a test double). ``write`` is
+    optional: without it the reader cannot ask a faulted device to measure again."""
 
     def read(self, size: int = 1) -> bytes: ...
 
@@ -349,7 +532,8 @@ class XsensImuReader:
     """Reads MTData2 from a transport and yields ``ImuSample`` (frame "imu").
 
     transport        an open pyserial port (``serial.Serial(port, baud, timeout=...)``) or
-                     anything with ``read(n)`` and ``in_waiting``; never opened here.
+                     anything with ``read(n)`` and ``in_waiting`` (and ``write`` for the
+                     recovery request); never opened here.
     q_base_from_imu  the IMU's mounting relative to the arm's base (config); kept for
                      ``drivers.imu.convert`` (samples stay in the sensor frame).
     clock            local monotonic clock (injectable).
@@ -357,6 +541,12 @@ class XsensImuReader:
     Timestamps: with SampleTimeFine the device clock is mapped onto the local one with the
     smallest observed offset (rx − t_dev; the least-delayed frame) over a sliding window,
     so t_s is free of the serial jitter; without it t_s = rx time.
+
+    Errors (MID 0x42) are counted in ``device_errors`` (code → count) and logged, each
+    code once with its meaning. One that means the device stopped measuring sets ``fault``
+    (a line naming the code and its meaning): no samples are yielded while it is set (a
+    pose-source fault: the pose goes stale), GoToMeasurement is written at most every
+    ``recover_interval_s``, and the device's acknowledgement (MID 0x11) clears it.
     """
 
     def __init__(
@@ -367,6 +557,7 @@ class XsensImuReader:
         clock: Callable[[], float] = time.monotonic,
         source: str = "xsens",
         offset_window_s: float = 10.0,
+        recover_interval_s: float = 1.0,
     ) -> None:
         self._tr = transport
         self.q_base_from_imu = normalize(q_base_from_imu)
@@ -380,9 +571,24 @@ class XsensImuReader:
         self._stf_wraps = 0
         self.decode_errors = 0
         self.samples = 0
+        self.unused_data_ids: dict[int, int] = {}
+        self.incomplete = 0
+        self.legacy_messages = 0
+        self.device_errors: dict[int, int] = {}
+        self.fault: str | None = None
+        self._recover_every = float(recover_interval_s)
+        self._recover_t = -math.inf
+        self.recover_requests = 0
+
+    @property
+    def transport(self) -> SerialTransport:
+        """The transport the reader was given (for the start-up configuration)."""
+        return self._tr
 
     def poll(self) -> list[ImuSample]:
         """Samples from the bytes already waiting (never blocks when nothing is waiting)."""
+        if self.fault is not None:
+            self._request_recovery()
         if self._tr.in_waiting <= 0:
             return []
         return self.read_samples()
@@ -412,12 +618,22 @@ class XsensImuReader:
         decoded: list[tuple[MtData, float | None]] = []
         for msg in self.parser.feed(data):
             if msg.mid != MID_MTDATA2:
+                self._other_message(msg)
                 continue
             try:
                 d = parse_mtdata(msg.data)
             except XbusFrameError:
                 self.decode_errors += 1
                 continue
+            for xdi in d.unused:
+                n = self.unused_data_ids.get(xdi, 0)
+                self.unused_data_ids[xdi] = n + 1
+                if n == 0:
+                    log.warning(
+                        "xsens: data id %s is not used (counted in unused_data_ids); "
+                        "`delta-companion imu configure` sets the output this driver reads",
+                        xdi_name(xdi),
+                    )
             td = None if d.sample_time_fine is None else self._device_time(d.sample_time_fine)
             if td is not None:
                 # every frame of this read arrived by rx_t_s: the smallest rx − t_dev is
@@ -431,6 +647,8 @@ class XsensImuReader:
                     self._offset = off
                     self._offset_t = rx_t_s
             decoded.append((d, td))
+        if self.fault is not None:
+            return []  # a device that reported it stopped measuring: no pose from it
         out: list[ImuSample] = []
         for d, td in decoded:
             s = self._to_sample(d, rx_t_s, td)
@@ -438,6 +656,40 @@ class XsensImuReader:
                 out.append(s)
         self.samples += len(out)
         return out
+
+    def _other_message(self, msg: XbusMessage) -> None:
+        if msg.mid == MID_ERROR:
+            code = msg.data[0] if msg.data else -1
+            n = self.device_errors.get(code, 0)
+            self.device_errors[code] = n + 1
+            text = f"MTi error {describe_error(code)}"
+            if code in STOPS_MEASURING:
+                if self.fault is None:
+                    log.error("xsens: %s: the device stopped measuring (pose source fault)", text)
+                self.fault = f"{text}: the device stopped measuring"
+            elif n == 0:
+                log.warning("xsens: %s", text)
+        elif msg.mid == MID_GOTO_MEASUREMENT_ACK and self.fault is not None:
+            log.warning("xsens: measuring again after %s", self.fault)
+            self.fault = None
+        elif msg.mid == MID_MTDATA_LEGACY:
+            self.legacy_messages += 1
+            if self.legacy_messages == 1:
+                log.error(
+                    "xsens: legacy MTData (MID 0x32): a 2nd/3rd-generation MTi, not supported"
+                )
+
+    def _request_recovery(self) -> None:
+        write = getattr(self._tr, "write", None)
+        now = self._clock()
+        if write is None or now - self._recover_t < self._recover_every:
+            return
+        self._recover_t = now
+        self.recover_requests += 1
+        try:
+            write(encode_message(MID_GOTO_MEASUREMENT))
+        except Exception as e:  # noqa: BLE001 - a write failure is the same fault
+            log.warning("xsens: cannot ask the device to measure again: %s", e)
 
     def _device_time(self, stf: int) -> float:
         if self._last_stf is not None and stf < self._last_stf and self._last_stf - stf > 2**31:
@@ -447,6 +699,21 @@ class XsensImuReader:
 
     def _to_sample(self, d: MtData, rx: float, td: float | None) -> ImuSample | None:
         if d.acceleration_m_s2 is None or d.rate_of_turn_rad_s is None:
+            self.incomplete += 1
+            if self.incomplete == 1:
+                missing = [
+                    n
+                    for n, v in (
+                        ("Acceleration (0x4020)", d.acceleration_m_s2),
+                        ("RateOfTurn (0x8020)", d.rate_of_turn_rad_s),
+                    )
+                    if v is None
+                ]
+                log.warning(
+                    "xsens: MTData2 without %s gives no sample (counted in incomplete); "
+                    "`delta-companion imu configure` sets the output this driver reads",
+                    " and ".join(missing),
+                )
             return None
         vals = (*d.acceleration_m_s2, *d.rate_of_turn_rad_s)
         if not all(math.isfinite(v) for v in vals):
@@ -458,22 +725,18 @@ class XsensImuReader:
         q: Quat | None = None
         if d.quaternion is not None and all(math.isfinite(c) for c in d.quaternion):
             try:
-                qs = normalize(d.quaternion)
+                q = _quaternion_to_ned(normalize(d.quaternion), d.coordinates)
             except ValueError:
-                qs = None
-            if qs is not None:
-                if d.coordinates == "ENU":
-                    qs = multiply(Q_NED_FROM_ENU, qs)
-                elif d.coordinates == "NWU":
-                    qs = multiply(Q_NED_FROM_NWU, qs)
-                q = qs
-        a = d.acceleration_m_s2
-        w = d.rate_of_turn_rad_s
+                q = None
         return ImuSample(
             t_s=t,
             rx_t_s=rx,
-            accel_m_s2=(float(a[0]), float(a[1]), float(a[2])),
-            gyro_rad_s=(float(w[0]), float(w[1]), float(w[2])),
+            accel_m_s2=_vector_to_imu(
+                d.acceleration_m_s2, d.acceleration_coordinates or d.coordinates
+            ),
+            gyro_rad_s=_vector_to_imu(
+                d.rate_of_turn_rad_s, d.rate_of_turn_coordinates or d.coordinates
+            ),
             frame="imu",
             source=self.source,
             q_orientation=q,

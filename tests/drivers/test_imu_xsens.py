@@ -141,20 +141,185 @@ def test_nan_fields_are_dropped_by_reader() -> None:
     assert r.decode_errors == 1
 
 
+def _frame(*packets: tuple[int, bytes]) -> bytes:
+    """An MTData2 frame from hand-packed (data id, payload) packets."""
+    body = b"".join(struct.pack(">HB", xdi, len(p)) + p for xdi, p in packets)
+    return encode_message(MID_MTDATA2, body)
+
+
 def test_enu_quaternion_converted_to_ned() -> None:
-    # identity in ENU = sensor axes along E, N, U: in NED that is the ENU→NED rotation
-    d = MtData(
-        quaternion=(1.0, 0.0, 0.0, 0.0),
-        acceleration_m_s2=(0.0, 0.0, 9.8),
-        rate_of_turn_rad_s=(0.0, 0.0, 0.0),
-        coordinates="ENU",
+    # identity in ENU: the housing axes (x, y, z marks) along E, N, U. The "imu" frame is
+    # x, −y, −z of the housing: x east, y south, z down
+    f = _frame(
+        (0x2010, struct.pack(">4f", 1.0, 0.0, 0.0, 0.0)),
+        (0x4020, struct.pack(">3f", 0.0, 0.0, 9.8)),
+        (0x8020, struct.pack(">3f", 0.0, 0.0, 0.0)),
     )
-    (s,) = XsensImuReader(_NoTransport()).feed(encode_message(MID_MTDATA2, encode_mtdata(d)), 0.0)
+    (s,) = XsensImuReader(_NoTransport()).feed(f, 0.0)
     from kinematics.transforms import rotate
 
     assert s.q_orientation is not None
-    assert rotate(s.q_orientation, (0.0, 0.0, 1.0)) == pytest.approx((0.0, 0.0, -1.0), abs=1e-6)
     assert rotate(s.q_orientation, (1.0, 0.0, 0.0)) == pytest.approx((0.0, 1.0, 0.0), abs=1e-6)
+    assert rotate(s.q_orientation, (0.0, 1.0, 0.0)) == pytest.approx((-1.0, 0.0, 0.0), abs=1e-6)
+    assert rotate(s.q_orientation, (0.0, 0.0, 1.0)) == pytest.approx((0.0, 0.0, 1.0), abs=1e-6)
+    assert s.accel_m_s2 == pytest.approx((0.0, 0.0, -9.8))  # at rest, z down: −g
+
+
+def test_enu_acceleration_beside_ned_quaternion_is_converted() -> None:
+    f = _frame(
+        (0x2014, struct.pack(">4f", 1.0, 0.0, 0.0, 0.0)),  # NED
+        (0x4020, struct.pack(">3f", 0.5, 0.25, 9.75)),  # ENU: housing axes
+        (0x8028, struct.pack(">3f", 0.1, 0.2, 0.3)),  # NWU: housing axes
+    )
+    (s,) = XsensImuReader(_NoTransport()).feed(f, 0.0)
+    assert s.accel_m_s2 == pytest.approx((0.5, -0.25, -9.75))
+    assert s.gyro_rad_s == pytest.approx((0.1, -0.2, -0.3), abs=1e-7)
+    assert s.q_orientation == pytest.approx((1.0, 0.0, 0.0, 0.0))
+
+
+def _quat_wxyz(m) -> tuple[float, float, float, float]:  # type: ignore[no-untyped-def]
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(m).as_quat()
+    return (float(w), float(x), float(y), float(z))
+
+
+@pytest.mark.parametrize("coords", ["ENU", "NWU"])
+def test_one_pose_in_every_coordinate_system_gives_one_sample(coords: str) -> None:
+    """The same tilted device reported as NED, ENU or NWU (each group by its bits): the
+    sample is the same. The other systems are built here with matrices, independently."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    r_ned_imu = Rotation.from_euler("ZYX", [40.0, 10.0, -25.0], degrees=True).as_matrix()
+    f_imu = np.array([1.2, -0.4, -9.6])
+    w_imu = np.array([0.3, -0.2, 0.9])
+    r_imu_housing = np.diag([1.0, -1.0, -1.0])
+    r_l_ned = {
+        "ENU": np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
+        "NWU": np.diag([1.0, -1.0, -1.0]),
+    }[coords]
+    r_l_housing = r_l_ned @ r_ned_imu @ r_imu_housing
+    bits = {"ENU": 0x0, "NWU": 0x8}[coords]
+    ned = _frame(
+        (0x2014, struct.pack(">4f", *_quat_wxyz(r_ned_imu))),
+        (0x4024, struct.pack(">3f", *f_imu)),
+        (0x8024, struct.pack(">3f", *w_imu)),
+    )
+    other = _frame(
+        (0x2010 | bits, struct.pack(">4f", *_quat_wxyz(r_l_housing))),
+        (0x4020 | bits, struct.pack(">3f", *(r_imu_housing.T @ f_imu))),
+        (0x8020 | bits, struct.pack(">3f", *(r_imu_housing.T @ w_imu))),
+    )
+    (a,) = XsensImuReader(_NoTransport()).feed(ned, 0.0)
+    (b,) = XsensImuReader(_NoTransport()).feed(other, 0.0)
+    assert b.accel_m_s2 == pytest.approx(a.accel_m_s2, abs=1e-5)
+    assert b.gyro_rad_s == pytest.approx(a.gyro_rad_s, abs=1e-6)
+    assert a.q_orientation is not None and b.q_orientation is not None
+    dot = abs(sum(x * y for x, y in zip(a.q_orientation, b.q_orientation, strict=True)))
+    assert dot == pytest.approx(1.0, abs=1e-6)
+
+
+# hand-packed payloads of (0.5, -1.5, -9.80665) in each precision, from the protocol's
+# definitions (not from the driver's encoder)
+_V = (0.5, -1.5, -9.80665)
+_PAYLOADS = {
+    "float32": (0x0, struct.pack(">3f", *_V), 1e-6),
+    "float64": (0x3, struct.pack(">3d", *_V), 1e-12),
+    "fp1220": (0x1, struct.pack(">3i", *(round(v * 2**20) for v in _V)), 2**-20),
+    # fp16.32: 32-bit fraction first, then the signed 16-bit integer part (floor)
+    "fp1632": (
+        0x2,
+        bytes.fromhex("80000000 0000 80000000 fffe")
+        + struct.pack(">Ih", round((-9.80665 + 10) * 2**32), -10),
+        2**-32,
+    ),
+}
+
+
+@pytest.mark.parametrize("precision", sorted(_PAYLOADS))
+def test_every_precision_gives_a_sample(precision: str) -> None:
+    bits, payload, tol = _PAYLOADS[precision]
+    f = _frame((0x4024 | bits, payload), (0x8024 | bits, payload))
+    r = XsensImuReader(_NoTransport())
+    (s,) = r.feed(f, 0.0)
+    assert s.accel_m_s2 == pytest.approx(_V, abs=tol * 2)
+    assert s.gyro_rad_s == pytest.approx(_V, abs=tol * 2)
+    assert r.decode_errors == 0 and r.unused_data_ids == {}
+
+
+def test_a_precision_with_the_wrong_size_is_a_decode_error() -> None:
+    f = _frame((0x4027, struct.pack(">3f", *_V)), (0x8024, struct.pack(">3f", *_V)))
+    r = XsensImuReader(_NoTransport())
+    assert r.feed(f, 0.0) == []
+    assert r.decode_errors == 1
+
+
+def test_unused_data_ids_are_counted_and_reported_once(caplog) -> None:  # type: ignore[no-untyped-def]
+    f = _frame(
+        (0x0810, struct.pack(">f", 25.0)),  # temperature
+        (0x2034, struct.pack(">3f", 1.0, 2.0, 3.0)),  # Euler angles, NED
+        (0x4024, struct.pack(">3f", *_V)),
+        (0x8024, struct.pack(">3f", *_V)),
+    )
+    r = XsensImuReader(_NoTransport())
+    with caplog.at_level("WARNING", logger="drivers.imu.xsens"):
+        got = r.feed(f * 3, 0.0)
+    assert len(got) == 3  # the data it uses still gives samples
+    assert r.unused_data_ids == {0x0810: 3, 0x2034: 3}
+    lines = [m for m in caplog.messages if "not used" in m]
+    assert len(lines) == 2 and any("0x2034" in m and "EulerAngles" in m for m in lines)
+
+
+def test_message_without_inertial_data_is_counted_and_reported_once(caplog) -> None:  # type: ignore[no-untyped-def]
+    f = _frame((0x2014, struct.pack(">4f", 1.0, 0.0, 0.0, 0.0)))
+    r = XsensImuReader(_NoTransport())
+    with caplog.at_level("WARNING", logger="drivers.imu.xsens"):
+        assert r.feed(f * 4, 0.0) == []
+    assert r.incomplete == 4
+    lines = [m for m in caplog.messages if "without" in m]
+    assert len(lines) == 1 and "Acceleration" in lines[0] and "RateOfTurn" in lines[0]
+
+
+class _Port:
+    """A transport that records what the reader writes."""
+
+    def __init__(self) -> None:
+        self.written: list[bytes] = []
+        self.in_waiting = 0
+
+    def read(self, size: int = 1) -> bytes:
+        return b""
+
+    def write(self, data: bytes) -> int:
+        self.written.append(data)
+        return len(data)
+
+
+def test_error_messages_reported_and_stop_measuring_is_a_pose_fault(caplog) -> None:  # type: ignore[no-untyped-def]
+    now = [0.0]
+    port = _Port()
+    r = XsensImuReader(port, clock=lambda: now[0], recover_interval_s=1.0)
+    data = _frame((0x4024, struct.pack(">3f", *_V)), (0x8024, struct.pack(">3f", *_V)))
+    with caplog.at_level("WARNING", logger="drivers.imu.xsens"):
+        # data overflow: reported, samples go on
+        assert len(r.feed(encode_message(0x42, b")") + data, 0.0)) == 1
+        assert r.device_errors == {0x29: 1} and r.fault is None
+        # device error: the device stopped measuring
+        assert r.feed(encode_message(0x42, b"(") + data, 0.1) == []
+    assert r.fault is not None and "0x28" in r.fault and "device error" in r.fault
+    assert any("0x29" in m and "data overflow" in m for m in caplog.messages)
+    assert r.feed(data, 0.2) == []  # still faulted: no pose from it
+    # the reader asks it to measure again, once a second
+    r.poll()
+    r.poll()
+    assert port.written == [bytes.fromhex("faff1000f1")]
+    now[0] = 1.5
+    r.poll()
+    assert len(port.written) == 2
+    # the acknowledgement clears the fault
+    assert len(r.feed(encode_message(0x11) + data, 1.6)) == 1
+    assert r.fault is None
 
 
 class _NoTransport:
