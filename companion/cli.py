@@ -19,6 +19,7 @@ COMMAND_MODULES: tuple[tuple[str | None, str], ...] = (
     (None, "kinematics.cli"),  # ik, fk, sizing, workspace
     (None, "kinematics.design_cli"),  # design
     (None, "drivers.dynamixel.cli"),  # servos scan|ping|read|write
+    (None, "drivers.imu.cli"),  # imu info|configure|read
     (None, "companion.gcs"),  # gcs mode|goal|hold|status
     (None, "companion.service_cli"),  # run, demo, analyze
     ("sitl", "sitl.servos.cli"),  # sitl servos
