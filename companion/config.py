@@ -18,7 +18,8 @@ Sections (all optional; defaults are the thesis robot on the simulated world)::
                  timeout_s, watchdog_s, stop_policy, fault_policy, model_numbers
     [autopilot]  url, baud, link_timeout_s, [autopilot.rates_hz] MESSAGE = Hz
     [pose]       source = autopilot | mocap | imu, max_age_s
-    [imu]        port, baud, q_base_from_imu, position_base_m (lever arm, optional)
+    [imu]        port, baud, q_base_from_imu, position_base_m (lever arm, optional),
+                 configure (set the MTi's output at start, else verify it), rate_hz
     [mavlink]    system_id, component_id, signing_key_hex, signing_key_file,
                  allowed_system_ids, state_rate_hz, tlog
     [control]    rate_hz, lead_s, controller = ours | thesis | off, workspace_margin_m,
@@ -172,6 +173,10 @@ class ImuConfig:
     # as the simulated world's IMU does). Set it on hardware: the service then gives the
     # filter the specific force at the FRD origin (f − ω̇ × r − ω × (ω × r)).
     position_base_m: Vec3 | None = None
+    # at start the service sets the MTi's output (drivers.imu.mti) at rate_hz; false: it
+    # only verifies it and refuses to start if it differs (a device set up by other tools)
+    configure: bool = True
+    rate_hz: int = 200
 
 
 @dataclass(frozen=True, slots=True)
@@ -586,7 +591,9 @@ def parse_config(
 
     d_i = ImuConfig()
     t = c.table(data, "imu")
-    c.unknown(t, "imu", {"port", "baud", "q_base_from_imu", "position_base_m"})
+    c.unknown(
+        t, "imu", {"port", "baud", "q_base_from_imu", "position_base_m", "configure", "rate_hz"}
+    )
     imu_pos = None
     if "position_base_m" in t:
         imu_pos = c.vector(t, "imu", "position_base_m", (0.0, 0.0, 0.0), 3, -2.0, 2.0)
@@ -595,6 +602,8 @@ def parse_config(
         baud=c.integer(t, "imu", "baud", d_i.baud, 9600, 4_000_000),
         q_base_from_imu=c.quaternion(t, "imu", "q_base_from_imu", d_i.q_base_from_imu),
         position_base_m=(imu_pos[0], imu_pos[1], imu_pos[2]) if imu_pos else None,
+        configure=c.boolean(t, "imu", "configure", d_i.configure),
+        rate_hz=c.integer(t, "imu", "rate_hz", d_i.rate_hz, 1, 2000),
     )
 
     d_v = MavlinkConfig()

@@ -998,6 +998,8 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
     if cfg.pose.source == "imu" and cfg.imu.port:
         try:
             imu_reader = _imu_reader(cfg)
+        except ServiceError:
+            raise
         except Exception as e:  # noqa: BLE001 - serial errors of every kind
             raise ServiceError(f"imu: cannot open {cfg.imu.port}: {e}") from e
 
@@ -1078,10 +1080,21 @@ def attach_component(svc: CompanionService, cfg: Config, conn: Any) -> Any:
 
 
 def _imu_reader(cfg: Config) -> Any:
-    """The external IMU (drivers.imu): an object with poll() -> [ImuSample] and fileno()."""
+    """The external IMU (drivers.imu): an object with poll() -> [ImuSample] and fileno(),
+    its output configured (or verified, ``[imu] configure = false``) before the servos
+    are started; a device that does not answer or differs raises ServiceError."""
     from drivers.imu import open_imu
+    from drivers.imu.mti import start_device
+    from drivers.imu.xsens import XbusError
 
-    return open_imu(cfg.imu.port, baud=cfg.imu.baud, q_base_from_imu=cfg.imu.q_base_from_imu)
+    reader = open_imu(cfg.imu.port, baud=cfg.imu.baud, q_base_from_imu=cfg.imu.q_base_from_imu)
+    try:
+        line = start_device(reader.transport, rate_hz=cfg.imu.rate_hz, configure=cfg.imu.configure)
+        log.info("imu: %s", line)
+    except XbusError as e:
+        reader.close()
+        raise ServiceError(f"imu: {cfg.imu.port}: {e}") from e
+    return reader
 
 
 def _imu_lever_arm(cfg: Config) -> Any:
