@@ -1089,7 +1089,12 @@ def _imu_reader(cfg: Config) -> Any:
 
     reader = open_imu(cfg.imu.port, baud=cfg.imu.baud, q_base_from_imu=cfg.imu.q_base_from_imu)
     try:
-        line = start_device(reader.transport, rate_hz=cfg.imu.rate_hz, configure=cfg.imu.configure)
+        line = start_device(
+            reader.transport,
+            rate_hz=cfg.imu.rate_hz,
+            configure=cfg.imu.configure,
+            baud=cfg.imu.baud,
+        )
         log.info("imu: %s", line)
     except XbusError as e:
         reader.close()

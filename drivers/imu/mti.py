@@ -62,6 +62,7 @@ __all__ = [
     "MtiCommandError",
     "MtiConfigMismatchError",
     "output_configuration",
+    "message_bits",
     "encode_output_configuration",
     "decode_output_configuration",
     "MtiDevice",
@@ -149,6 +150,26 @@ def output_configuration(
         OutputItem(XDI_RATE_OF_TURN | bits, rate_hz),
         OutputItem(XDI_STATUS_WORD, RATE_EVERY_MESSAGE),
     )
+
+
+def message_bits(items: Sequence[OutputItem]) -> int:
+    """Bits on the wire (8N1: 10 per byte) of one MTData2 message carrying every item (the
+    driver's items; other data ids are counted as 3 floats)."""
+    from drivers.imu.xsens import PRECISIONS, XDI_TYPE_MASK
+
+    size = 0
+    for it in items:
+        base = it.data_id & XDI_TYPE_MASK
+        if base == XDI_PACKET_COUNTER:
+            n = 2
+        elif base in (XDI_SAMPLE_TIME_FINE, XDI_STATUS_WORD):
+            n = 4
+        else:
+            k = 4 if base == XDI_QUATERNION else 3
+            n = k * PRECISIONS[it.data_id & 0x3][1]
+        size += 3 + n
+    head = 4 if size < 255 else 6
+    return 10 * (1 + head + size)
 
 
 def encode_output_configuration(items: Sequence[OutputItem]) -> bytes:
@@ -314,18 +335,26 @@ def start_device(
     *,
     rate_hz: int = 200,
     configure: bool = True,
+    baud: int | None = None,
     timeout_s: float = 0.5,
     retries: int = 3,
     clock: Callable[[], float] = time.monotonic,
 ) -> str:
     """The service's start-up: GoToConfig, identify (product code, firmware, device id),
     set the driver's output at ``rate_hz`` (``configure``) or verify it, GoToMeasurement.
+    With ``baud`` a rate the line cannot carry is refused before anything is sent.
 
     Returns one line describing the device. Raises MtiNoAnswerError, MtiCommandError or
     MtiConfigMismatchError, each with a one-line message (a device whose configuration
     differs in verify mode is put back to measuring first). A pyserial port's read timeout
     is set to 20 ms meanwhile (bounded waits, no spinning) and restored."""
     want = output_configuration(rate_hz)
+    if baud is not None and rate_hz * message_bits(want) > 0.9 * baud:
+        raise MtiConfigMismatchError(
+            f"{rate_hz} Hz needs {rate_hz * message_bits(want)} bit/s, more than 90 % of "
+            f"{baud} baud (the MTi would report data overflow): lower [imu] rate_hz or set "
+            "the device's baud rate higher (e.g. 921600)"
+        )
     old = getattr(transport, "timeout", None)
     if old is not None:
         transport.timeout = 0.02  # type: ignore[attr-defined]

@@ -127,6 +127,28 @@ def test_start_device_configures_or_verifies(sim_port) -> None:  # type: ignore[
     assert "verified" in start_device(ser, rate_hz=200, configure=False, timeout_s=0.3)
 
 
+def test_a_rate_the_baud_rate_cannot_carry_is_refused_before_sending() -> None:
+    from drivers.imu.mti import message_bits
+
+    # 73 bytes a message: header 4 (FA FF 36 LEN) + 6 packets of 3 + 2/4/16/12/12/4 + CS
+    assert message_bits(output_configuration(200)) == 730
+    sent: list[bytes] = []
+
+    class Port:
+        in_waiting = 0
+
+        def read(self, size: int = 1) -> bytes:
+            return b""
+
+        def write(self, data: bytes) -> int:
+            sent.append(data)
+            return len(data)
+
+    with pytest.raises(MtiConfigMismatchError, match="146000 bit/s.*115200 baud"):
+        start_device(Port(), rate_hz=200, baud=115200)
+    assert sent == []
+
+
 def test_a_rate_the_device_cannot_give_is_refused_with_its_error_code(sim_port) -> None:  # type: ignore[no-untyped-def]
     sim, ser = sim_port(rate_hz=200.0)
     dev = MtiDevice(ser, timeout_s=0.3)
