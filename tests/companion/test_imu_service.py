@@ -1,6 +1,7 @@
-"""`delta-companion run` with pose source "imu": the MTi is configured (or verified) before
-anything is sent to the servos; a device that does not answer, or whose output differs in
-verify mode, is one line and exit 1 with the servo port untouched."""
+"""The MTi in the service (pose source "imu"): configured (or verified) before anything is
+sent to the servos; a device that does not answer, or whose output differs in verify mode,
+is one line and exit 1 with the servo port untouched; a stop-measuring error makes the pose
+stale (POSE_LOST) until the device measures again."""
 
 from __future__ import annotations
 
@@ -140,3 +141,65 @@ def test_verify_mode_refuses_another_output_and_configure_mode_sets_it(
     finally:
         os.close(s_master)
         os.close(s_slave)
+
+
+def test_a_stop_measuring_error_makes_the_pose_stale_until_the_device_measures_again():
+    """Reader → PoseKeeper → the IMU-only estimator, in process, on device bytes."""
+    from companion.config import parse_config
+    from companion.service import PoseKeeper, make_estimator
+    from drivers.imu.xsens import MID_MTDATA2, MtData, XsensImuReader, encode_message, encode_mtdata
+    from kinematics import transforms as tf
+
+    cfg = parse_config(
+        {
+            "servos": {"port": "/dev/null"},
+            "pose": {"source": "imu", "imu_settle_s": 0.0},
+            "imu": {"port": "/dev/null"},
+        }
+    )
+    q_frd_from_imu = tf.multiply(cfg.mount.q_frd_from_base, cfg.imu.q_base_from_imu)
+    q_ned_from_imu = q_frd_from_imu  # level, heading north
+    f_imu = tf.rotate(tf.conjugate(q_ned_from_imu), (0.0, 0.0, -9.80665))
+    keeper = PoseKeeper(
+        "imu",
+        make_estimator(cfg),
+        stale_s=cfg.safety.pose_stale_s,
+        imu_frame="imu",
+        q_frd_from_imu=q_frd_from_imu,
+    )
+
+    class _Quiet:
+        in_waiting = 0
+
+        def read(self, size: int = 1) -> bytes:
+            return b""
+
+    reader = XsensImuReader(_Quiet())
+
+    def frame(k: int) -> bytes:
+        d = MtData(
+            packet_counter=k,
+            sample_time_fine=k * 100,  # 100 Hz in 10 kHz ticks
+            quaternion=q_ned_from_imu,
+            acceleration_m_s2=f_imu,
+            rate_of_turn_rad_s=(0.0, 0.0, 0.0),
+        )
+        return encode_message(MID_MTDATA2, encode_mtdata(d))
+
+    def stream(k0: int, k1: int, prefix: bytes = b"") -> None:
+        for k in range(k0, k1):
+            for s in reader.feed((prefix if k == k0 else b"") + frame(k), 0.01 * k):
+                keeper.feed(s)
+
+    stream(0, 300)
+    assert keeper.estimated_pose(3.0, 3.0)[1]  # fresh
+    stream(300, 400, prefix=encode_message(0x42, b"\x28"))  # device error, then more data
+    assert reader.fault is not None
+    stale_at = 3.0 + cfg.safety.pose_stale_s + 0.02
+    assert stale_at < 4.0
+    assert not keeper.estimated_pose(stale_at, stale_at)[
+        1
+    ]  # the pose source is lost: HOLD_WORLD reports POSE_LOST
+    stream(400, 450, prefix=encode_message(0x11))  # GoToMeasurement acknowledged
+    assert reader.fault is None
+    assert keeper.estimated_pose(4.5, 4.5)[1]
