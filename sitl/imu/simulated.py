@@ -188,7 +188,8 @@ class SimulatedImu:
         rate_imu_rad_s: Sequence[float],
         q_ref: Sequence[float] | None = None,
     ) -> bytes:
-        """Emit one sample valid at t_s; returns the bytes written (b"" in a dropout)."""
+        """Emit one sample valid at t_s; returns the bytes written (b"" in a dropout, in the
+        config state, or when no output item is due at this sample)."""
         f, w = self.noise.apply(
             t_s,
             np.asarray(specific_force_imu_m_s2, dtype=np.float64),
