@@ -64,7 +64,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-def test_no_answer_is_one_line_exit_1_and_bad_rate_exit_2() -> None:
+def test_no_answer_is_one_line_exit_1_and_bad_rate_exit_2(capsys) -> None:  # type: ignore[no-untyped-def]
     master, slave = os.openpty()
     tty.setraw(slave)
     try:
@@ -73,10 +73,13 @@ def test_no_answer_is_one_line_exit_1_and_bad_rate_exit_2() -> None:
         assert r.returncode == 1, r.stderr
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and "no answer to GoToConfig (0x30)" in lines[0], r.stderr
-        r = _cli("configure", "--port", port, "--rate", "5000")
-        assert r.returncode == 2
-        lines = r.stderr.strip().splitlines()
-        assert len(lines) == 1 and "--rate must be in [1, 2000]" in lines[0], r.stderr
+        os.set_blocking(master, False)
+        assert os.read(master, 100) == bytes.fromhex("faff3000d1") * 2  # info asked twice
+        assert main(["imu", "configure", "--port", port, "--rate", "5000"]) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and "--rate must be in [1, 2000]" in lines[0]
+        with pytest.raises(BlockingIOError):
+            os.read(master, 100)  # bad arguments: nothing sent
     finally:
         os.close(master)
         os.close(slave)
