@@ -134,12 +134,13 @@ class SimulatedImu:
         if not (math.isfinite(rate_hz) and 0 < rate_hz <= 2000):
             raise ValueError(f"rate_hz must be in (0, 2000], got {rate_hz!r}")
         self.rate_hz = float(rate_hz)
-        self.output: tuple[OutputItem, ...] = tuple(
-            output if output is not None else output_configuration(max(1, round(rate_hz)))
-        )
-        bad = self._check_output(self.output)
-        if bad:
-            raise ValueError(f"output: {bad}")
+        # default: the driver's output at the sample rate (every sample)
+        self.output: tuple[OutputItem, ...] = output_configuration(max(1, round(rate_hz)))
+        if output is not None:
+            bad = self._check_output(output)
+            if bad:
+                raise ValueError(f"output: {bad}")
+            self.output = tuple(output)
         self.state = "measurement"
         self.device_id = int(device_id)
         self.product_code = product_code
