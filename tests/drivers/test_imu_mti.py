@@ -286,3 +286,25 @@ def test_reference_client_is_refused_in_measurement_and_for_unknown_data(sim_por
     assert struct.unpack(">I", ref.command(0x00))[0] == sim.device_id
     with pytest.raises(RefError, match="0x21"):
         ref.command(0xC0, struct.pack(">HH", 0x7010, 4))  # GNSS PVT: not on this device
+
+
+@pytest.mark.hardware
+@pytest.mark.skipif(not os.environ.get("DELTA_IMU_PORT"), reason="DELTA_IMU_PORT not set")
+def test_real_device_info_configure_and_read() -> None:
+    """On a real MTi (DELTA_IMU_PORT, DELTA_IMU_BAUD): it answers, takes the driver's output
+    and streams samples at that rate. It leaves the device configured at 100 Hz."""
+    baud = int(os.environ.get("DELTA_IMU_BAUD", "921600"))
+    with serial.Serial(os.environ["DELTA_IMU_PORT"], baud, timeout=0.02) as ser:
+        dev = MtiDevice(ser)
+        info = dev.info()
+        assert info.product_code.startswith("MTi"), info
+        assert set(dev.configure(output_configuration(100))) == set(output_configuration(100))
+        r = XsensImuReader(ser)
+        got = []
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            got += r.read_samples()
+    assert 150 < len(got) < 250, len(got)  # 100 Hz for 2 s
+    assert r.fault is None and r.unused_data_ids == {} and r.incomplete == 0
+    g = math.sqrt(sum(v * v for v in got[-1].accel_m_s2))
+    assert 9.0 < g < 10.6  # at rest on the bench
