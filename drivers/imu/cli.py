@@ -74,8 +74,13 @@ def _configure(args: argparse.Namespace) -> int:
 
 
 def _read(args: argparse.Namespace) -> int:
-    from .xsens import XsensImuReader
+    import logging
 
+    from .xsens import XsensImuReader, xdi_name
+
+    quiet = logging.getLogger("drivers.imu.xsens")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)  # its warnings are summed up in one line below
     ser = _open(args)
     got = []
     try:
@@ -85,6 +90,7 @@ def _read(args: argparse.Namespace) -> int:
             got += reader.read_samples()
     finally:
         ser.close()
+        quiet.setLevel(level)
     got = got[: args.count]
     for s in got:
         row = {
@@ -97,11 +103,12 @@ def _read(args: argparse.Namespace) -> int:
         }
         print(json.dumps(row))
     if len(got) < args.count:
+        unused = ", ".join(xdi_name(k) for k in sorted(reader.unused_data_ids)) or "none"
         why = reader.fault or (
-            f"{reader.incomplete} MTData2 without acceleration/rate of turn, "
-            f"unused data ids {sorted(hex(k) for k in reader.unused_data_ids)}"
+            f"{reader.incomplete} MTData2 without acceleration or rate of turn (other data: "
+            f"{unused}); run `delta-companion imu configure`"
             if reader.incomplete
-            else "no MTData2 (run `delta-companion imu configure`)"
+            else "no MTData2; run `delta-companion imu configure`"
         )
         print(f"{PROG} read: {len(got)} of {args.count} samples: {why}", file=sys.stderr)
         return 1

@@ -43,6 +43,10 @@ def test_info_configure_read(sim, capsys) -> None:  # type: ignore[no-untyped-de
     assert main(["imu", "info", "--port", sim.port]) == 0
     out = capsys.readouterr().out
     assert "MTi-630" in out and "Quaternion (0x2013) @ 100 Hz" in out
+    # before configure: no sample, and one line saying why
+    assert main(["imu", "read", "--port", sim.port, "--count", "3", "--timeout", "0.2"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "without acceleration or rate of turn" in err[0], err
     assert main(["imu", "configure", "--port", sim.port, "--rate", "50", "--json"]) == 0
     took = json.loads(capsys.readouterr().out)["output"]
     assert {(i["data_id"], i["rate_hz"]) for i in took} == {
