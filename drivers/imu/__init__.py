@@ -1,4 +1,4 @@
-"""IMU drivers: the Xsens MTi Xbus protocol and frame conversions."""
+"""IMU drivers: the Xsens MTi Xbus protocol, its configuration, and frame conversions."""
 
 from drivers.imu.convert import (
     ImuFrameError,
@@ -8,6 +8,15 @@ from drivers.imu.convert import (
     imu_to_frd,
     lever_arm_specific_force,
     rotate_sample,
+)
+from drivers.imu.mti import (
+    MtiCommandError,
+    MtiConfigMismatchError,
+    MtiDevice,
+    MtiNoAnswerError,
+    OutputItem,
+    output_configuration,
+    start_device,
 )
 from drivers.imu.xsens import (
     MtData,
@@ -33,6 +42,13 @@ __all__ = [
     "imu_to_frd",
     "rotate_sample",
     "MtData",
+    "MtiCommandError",
+    "MtiConfigMismatchError",
+    "MtiDevice",
+    "MtiNoAnswerError",
+    "OutputItem",
+    "output_configuration",
+    "start_device",
     "XbusChecksumError",
     "XbusError",
     "XbusFrameError",
