@@ -26,7 +26,7 @@ Sections (all optional; defaults are the thesis robot on the simulated world)::
                  goal_world_ned_m, feedforward, servo_lag_s
     [safety]     pose_stale_s, stow_after_stale_s, auto_stow_on_landed,
                  auto_stow_on_disarmed, transition_speed_m_s
-    [log]        folder, tick_log, tlog
+    [log]        folder, tick_log, tlog, max_file_mb, max_files, queue_records
 """
 
 from __future__ import annotations
@@ -223,11 +223,17 @@ class SafetyConfig:
 
 @dataclass(frozen=True, slots=True)
 class LogConfig:
-    """Where logs go: the per-tick JSONL and the MAVLink .tlog."""
+    """Where logs go: the per-tick JSONL and the MAVLink .tlog. Each is written off the
+    loop's thread (``queue_records`` waiting at most, more are dropped) and rotated at
+    ``max_file_mb``, the newest ``max_files`` files of each kept (the tick log grows about
+    24 MB/min at 500 Hz)."""
 
     folder: str = "logs"
     tick_log: bool = True
     tlog: bool = True
+    max_file_mb: float = 64.0
+    max_files: int = 5
+    queue_records: int = 4096
 
 
 @dataclass(frozen=True, slots=True)
@@ -681,11 +687,14 @@ def parse_config(
 
     d_l = LogConfig()
     t = c.table(data, "log")
-    c.unknown(t, "log", {"folder", "tick_log", "tlog"})
+    c.unknown(t, "log", {"folder", "tick_log", "tlog", "max_file_mb", "max_files", "queue_records"})
     log = LogConfig(
         folder=c.string(t, "log", "folder", d_l.folder, nonempty=True),
         tick_log=c.boolean(t, "log", "tick_log", d_l.tick_log),
         tlog=c.boolean(t, "log", "tlog", d_l.tlog),
+        max_file_mb=c.number(t, "log", "max_file_mb", d_l.max_file_mb, 0.01, 100_000.0),
+        max_files=c.integer(t, "log", "max_files", d_l.max_files, 1, 1000),
+        queue_records=c.integer(t, "log", "queue_records", d_l.queue_records, 16, 1_000_000),
     )
 
     if c.problems:

@@ -28,7 +28,9 @@ Shutdown (SIGINT/SIGTERM or ``request_stop``): stow, then torque off (``servos.s
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import errno
 import logging
 import math
 import os
@@ -97,6 +99,8 @@ __all__ = [
     "attach_component",
     "run_service",
     "ServiceError",
+    "LogFolderError",
+    "check_log_folder",
 ]
 
 log = logging.getLogger(__name__)
@@ -105,6 +109,10 @@ Vec3 = tuple[float, float, float]
 
 class ServiceError(RuntimeError):
     """The service cannot be built from this config (device missing, wrong servo model…)."""
+
+
+class LogFolderError(ServiceError):
+    """The log folder cannot be created or written (checked before any port is opened)."""
 
 
 class ServoPort(Protocol):
@@ -303,6 +311,7 @@ class CompanionService:
         tlog: TlogWriter | None = None,
         clock: Callable[[], float] = time.monotonic,
         pose_sync: bool = True,
+        log_events: collections.deque[str] | None = None,
     ) -> None:
         self.cfg = cfg
         self.servos = servos
@@ -314,6 +323,11 @@ class CompanionService:
         self.wait_fds = list(wait_fds)
         self.tick_log = tick_log
         self.tlog = tlog
+        # texts the log writers' threads report (disk full, records dropped): the loop turns
+        # each into one event (log line + STATUSTEXT) at its next tick
+        self.log_events: collections.deque[str] = (
+            log_events if log_events is not None else collections.deque(maxlen=64)
+        )
         self.pose_sync = pose_sync
         self.period_s = 1.0 / cfg.control.rate_hz
         c = cfg.control
@@ -627,6 +641,8 @@ class CompanionService:
         self.stats.ticks += 1
         self.stats.add_compute(t_write - t_begin)
         # 5. telemetry and log
+        while self.log_events:
+            self._event(now, self.log_events.popleft())
         if self.component is not None:
             try:
                 self.component.service(now)
@@ -937,8 +953,16 @@ def _servos_from_config(cfg: Config) -> Any:
 def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionService:
     """Build every part from the config (the composition root). Raises ServiceError."""
     folder = Path(log_dir or cfg.log.folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    if cfg.log.tick_log or cfg.log.tlog:
+        check_log_folder(folder)
     stamp = time.strftime("%Y%m%d-%H%M%S")
+    log_events: collections.deque[str] = collections.deque(maxlen=64)
+    lk: dict[str, Any] = {
+        "max_bytes": max(1, int(cfg.log.max_file_mb * 2**20)),
+        "max_files": cfg.log.max_files,
+        "capacity": cfg.log.queue_records,
+        "on_event": log_events.append,  # deque.append: safe from the writer threads
+    }
     tick_log = None
     if cfg.log.tick_log:
         from .config import config_to_dict
@@ -946,6 +970,7 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
         tick_log = TickLogWriter(
             folder / f"ticks-{stamp}-{os.getpid()}.jsonl",
             header={"config": config_to_dict(cfg), "started_monotonic_s": time.monotonic()},
+            **lk,
         )
     try:
         servos = _servos_from_config(cfg)
@@ -974,7 +999,7 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
         raise ServiceError(f"autopilot link: {e}") from e
     tlog = None
     if cfg.log.tlog:
-        tlog = TlogWriter(folder / f"mav-{stamp}-{os.getpid()}.tlog")
+        tlog = TlogWriter(folder / f"mav-{stamp}-{os.getpid()}.tlog", **lk)
         tlog.attach(conn)
 
     rates = {k: v for k, v in cfg.autopilot.rates.items() if v > 0}
@@ -1022,10 +1047,33 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
         estimator=estimator,
         tick_log=tick_log,
         tlog=tlog,
+        log_events=log_events,
     )
     comp = attach_component(svc, cfg, conn)
     holder["component"] = comp
     return svc
+
+
+def check_log_folder(folder: Path) -> None:
+    """Create the log folder and write a probe file there; LogFolderError (one line) when
+    that fails (a path in /proc, a path that is a file, a read-only or full filesystem)."""
+    probe = folder / f".write-probe-{os.getpid()}"
+    try:
+        if folder.exists() and not folder.is_dir():
+            raise NotADirectoryError(errno.ENOTDIR, "it is not a directory")
+        folder.mkdir(parents=True, exist_ok=True)
+        with probe.open("wb") as fh:
+            fh.write(b"probe\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as e:
+        why = e.strerror or str(e)
+        raise LogFolderError(f"log folder {str(folder)!r} cannot be written: {why}") from e
+    finally:
+        try:
+            probe.unlink()
+        except OSError:
+            pass
 
 
 def attach_component(svc: CompanionService, cfg: Config, conn: Any) -> Any:
@@ -1211,7 +1259,7 @@ def run_service(cfg: Config, *, duration_s: float | None = None, log_dir: str | 
         svc = build_service(cfg, log_dir=log_dir)
     except ServiceError as e:
         print(f"delta-companion run: {e}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(e, LogFolderError) else 1
 
     def on_signal(signum: int, _frame: Any) -> None:
         log.info("signal %d: stowing, then torque off", signum)

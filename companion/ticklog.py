@@ -1,8 +1,10 @@
 """Logs that survive a crash: one JSON line per control tick, and a MAVLink .tlog.
 
 Tick log (JSONL): the first line is a header ``{"header": {...}}`` (config summary, geometry,
-mount); then one object per tick, written and flushed as it goes (a crash loses at most the
-line being written; :func:`read_ticks` skips a torn last line). Keys (units and frames):
+mount); then one object per tick. Both logs are written on their own thread
+(:mod:`companion.log_writer`) and flushed whenever the writer catches up (a crash loses the
+last few milliseconds; :func:`read_ticks` skips a torn last line); a failing disk stops the
+log, never the control loop. Keys (units and frames):
 
     t        tick time, monotonic s (same clock as the simulator's truth log)
     mode     ArmMode name             flags  controller.Flags bits (int)
@@ -30,10 +32,12 @@ import math
 import os
 import struct
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from .log_writer import LogWriter
 
 __all__ = ["TickRecord", "TickLogWriter", "read_ticks", "read_header", "TlogWriter"]
 
@@ -73,39 +77,97 @@ def _clean(v: Any) -> Any:
 _FIELDS = TickRecord.__slots__
 
 
-class TickLogWriter:
-    """Append-only JSONL tick log; every line flushed to the OS as it is written."""
+def rotated_path(path: Path, index: int) -> Path:
+    """File number ``index`` of a rotated log: ``ticks.jsonl``, ``ticks.1.jsonl``, ..."""
+    return path if index == 0 else path.with_name(f"{path.stem}.{index}{path.suffix}")
 
-    def __init__(self, path: str | Path, header: dict[str, Any] | None = None) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh: io.TextIOWrapper | None = self.path.open("a", encoding="utf-8", buffering=1)
-        self.lines = 0
+
+class _JsonlSink:
+    """One JSONL file (writer thread only): the header line, then one object per record."""
+
+    def __init__(self, path: Path, header: dict[str, Any] | None) -> None:
+        self.path = path
+        self._fh: io.TextIOWrapper | None = path.open("a", encoding="utf-8")
         if header is not None:
-            self._write({"header": header})
+            self.write({"header": header})
 
-    def _write(self, obj: dict[str, Any]) -> None:
-        if self._fh is None:
-            return
-        self._fh.write(json.dumps(obj, separators=(",", ":")) + "\n")  # line-buffered: flushed
-        self.lines += 1
+    def write(self, record: Any) -> int:
+        if isinstance(record, TickRecord):
+            record = {k: _clean(getattr(record, k)) for k in _FIELDS}
+        line = json.dumps(record, separators=(",", ":")) + "\n"
+        assert self._fh is not None
+        self._fh.write(line)
+        return len(line)
 
-    def write(self, rec: TickRecord) -> None:
-        self._write({k: _clean(getattr(rec, k)) for k in _FIELDS})
-
-    def event(self, t_s: float, text: str) -> None:
-        """A mode change, a fault, a command: kept in the same file, in time order."""
-        self._write({"t": t_s, "event": text})
-
-    def close(self) -> None:
+    def flush(self) -> None:
         if self._fh is not None:
             self._fh.flush()
+
+    def close(self) -> None:
+        fh, self._fh = self._fh, None
+        if fh is None:
+            return
+        try:
+            fh.flush()
+            os.fsync(fh.fileno())
+        except OSError:
+            pass
+        finally:
             try:
-                os.fsync(self._fh.fileno())
+                fh.close()
             except OSError:
                 pass
-            self._fh.close()
-            self._fh = None
+
+
+class TickLogWriter:
+    """Append-only JSONL tick log, written on its own thread (:class:`LogWriter`): the loop
+    only queues records; a full queue drops them, a failing disk stops the log (one
+    ``on_event`` text), never the loop. Rotated at ``max_bytes`` (``ticks.1.jsonl``, ...;
+    each file starts with the header, ``"part"`` its number), ``max_files`` kept."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        header: dict[str, Any] | None = None,
+        *,
+        max_bytes: int = 64 * 2**20,
+        max_files: int = 5,
+        capacity: int = 4096,
+        on_event: Callable[[str], None] = lambda _t: None,
+    ) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._header = header
+
+        def open_sink(index: int) -> _JsonlSink:
+            h = self._header
+            if h is not None and index:
+                h = {**h, "part": index}
+            return _JsonlSink(rotated_path(self.path, index), h)
+
+        self.writer = LogWriter(
+            open_sink,
+            capacity=capacity,
+            max_bytes=max_bytes,
+            max_files=max_files,
+            on_event=on_event,
+            name="tick log",
+        )
+
+    @property
+    def lines(self) -> int:
+        return self.writer.written
+
+    def write(self, rec: TickRecord) -> bool:
+        """Queue one tick (never blocks); False when it was dropped."""
+        return self.writer.submit(rec)
+
+    def event(self, t_s: float, text: str) -> bool:
+        """A mode change, a fault, a command: kept in the same file, in time order."""
+        return self.writer.submit({"t": t_s, "event": text})
+
+    def close(self) -> None:
+        self.writer.close()
 
     def __enter__(self) -> TickLogWriter:
         return self
@@ -140,29 +202,70 @@ def read_ticks(path: str | Path, *, events: bool = False) -> Iterator[dict[str, 
             yield obj
 
 
-class TlogWriter:
-    """Write MAVLink frames in the .tlog format (8-byte big-endian µs timestamp + frame)."""
+class _TlogSink:
+    """One .tlog file (writer thread only); records are (µs since the epoch, frame)."""
 
-    def __init__(self, path: str | Path, *, flush_interval_s: float = 0.05) -> None:
+    _PACK = struct.Struct(">Q")
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._fh: io.BufferedWriter | None = path.open("ab")
+
+    def write(self, record: Any) -> int:
+        usec, frame = record
+        assert self._fh is not None
+        self._fh.write(self._PACK.pack(usec) + frame)
+        return 8 + len(frame)
+
+    def flush(self) -> None:
+        if self._fh is not None:
+            self._fh.flush()
+
+    def close(self) -> None:
+        fh, self._fh = self._fh, None
+        if fh is not None:
+            try:
+                fh.flush()
+            finally:
+                fh.close()
+
+
+class TlogWriter:
+    """Write MAVLink frames in the .tlog format (8-byte big-endian µs timestamp + frame), on
+    a :class:`LogWriter` thread: the caller (the loop, through the connection's hooks) only
+    queues the frame. Rotated like the tick log (``mav.1.tlog``, ...)."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        max_bytes: int = 64 * 2**20,
+        max_files: int = 5,
+        capacity: int = 8192,
+        on_event: Callable[[str], None] = lambda _t: None,
+    ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh: io.BufferedWriter | None = self.path.open("ab")
-        self._flush_interval_s = flush_interval_s
-        self._last_flush = time.monotonic()
-        self.frames = 0
+        self.writer = LogWriter(
+            lambda index: _TlogSink(rotated_path(self.path, index)),
+            capacity=capacity,
+            max_bytes=max_bytes,
+            max_files=max_files,
+            on_event=on_event,
+            name="tlog",
+        )
         self._conn: Any = None
         self._orig_write: Any = None
 
+    @property
+    def frames(self) -> int:
+        return self.writer.written
+
     def record(self, frame: bytes, t_unix_s: float | None = None) -> None:
-        if self._fh is None or not frame:
+        if not frame:
             return
         usec = int((time.time() if t_unix_s is None else t_unix_s) * 1e6)
-        self._fh.write(struct.pack(">Q", usec) + bytes(frame))
-        self.frames += 1
-        now = time.monotonic()
-        if now - self._last_flush >= self._flush_interval_s:
-            self._fh.flush()
-            self._last_flush = now
+        self.writer.submit((usec, bytes(frame)))
 
     def attach(self, conn: Any) -> None:
         """Log everything a pymavlink connection receives and sends."""
@@ -192,10 +295,7 @@ class TlogWriter:
             if self._orig_write is not None:
                 self._conn.write = self._orig_write
             self._conn = None
-        if self._fh is not None:
-            self._fh.flush()
-            self._fh.close()
-            self._fh = None
+        self.writer.close()
 
 
 def as_vec(v: Sequence[float] | None) -> Vec3 | None:

@@ -1,0 +1,230 @@
+"""Logs written off the control loop's thread: a full disk never stops control.
+
+:class:`LogWriter` takes records from the loop (``submit`` never blocks: a bounded queue, the
+record is dropped when it is full) and writes them on its own thread through a
+:class:`RecordSink` (one open file of one format: the JSONL tick log, the .tlog, MCAP ...).
+
+- Rotation: when the open file has taken ``max_bytes``, it is closed and ``open_sink(index +
+  1)`` opens the next one. At most ``max_files`` files are kept: a sink that has a ``path``
+  attribute has its file removed once ``max_files`` newer ones exist (the newest minutes are
+  the ones that explain a crash).
+- Trouble is reported once through ``on_event`` (called on the writer thread; the service
+  turns the text into one STATUSTEXT): a write that fails (ENOSPC, EIO, a removed USB stick)
+  stops logging for good — "log: disk full, logging stopped, control goes on" — and a full
+  queue is reported as "log: N records dropped" at most every ``drop_report_s``.
+- The writer flushes when its queue runs empty, so a crash loses at most the records of the
+  last few milliseconds.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, Protocol
+
+__all__ = ["RecordSink", "LogWriter"]
+
+log = logging.getLogger(__name__)
+
+_STOP = object()
+
+
+class RecordSink(Protocol):
+    """One open log file of one format (JSONL tick log, MCAP, ...). Runs on the writer
+    thread only."""
+
+    def write(self, record: Any) -> int: ...  # returns bytes written (for the size cap)
+
+    def close(self) -> None: ...
+
+
+def _why(e: BaseException) -> str:
+    if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+        return "disk full"
+    if isinstance(e, OSError) and e.strerror:
+        return e.strerror.lower()
+    return type(e).__name__
+
+
+class LogWriter:
+    """Writes records off the control loop's thread: bounded queue, drop on full (never
+    blocks the caller), rotation at a size cap, reports trouble once through on_event."""
+
+    def __init__(
+        self,
+        open_sink: Callable[[int], RecordSink],
+        *,
+        capacity: int = 4096,
+        max_bytes: int = 64 * 2**20,
+        max_files: int = 5,
+        on_event: Callable[[str], None] = lambda _t: None,
+        name: str = "log",
+        drop_report_s: float = 10.0,
+    ) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be at least 1, got {capacity}")
+        if max_bytes < 1:
+            raise ValueError(f"max_bytes must be at least 1, got {max_bytes}")
+        if max_files < 1:
+            raise ValueError(f"max_files must be at least 1, got {max_files}")
+        self._open_sink = open_sink
+        self.max_bytes = int(max_bytes)
+        self.max_files = int(max_files)
+        self._on_event = on_event
+        self.name = name
+        self.drop_report_s = drop_report_s
+        self._q: queue.Queue[Any] = queue.Queue(maxsize=capacity)
+        self._dropped = 0
+        self._reported_dropped = 0
+        self._last_drop_report = -float("inf")
+        self.written = 0  # records written (writer thread)
+        self.files = 0  # files opened so far
+        self.stopped_reason: str | None = None  # set when a write failed: logging stopped
+        self._closing = False
+        self._index = 0
+        self._bytes = 0
+        self._paths: list[Any] = []
+        # the first file is opened here, on the caller's thread: a folder that cannot be
+        # written fails at start-up, not later in flight
+        self._sink: RecordSink | None = self._open(0)
+        self._thread = threading.Thread(target=self._run, name=f"{name}-writer", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------ the caller's side
+
+    def submit(self, record: Any) -> bool:
+        """Queue one record; never blocks. False when it was dropped (queue full, logging
+        stopped or closed)."""
+        if self.stopped_reason is not None or self._closing:
+            self._dropped += 1
+            return False
+        try:
+            self._q.put_nowait(record)
+        except queue.Full:
+            self._dropped += 1
+            return False
+        return True
+
+    def dropped(self) -> int:
+        return self._dropped
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Write what is queued (up to timeout_s), close the file. Idempotent."""
+        if self._closing:
+            return
+        self._closing = True
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self._q.put(_STOP, timeout=max(0.0, deadline - time.monotonic()))
+                break
+            except queue.Full:
+                if time.monotonic() >= deadline:
+                    break
+        self._thread.join(max(0.0, deadline - time.monotonic()))
+        if self._thread.is_alive():  # the thread closes the file when it gets there
+            log.warning("%s: writer did not finish in %.1f s", self.name, timeout_s)
+
+    # ------------------------------------------------------------ the writer thread
+
+    def _open(self, index: int) -> RecordSink:
+        sink = self._open_sink(index)
+        self._index = index
+        self._bytes = 0
+        self.files += 1
+        path = getattr(sink, "path", None)
+        if path is not None:
+            self._paths.append(path)
+            while len(self._paths) > self.max_files:
+                old = self._paths.pop(0)
+                try:
+                    os.unlink(old)
+                except OSError:
+                    pass
+        return sink
+
+    def _close_sink(self) -> None:
+        sink, self._sink = self._sink, None
+        if sink is not None:
+            try:
+                sink.close()
+            except Exception as e:  # noqa: BLE001 - e.g. ENOSPC on the last flush
+                log.warning("%s: close failed: %s", self.name, e)
+
+    def _run(self) -> None:
+        q = self._q
+        while True:
+            try:
+                rec = q.get(timeout=0.5)
+            except queue.Empty:
+                self._report_drops()
+                continue
+            if rec is _STOP:
+                break
+            if self._sink is None:
+                continue  # logging stopped: drain and forget
+            lost = 1  # the record in hand, until written
+            try:
+                self._bytes += self._sink.write(rec)
+                self.written += 1
+                lost = 0
+                if q.empty():
+                    flush = getattr(self._sink, "flush", None)
+                    if flush is not None:
+                        flush()
+                if self._bytes >= self.max_bytes:
+                    self._close_sink_or_raise()
+                    self._sink = self._open(self._index + 1)
+            except Exception as e:  # noqa: BLE001 - whatever the disk does, control goes on
+                self._dropped += lost
+                self._stop_logging(e)
+            self._report_drops()
+            time.sleep(0)  # hand the GIL to the control loop between records
+        self._close_sink()
+
+    def _close_sink_or_raise(self) -> None:
+        sink, self._sink = self._sink, None
+        if sink is not None:
+            sink.close()
+
+    def _stop_logging(self, e: BaseException) -> None:
+        why = _why(e)
+        self.stopped_reason = why
+        log.error("%s: write failed (%s): logging stopped, control goes on", self.name, e)
+        self._close_sink()
+        # what was queued is lost too
+        n = 0
+        while True:
+            try:
+                item = self._q.get_nowait()
+            except queue.Empty:
+                break
+            if item is _STOP:
+                self._q.put_nowait(_STOP)
+                break
+            n += 1
+        self._dropped += n
+        self._reported_dropped = self._dropped  # one text says it all
+        self._emit(f"{self.name}: {why}, logging stopped, control goes on")
+
+    def _report_drops(self) -> None:
+        n = self._dropped - self._reported_dropped
+        if n <= 0 or self.stopped_reason is not None:
+            return
+        now = time.monotonic()
+        if now - self._last_drop_report < self.drop_report_s:
+            return
+        self._last_drop_report = now
+        self._reported_dropped = self._dropped
+        self._emit(f"{self.name}: {n} records dropped (writer behind)")
+
+    def _emit(self, text: str) -> None:
+        try:
+            self._on_event(text)
+        except Exception:  # noqa: BLE001
+            log.exception("%s: on_event failed", self.name)
