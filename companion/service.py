@@ -47,6 +47,7 @@ from drivers.dynamixel.bus import (
     CorruptPacketError,
     DynamixelError,
     HardwareAlarmError,
+    PortGoneError,
     ServoTimeoutError,
 )
 from drivers.samples import (
@@ -105,6 +106,10 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 Vec3 = tuple[float, float, float]
+
+# servo fault policy: this many failed transactions in a row (timeouts, corrupt replies)
+# are a FAULT; a vanished port is one at once
+MISSED_TRANSACTIONS_FOR_FAULT = 3
 
 
 class ServiceError(RuntimeError):
@@ -386,6 +391,7 @@ class CompanionService:
         self._last_goal: Vec3 | None = None
         self._last_tick_s: float | None = None
         self._last_servo_warn_s = -math.inf
+        self._reconnects_seen = 0
         self._lat_last_rx = -math.inf
         self.t_start = clock()
 
@@ -680,6 +686,7 @@ class CompanionService:
             st = self.servos.tick(goal)
             self.stats.consecutive_servo_errors = 0
             self._take_arm_state(st)
+            self._note_reconnect()
         except HardwareAlarmError as e:
             self._servo_alarm = True
             self._alarm_text = f"servo alarm: {e}"
@@ -693,9 +700,24 @@ class CompanionService:
             if now - self._last_servo_warn_s >= 1.0:  # rate-limited: at most one a second
                 self._last_servo_warn_s = now
                 log.warning("servo tick failed (%d so far): %s", self.stats.servo_errors, e)
-            if self.stats.consecutive_servo_errors >= 20:
-                self._servo_alarm = True
+            if isinstance(e, PortGoneError):
+                self._servo_alarm = True  # FAULT now; ArmServos reopens it in the background
                 self._alarm_text = f"servo bus: {e}"
+            elif self.stats.consecutive_servo_errors >= MISSED_TRANSACTIONS_FOR_FAULT:
+                self._servo_alarm = True
+                self._alarm_text = (
+                    f"servo bus: {self.stats.consecutive_servo_errors} transactions missed: {e}"
+                )
+
+    def _note_reconnect(self) -> None:
+        """The servo port came back (ArmServos reopened it and re-ran start-up: goal :=
+        present, torque on): the arm is held where it is, still in FAULT until cleared."""
+        n = int(getattr(self.servos, "reconnects", 0))
+        if n == self._reconnects_seen:
+            return
+        self._reconnects_seen = n
+        self._torque_on = True
+        self._event(self.clock(), "servo bus back: arm held; clear the fault to resume")
 
     def _take_arm_state(self, st: Any) -> None:
         if st is None:
@@ -839,6 +861,10 @@ class CompanionService:
         return self.modes.stop_trajectory()
 
     def clear_fault(self) -> CommandResult:
+        if getattr(self.servos, "port_gone", False):
+            return CommandResult(
+                MavResult.TEMPORARILY_REJECTED, "servo bus is gone: waiting for it to come back"
+            )
         self._servo_alarm = False  # re-raised by the next servo read if still present
         self.stats.consecutive_servo_errors = 0
         return self.modes.clear_fault(self.fk_base)

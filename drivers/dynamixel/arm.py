@@ -14,12 +14,20 @@ Status(70), Present Current(126), Present Velocity(128), Present Position(132), 
 Temperature(146) and Bus Watchdog(98): the items are not contiguous in the control table.
 A watchdog stop (Bus Watchdog = -1, the companion was silent longer than
 ``ServoGains.bus_watchdog_s``) is cleared and re-armed by the next tick.
+
+A vanished port (unplugged adapter, closed pty) never blocks the caller: ``tick`` raises
+``PortGoneError`` at once, and (given a ``reconnect`` factory) a background thread reopens
+the port about every ``reconnect_interval_s`` and re-runs start-up on it — goal := present
+position, torque on: the arm comes back held where it is. The next ``tick`` after that
+takes the new bus (``reconnects`` counts them). While the adapter is away the servos' own
+Bus Watchdog stops them where they are (torque stays on).
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -162,6 +170,7 @@ class ArmServos:
         reconnect: Callable[[], DynamixelBus] | None = None,
         reconnect_timeout_s: float = 5.0,
         backoff_s: tuple[float, float] = (0.05, 1.0),
+        reconnect_interval_s: float = 1.0,
         reboot_on_alarm: bool = False,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
@@ -189,12 +198,24 @@ class ArmServos:
         self.started = False
         self.reconnects = 0
         self.watchdog_trips = 0
+        self.reconnect_interval_s = reconnect_interval_s
+        self.port_gone = False  # the bus vanished; a background thread is reopening it
+        self.reconnect_error: str = ""  # why the last background attempt failed
+        self._ready_bus: DynamixelBus | None = None  # a reopened, started bus to take
+        self._reopen_thread: threading.Thread | None = None
+        self._closed = threading.Event()
 
     # ---- start-up --------------------------------------------------------------------
 
     def start(self) -> None:
         """Ping + model check, torque off, mode, delays, limits, gains, watchdog, torque on."""
-        bus, g = self.bus, self.gains
+        if self.port_gone:
+            raise PortGoneError(f"servo bus gone ({self.reconnect_error or 'reopening'})")
+        self._start_on(self.bus)
+        self.started = True
+
+    def _start_on(self, bus: DynamixelBus) -> None:
+        g = self.gains
         for cal, (lo, hi) in zip(self.calibration, self._limits, strict=True):
             sid = cal.servo_id
             model, fw = bus.ping(sid)
@@ -214,7 +235,7 @@ class ArmServos:
                 bus.reboot(sid)
                 self.sleep(0.5)
                 bus.ping(sid)
-            if not self._eeprom_ok(sid, lo, hi):
+            if not self._eeprom_ok(bus, sid, lo, hi):
                 # EEPROM is locked while torque is on; on a reconnect with everything already
                 # in place the torque stays on, so the arm does not drop
                 bus.write_field(sid, XM430.TORQUE_ENABLE, 0, check_alert=False)
@@ -245,10 +266,8 @@ class ArmServos:
         for sid in self.ids:
             bus.write_field(sid, XM430.BUS_WATCHDOG, g.bus_watchdog_units)
             bus.write_field(sid, XM430.TORQUE_ENABLE, 1)
-        self.started = True
 
-    def _eeprom_ok(self, sid: int, lo: int, hi: int) -> bool:
-        bus = self.bus
+    def _eeprom_ok(self, bus: DynamixelBus, sid: int, lo: int, hi: int) -> bool:
         eeprom = bus.read(sid, 0, XM430.MIN_POSITION_LIMIT.address + 4)
         return (
             eeprom[XM430.RETURN_DELAY_TIME.address] == self.gains.return_delay_time
@@ -312,17 +331,65 @@ class ArmServos:
         self.bus.write_field(servo_id, XM430.BUS_WATCHDOG, self.gains.bus_watchdog_units)
 
     def tick(self, theta_goal_rad: Sequence[float]) -> ArmState:
-        """Send the three goals (thesis θ, clamped to the joint limits) and read the state.
-        On a vanished port, reconnect with backoff (if a ``reconnect`` factory was given),
-        re-run start-up and retry once; otherwise ``PortGoneError``."""
+        """Send the three goals (thesis θ, clamped to the joint limits) and read the state:
+        one transaction. On a vanished port ``PortGoneError`` at once, no waiting; with a
+        ``reconnect`` factory the port is reopened in the background (see the module
+        docstring) and a later tick goes on with the new bus."""
         goals = self.goal_ticks(theta_goal_rad)
+        if self.port_gone and not self._take_ready_bus():
+            raise PortGoneError(f"servo bus gone ({self.reconnect_error or 'reopening'})")
         try:
             return self._tick_once(goals)
         except PortGoneError:
             if self.reconnect_fn is None:
                 raise
-            self.reconnect()
-            return self._tick_once(goals)
+            self._lost()
+            raise
+
+    def _lost(self) -> None:
+        """The port vanished: close it, reopen it in the background."""
+        self.port_gone = True
+        self.bus.close()
+        if self._reopen_thread is None or not self._reopen_thread.is_alive():
+            self._reopen_thread = threading.Thread(
+                target=self._reopen_loop, name="servo-reopen", daemon=True
+            )
+            self._reopen_thread.start()
+
+    def _take_ready_bus(self) -> bool:
+        bus, self._ready_bus = self._ready_bus, None
+        if bus is None:
+            return False
+        self.bus = bus
+        self.port_gone = False
+        self.started = True
+        self.reconnects += 1
+        log.warning("servo bus reconnected (%d): holding where it is", self.reconnects)
+        return True
+
+    def _reopen_loop(self) -> None:
+        """Background: one attempt about every reconnect_interval_s until one succeeds (the
+        started bus waits in _ready_bus for the caller's next tick) or close()."""
+        assert self.reconnect_fn is not None
+        while not self._closed.is_set() and self._ready_bus is None:
+            t0 = self.clock()
+            bus: DynamixelBus | None = None
+            try:
+                bus = self.reconnect_fn()
+                loop_timeout = bus.timeout_s
+                bus.timeout_s = max(loop_timeout, 0.03)  # off the loop: not time-critical
+                self._start_on(bus)
+                bus.timeout_s = loop_timeout
+                if self._closed.is_set():
+                    bus.close()
+                    return
+                self._ready_bus = bus
+                return
+            except Exception as e:  # noqa: BLE001 - no port, no servos, a half-plugged cable
+                self.reconnect_error = str(e)
+                if bus is not None:
+                    bus.close()
+            self._closed.wait(max(0.0, self.reconnect_interval_s - (self.clock() - t0)))
 
     def reconnect(self) -> None:
         """Reopen the bus with exponential backoff until ``reconnect_timeout_s``; re-run
@@ -359,6 +426,8 @@ class ArmServos:
         """torque_off: Torque Enable 0 on each servo. hold: goal := present position, torque
         stays on (the Bus Watchdog then keeps them holding after we stop talking)."""
         policy = policy or self.stop_policy
+        if self.port_gone and not self._take_ready_bus():
+            raise PortGoneError(f"servo bus gone ({self.reconnect_error or 'reopening'})")
         bus = self.bus
         if policy == "hold":
             data = bus.sync_read(XM430.PRESENT_POSITION.address, 4, self.ids)
@@ -370,8 +439,11 @@ class ArmServos:
         self.started = False
 
     def close(self) -> None:
+        self._closed.set()
+        if self._ready_bus is not None:  # reopened just now: it takes the stop below
+            self._take_ready_bus()
         try:
-            if self.started:
+            if self.started and not self.port_gone:
                 self.stop()
         except DynamixelError as e:
             log.error("servo stop failed: %s", e)

@@ -251,13 +251,28 @@ def test_watchdog_stop_is_rearmed(chain: SimulatedServoChain, bus: DynamixelBus)
         assert st.theta_rad == pytest.approx((0.4, 0.4, 0.4), abs=3 * RAD_PER_TICK)
 
 
-def test_unplug_replug_reconnects_with_backoff(
+def _tick_until_back(arm: ArmServos, goal, timeout_s: float):  # type: ignore[no-untyped-def]
+    """Tick every 5 ms as the loop does; (state, longest tick s, ticks that raised)."""
+    deadline, longest, gone = time.monotonic() + timeout_s, 0.0, 0
+    while time.monotonic() < deadline:
+        t0 = time.monotonic()
+        try:
+            state = arm.tick(goal)
+            return state, max(longest, time.monotonic() - t0), gone
+        except PortGoneError:
+            gone += 1
+        longest = max(longest, time.monotonic() - t0)
+        time.sleep(0.005)
+    raise AssertionError(f"not back in {timeout_s} s ({gone} ticks raised)")
+
+
+def test_unplug_never_blocks_a_tick_and_the_port_is_reopened_in_the_background(
     chain: SimulatedServoChain, bus: DynamixelBus
 ) -> None:
     def reopen() -> DynamixelBus:
         return make_bus(chain)
 
-    arm = ArmServos(bus, CAL, reconnect=reopen, reconnect_timeout_s=3.0, backoff_s=(0.02, 0.2))
+    arm = ArmServos(bus, CAL, reconnect=reopen, reconnect_interval_s=0.1)
     with arm:
         arm.tick((0.2, 0.2, 0.2))
         writes: list[tuple[int, bytes]] = []
@@ -274,18 +289,23 @@ def test_unplug_replug_reconnects_with_backoff(
         timer.start()
         try:
             t0 = time.monotonic()
-            state = arm.tick((0.2, 0.2, 0.2))
+            state, longest, gone = _tick_until_back(arm, (0.2, 0.2, 0.2), 3.0)
             assert time.monotonic() - t0 >= 0.25
         finally:
             timer.join()
-        assert arm.reconnects == 1 and len(state.theta_rad) == 3
+        # each tick while unplugged raised at once (the old code blocked in one tick)
+        assert gone >= 20 and longest < 0.05, (gone, longest)
+        assert arm.reconnects == 1 and len(state.theta_rad) == 3 and not arm.port_gone
         # configured servos keep their torque through a reconnect: the arm does not drop
         assert writes and (64, b"\x00") not in writes
         assert all(chain.field(i, "torque_enable") == 1 for i in IDS)
-        chain.unplug()  # and gone for good: PortGoneError after the reconnect timeout
-        arm.reconnect_timeout_s = 0.3
-        with pytest.raises(PortGoneError):
-            arm.tick((0.2, 0.2, 0.2))
+        chain.unplug()  # and gone for good: every tick raises PortGoneError, at once
+        for _ in range(5):
+            t0 = time.monotonic()
+            with pytest.raises(PortGoneError):
+                arm.tick((0.2, 0.2, 0.2))
+            assert time.monotonic() - t0 < 0.05
+        assert arm.port_gone and arm.reconnect_error
 
 
 def test_world_mode_caller_steps_physics() -> None:
@@ -351,7 +371,7 @@ def test_replug_behind_a_stable_link_reconnects_and_reruns_start_up(tmp_path) ->
     def reopen() -> DynamixelBus:
         return DynamixelBus(open_transport(link, BAUD), baudrate=BAUD, timeout_s=0.25)
 
-    arm = ArmServos(reopen(), CAL, reconnect=reopen, reconnect_timeout_s=3.0, backoff_s=(0.02, 0.2))
+    arm = ArmServos(reopen(), CAL, reconnect=reopen, reconnect_interval_s=0.1)
     try:
         with arm:
             arm.tick((0.2, 0.2, 0.2))
@@ -364,7 +384,7 @@ def test_replug_behind_a_stable_link_reconnects_and_reruns_start_up(tmp_path) ->
             timer = threading.Timer(0.2, chain.replug)
             timer.start()
             try:
-                state = arm.tick((0.2, 0.2, 0.2))
+                state, _, _ = _tick_until_back(arm, (0.2, 0.2, 0.2), 3.0)
             finally:
                 timer.join()
             assert os.path.realpath(link) == chain.port and old_port is not None
