@@ -1,0 +1,369 @@
+"""`delta-companion bench soak [--duration S] [--rate HZ] [--flood MSG_S] [--json]`: the
+companion holding a world point for a long time, with and without a flood of valid
+MAVLink traffic at its socket.
+
+Starts ``delta-companion sitl world`` (drone in wind, autopilot on UDP, servo chain on a pty,
+mocap ODOMETRY at 100 Hz), builds the service from a config as `delta-companion run` does
+(tick log and .tlog on, so the log writers and their rotation are part of the soak), holds
+a world point and runs the real loop. A second process sends ``--flood`` frames a second
+(NAMED_VALUE_FLOAT, SERVO_OUTPUT_RAW, SYS_STATUS, as ``bench mavlink``'s flood, from a
+system that is not the autopilot) to the companion's socket. The same soak with no flood
+runs first, in the same world, as the baseline (``baseline_*`` keys, ``--baseline-duration``
+seconds, default min(duration, 60)).
+
+Keys (each phase): ``overrun_fraction`` (ticks started more than a period late),
+``max_tick_gap_ms`` (longest time between two tick starts), ``rss_growth_mb`` (resident
+memory of this process — the companion — at the end minus after the warm-up),
+``poses_lost`` (MAVLink sequence gaps in the frames of the pose sender, the mocap relay:
+frames sent to the companion it never read), ``cpu_fraction`` (CPU time of this process
+over wall time; the world and the flood run in their own processes), ``loadavg_1m`` (the
+machine's load, os.getloadavg, at the end of the phase), and ``flood_sent``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register", "bench_soak"]
+
+_POSE_TYPES = frozenset(
+    {
+        "ODOMETRY",
+        "ATT_POS_MOCAP",
+        "VISION_POSITION_ESTIMATE",
+        "ATTITUDE_QUATERNION",
+        "LOCAL_POSITION_NED",
+    }
+)
+
+
+def _rss_mb() -> float:
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _flood(port: int, rate: float, duration_s: float, conn: Any) -> None:
+    """Send ``rate`` frames a second (1 ms bursts) to 127.0.0.1:port for duration_s."""
+    os.environ["MAVLINK20"] = "1"
+    import socket
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    mav = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
+    frames = [
+        mavlink.MAVLink_named_value_float_message(0, b"flood", 1.5),
+        mavlink.MAVLink_servo_output_raw_message(0, 0, *([1500] * 8)),
+        mavlink.MAVLink_sys_status_message(0, 0, 0, 500, 12000, 100, 90, 0, 0, 0, 0, 0, 0),
+    ]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+    dst = ("127.0.0.1", port)
+    t0 = time.monotonic()
+    next_tick, owed, k = t0, 0.0, 0
+    while time.monotonic() - t0 < duration_s:
+        next_tick += 0.001
+        owed += rate * 0.001
+        while owed >= 1.0:
+            try:
+                sock.sendto(frames[k % 3].pack(mav), dst)  # pack: a fresh sequence number
+            except OSError:
+                pass
+            k += 1
+            owed -= 1.0
+        dt = next_tick - time.monotonic()
+        if dt > 0:
+            time.sleep(dt)
+        else:
+            next_tick = time.monotonic()
+    conn.send(k)
+
+
+def _seq_of(msg: Any) -> int | None:
+    """The frame's sequence number: pymavlink's get_seq, or from the raw frame (the link's
+    fast path keeps it: MAVLink 2 byte 4, MAVLink 1 byte 2)."""
+    get = getattr(msg, "get_seq", None)
+    if get is not None:
+        return int(get())
+    buf = msg.get_msgbuf() if hasattr(msg, "get_msgbuf") else b""
+    if len(buf) > 4 and buf[0] == 0xFD:
+        return int(buf[4])
+    if len(buf) > 2 and buf[0] == 0xFE:
+        return int(buf[2])
+    return None
+
+
+class _SeqGaps:
+    """Counts MAVLink sequence gaps per sender, for the senders of pose messages."""
+
+    def __init__(self) -> None:
+        self.last: dict[tuple[int, int], int] = {}
+        self.pose_senders: set[tuple[int, int]] = set()
+        self.lost = 0
+        self.poses = 0
+
+    def see(self, msg: Any) -> None:
+        try:
+            src = (msg.get_srcSystem(), msg.get_srcComponent())
+        except AttributeError:
+            return
+        seq = _seq_of(msg)
+        if seq is None:
+            return
+        if msg.get_type() in _POSE_TYPES:
+            self.pose_senders.add(src)
+            self.poses += 1
+        last = self.last.get(src)
+        self.last[src] = seq
+        if last is not None and src in self.pose_senders:
+            self.lost += (seq - last - 1) % 256
+
+
+def _phase(cfg_text: str, folder: Path, seconds: float, flood_rate: float) -> dict[str, Any]:
+    import tomllib
+
+    from .commands import ArmMode, GoalFrame
+    from .config import parse_config
+    from .service import build_service
+
+    cfg = parse_config(tomllib.loads(cfg_text))
+    svc = build_service(cfg, log_dir=str(folder))
+    gaps = _SeqGaps()
+    link = svc.link
+    handle = link.handle_message
+
+    def counting_handle(msg: Any, rx: float) -> Any:
+        gaps.see(msg)
+        return handle(msg, rx)
+
+    link.handle_message = counting_handle  # the bench's own instrument, on this instance
+    tick = svc.tick
+    gap = [0.0, math.nan]  # longest gap, last tick start
+
+    def timed_tick(now: float, *, late: float = 0.0) -> Any:
+        if now - gap[1] > gap[0]:  # False while gap[1] is NaN
+            gap[0] = now - gap[1]
+        gap[1] = now
+        return tick(now, late=late)
+
+    flood_proc = None
+    try:
+        svc.start()
+        svc.set_goal(GoalFrame.BASE, (0.0, 0.0, -0.24))
+        svc.modes.request_mode(ArmMode.HOLD_BODY)
+        end = time.monotonic() + (2.0 if seconds >= 10.0 else 1.0)  # reach the work point
+        while time.monotonic() < end:
+            svc.tick(time.monotonic())
+            time.sleep(svc.period_s)
+        held = svc.hold_current()
+        svc.tick = timed_tick  # type: ignore[method-assign]
+        ctx = mp.get_context("spawn")
+        parent = child = None
+        if flood_rate > 0:
+            port = link.reader._sock.getsockname()[1]  # noqa: SLF001
+            parent, child = ctx.Pipe()
+            flood_proc = ctx.Process(target=_flood, args=(port, flood_rate, seconds, child))
+            flood_proc.start()
+        # the measured window: the real loop, logs on
+        gaps.lost, gaps.poses = 0, 0
+        ticks0, ovr0 = svc.stats.ticks, svc.stats.overruns
+        rss0 = _rss_mb()
+        c0, w0 = time.process_time(), time.monotonic()
+        svc._run_window(seconds)  # noqa: SLF001
+        cpu, wall = time.process_time() - c0, time.monotonic() - w0
+        rss1 = _rss_mb()
+        n = svc.stats.ticks - ticks0
+        sent = 0
+        if flood_proc is not None and parent is not None:
+            sent = parent.recv() if parent.poll(10.0) else 0
+        return {
+            "ticks": n,
+            "overrun_fraction": (svc.stats.overruns - ovr0) / max(1, n),
+            "max_tick_gap_ms": 1e3 * gap[0],
+            "rss_growth_mb": rss1 - rss0,
+            "poses_lost": gaps.lost,
+            "poses_read": gaps.poses,
+            "cpu_fraction": cpu / wall,
+            "loadavg_1m": os.getloadavg()[0],
+            "flood_sent": sent,
+            "mode": svc.modes.mode.name,
+            "hold_accepted": bool(held.ok),
+            "pose_fresh_at_end": bool(svc.pose_fresh),
+            "link_lost_at_end": bool(getattr(link, "link_lost", False)),
+            "servo_errors": svc.stats.servo_errors,
+            "log_records_dropped": sum(
+                w.writer.dropped() for w in (svc.tick_log, svc.tlog) if w is not None
+            ),
+        }
+    finally:
+        if flood_proc is not None:
+            flood_proc.join(timeout=5)
+            if flood_proc.is_alive():
+                flood_proc.kill()
+        svc.tick = tick  # type: ignore[method-assign]
+        svc.request_stop()
+        try:
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end and not svc.modes.shutdown_complete(svc.fk_base):
+                svc.tick(time.monotonic())
+                time.sleep(svc.period_s)
+        finally:
+            svc.close()
+
+
+def bench_soak(
+    duration_s: float = 300.0,
+    rate_hz: float = 500.0,
+    flood_rate: float = 5000.0,
+    *,
+    baseline_s: float | None = None,
+    seed: int = 1,
+) -> dict[str, Any]:
+    from .demo import MOUNT_FRD_M, Q_FRD_FROM_BASE, _popen, _read_json_line, _stop
+
+    base_s = min(duration_s, 60.0) if baseline_s is None else baseline_s
+    with tempfile.TemporaryDirectory(prefix="bench-soak-") as tmp:
+        folder = Path(tmp)
+        env = dict(os.environ, MAVLINK20="1", HOME=tmp)
+        world = _popen(
+            [
+                "sitl",
+                "world",
+                "--wind",
+                "moderate",
+                "--seed",
+                str(seed),
+                "--airborne",
+                "5",
+                "--servo-baud",
+                "4000000",
+                "--mocap-hz",
+                "100",
+                "--mount",
+                ",".join(str(v) for v in (*MOUNT_FRD_M, *Q_FRD_FROM_BASE)),
+                "--duration",
+                str(duration_s + base_s + 60),
+            ],  # fmt: skip
+            folder / "world.err",
+            env,
+        )
+        try:
+            ready = _read_json_line(world, 30.0)
+            timeout = 0.004  # the default: a lost reply costs one tick, not a FAULT
+            cfg = (
+                f"[mount]\nbase_position_frd_m = {list(MOUNT_FRD_M)}\n"
+                f"q_frd_from_base = {list(Q_FRD_FROM_BASE)}\n"
+                f'[servos]\nport = "{ready["servo_port"]}"\nbaud = 4000000\n'
+                f"timeout_s = {timeout}\n"
+                f'[autopilot]\nurl = "{ready["companion"]}"\n'
+                f'[pose]\nsource = "mocap"\n'
+                f'[control]\nrate_hz = {rate_hz:g}\nstart_mode = "stowed"\n'
+                f'[log]\nfolder = "{folder}"\ntick_log = true\ntlog = true\n'
+                f"max_file_mb = 16\nmax_files = 2\n"
+            )
+            base = _phase(cfg, folder, base_s, 0.0) if base_s > 0 else None
+            flood = _phase(cfg, folder, duration_s, flood_rate)
+        finally:
+            _stop(world)
+    out: dict[str, Any] = {
+        "duration_s": duration_s,
+        "rate_hz": rate_hz,
+        "flood_msg_s": flood_rate,
+    }
+    keys = (
+        "overrun_fraction",
+        "max_tick_gap_ms",
+        "rss_growth_mb",
+        "poses_lost",
+        "cpu_fraction",
+        "loadavg_1m",
+    )
+    for k in keys:
+        out[k] = flood[k]
+    for k in ("ticks", "poses_read", "flood_sent", "mode", "link_lost_at_end", "servo_errors"):
+        out[k] = flood[k]
+    out["log_records_dropped"] = flood["log_records_dropped"]
+    if base is not None:
+        out["baseline_duration_s"] = base_s
+        for k in (*keys, "ticks", "poses_read", "servo_errors"):
+            out[f"baseline_{k}"] = base[k]
+        if base["max_tick_gap_ms"] > 0:
+            out["max_tick_gap_ratio_flood_over_baseline"] = round(
+                flood["max_tick_gap_ms"] / base["max_tick_gap_ms"], 2
+            )
+    out["loadavg_start_end"] = list(os.getloadavg())
+    return {
+        k: (round(v, 6) if isinstance(v, float) and math.isfinite(v) else v) for k, v in out.items()
+    }
+
+
+def _positive(name: str, lo: float, hi: float):  # type: ignore[no-untyped-def]
+    def conv(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: not a number: {text!r}") from None
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise argparse.ArgumentTypeError(f"{name} must be in [{lo:g}, {hi:g}], got {v:g}")
+        return v
+
+    return conv
+
+
+def _handler(args: argparse.Namespace) -> int:
+    import logging
+
+    logging.basicConfig(level=logging.ERROR)
+    try:
+        res = bench_soak(
+            args.duration, args.rate, args.flood, baseline_s=args.baseline_duration, seed=args.seed
+        )
+    except Exception as e:  # noqa: BLE001
+        print(f"delta-companion bench soak: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(res))
+    else:
+        for k, v in res.items():
+            print(f"{k:42s} {v}")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = subparsers.add_parser(
+        "soak",
+        help="the companion holding for a long time under a MAVLink flood, beside the same "
+        "soak with no flood: overruns, tick gaps, RSS growth, poses lost, CPU",
+    )
+    p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--duration", type=_positive("--duration", 1.0, 86400.0), default=300.0, help="s"
+    )
+    p.add_argument("--rate", type=_positive("--rate", 50.0, 1000.0), default=500.0, help="Hz")
+    p.add_argument(
+        "--flood", type=_positive("--flood", 0.0, 100000.0), default=5000.0, help="frames/s"
+    )
+    p.add_argument(
+        "--baseline-duration",
+        type=_positive("--baseline-duration", 0.0, 86400.0),
+        default=None,
+        help="s of the no-flood baseline (default min(duration, 60); 0: none)",
+    )
+    p.add_argument("--seed", type=int, default=1)
+    p.set_defaults(handler=_handler)
