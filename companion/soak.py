@@ -59,12 +59,19 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _flood(port: int, rate: float, duration_s: float, conn: Any) -> None:
-    """Send ``rate`` frames a second (1 ms bursts) to 127.0.0.1:port for duration_s."""
+def _flood(conn: Any) -> None:
+    """Started early (its start-up overlaps the world's); then (port, rate, duration_s) on
+    ``conn``: send ``rate`` frames a second (1 ms bursts) to 127.0.0.1:port for duration_s,
+    and the number sent back. None: quit."""
     os.environ["MAVLINK20"] = "1"
     import socket
 
     from pymavlink.dialects.v20 import common as mavlink
+
+    job = conn.recv()
+    if job is None:
+        return
+    port, rate, duration_s = job
 
     mav = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
     frames = [
@@ -135,7 +142,11 @@ class _SeqGaps:
             self.lost += (seq - last - 1) % 256
 
 
-def _phase(cfg_text: str, folder: Path, seconds: float, flood_rate: float) -> dict[str, Any]:
+def _phase(
+    cfg_text: str, folder: Path, seconds: float, flood_rate: float, flood: Any = None
+) -> dict[str, Any]:
+    """One soak: build, warm up, hold, run the loop for ``seconds``; ``flood`` (the pipe to
+    a waiting :func:`_flood` process) gets the job when flood_rate > 0."""
     import tomllib
 
     from .commands import ArmMode, GoalFrame
@@ -162,7 +173,6 @@ def _phase(cfg_text: str, folder: Path, seconds: float, flood_rate: float) -> di
         gap[1] = now
         return tick(now, late=late)
 
-    flood_proc = None
     try:
         svc.start()
         svc.set_goal(GoalFrame.BASE, (0.0, 0.0, -0.24))
@@ -173,13 +183,9 @@ def _phase(cfg_text: str, folder: Path, seconds: float, flood_rate: float) -> di
             time.sleep(svc.period_s)
         held = svc.hold_current()
         svc.tick = timed_tick  # type: ignore[method-assign]
-        ctx = mp.get_context("spawn")
-        parent = child = None
-        if flood_rate > 0:
+        if flood_rate > 0 and flood is not None:
             port = link.reader._sock.getsockname()[1]  # noqa: SLF001
-            parent, child = ctx.Pipe()
-            flood_proc = ctx.Process(target=_flood, args=(port, flood_rate, seconds, child))
-            flood_proc.start()
+            flood.send((port, flood_rate, seconds))
         # the measured window: the real loop, logs on
         gaps.lost, gaps.poses = 0, 0
         ticks0, ovr0 = svc.stats.ticks, svc.stats.overruns
@@ -190,8 +196,8 @@ def _phase(cfg_text: str, folder: Path, seconds: float, flood_rate: float) -> di
         rss1 = _rss_mb()
         n = svc.stats.ticks - ticks0
         sent = 0
-        if flood_proc is not None and parent is not None:
-            sent = parent.recv() if parent.poll(10.0) else 0
+        if flood_rate > 0 and flood is not None:
+            sent = flood.recv() if flood.poll(10.0) else 0
         return {
             "ticks": n,
             "overrun_fraction": (svc.stats.overruns - ovr0) / max(1, n),
@@ -212,14 +218,10 @@ def _phase(cfg_text: str, folder: Path, seconds: float, flood_rate: float) -> di
             ),
         }
     finally:
-        if flood_proc is not None:
-            flood_proc.join(timeout=5)
-            if flood_proc.is_alive():
-                flood_proc.kill()
         svc.tick = tick  # type: ignore[method-assign]
         svc.request_stop()
         try:
-            end = time.monotonic() + 3.0
+            end = time.monotonic() + (3.0 if seconds >= 10.0 else 1.0)
             while time.monotonic() < end and not svc.modes.shutdown_complete(svc.fk_base):
                 svc.tick(time.monotonic())
                 time.sleep(svc.period_s)
@@ -235,9 +237,29 @@ def bench_soak(
     baseline_s: float | None = None,
     seed: int = 1,
 ) -> dict[str, Any]:
-    from .demo import MOUNT_FRD_M, Q_FRD_FROM_BASE, _popen, _read_json_line, _stop
 
     base_s = min(duration_s, 60.0) if baseline_s is None else baseline_s
+    ctx = mp.get_context("spawn")
+    flood, child = ctx.Pipe()
+    flood_proc = ctx.Process(target=_flood, args=(child,), daemon=True)
+    flood_proc.start()
+    try:
+        return _soak(duration_s, rate_hz, flood_rate, base_s, seed, flood)
+    finally:
+        try:
+            flood.send(None)
+        except OSError:
+            pass
+        flood_proc.join(timeout=5)
+        if flood_proc.is_alive():
+            flood_proc.kill()
+
+
+def _soak(
+    duration_s: float, rate_hz: float, flood_rate: float, base_s: float, seed: int, flood: Any
+) -> dict[str, Any]:
+    from .demo import MOUNT_FRD_M, Q_FRD_FROM_BASE, _popen, _read_json_line, _stop
+
     with tempfile.TemporaryDirectory(prefix="bench-soak-") as tmp:
         folder = Path(tmp)
         env = dict(os.environ, MAVLINK20="1", HOME=tmp)
@@ -278,7 +300,7 @@ def bench_soak(
                 f"max_file_mb = 16\nmax_files = 2\n"
             )
             base = _phase(cfg, folder, base_s, 0.0) if base_s > 0 else None
-            flood = _phase(cfg, folder, duration_s, flood_rate)
+            fl = _phase(cfg, folder, duration_s, flood_rate, flood)
         finally:
             _stop(world)
     out: dict[str, Any] = {
@@ -295,17 +317,17 @@ def bench_soak(
         "loadavg_1m",
     )
     for k in keys:
-        out[k] = flood[k]
+        out[k] = fl[k]
     for k in ("ticks", "poses_read", "flood_sent", "mode", "link_lost_at_end", "servo_errors"):
-        out[k] = flood[k]
-    out["log_records_dropped"] = flood["log_records_dropped"]
+        out[k] = fl[k]
+    out["log_records_dropped"] = fl["log_records_dropped"]
     if base is not None:
         out["baseline_duration_s"] = base_s
         for k in (*keys, "ticks", "poses_read", "servo_errors"):
             out[f"baseline_{k}"] = base[k]
         if base["max_tick_gap_ms"] > 0:
             out["max_tick_gap_ratio_flood_over_baseline"] = round(
-                flood["max_tick_gap_ms"] / base["max_tick_gap_ms"], 2
+                fl["max_tick_gap_ms"] / base["max_tick_gap_ms"], 2
             )
     out["loadavg_start_end"] = list(os.getloadavg())
     return {
