@@ -377,7 +377,7 @@ class ArmServos:
             try:
                 bus = self.reconnect_fn()
                 loop_timeout = bus.timeout_s
-                bus.timeout_s = max(loop_timeout, 0.03)  # off the loop: not time-critical
+                bus.timeout_s = max(loop_timeout, 0.1)  # off the loop: not time-critical
                 self._start_on(bus)
                 bus.timeout_s = loop_timeout
                 if self._closed.is_set():

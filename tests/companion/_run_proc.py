@@ -69,12 +69,13 @@ class Gcs:
                 elif m.get_type() == "HEARTBEAT":
                     self.heartbeats.append(now)
 
-    def wait_text(self, needle: str, timeout_s: float) -> float | None:
-        """Arrival time of the first STATUSTEXT containing needle (pumping until then)."""
+    def wait_text(self, needle: str, timeout_s: float, after: float = -1.0) -> float | None:
+        """Arrival time of the first STATUSTEXT containing needle that arrived after
+        ``after`` (pumping until then)."""
         end = time.monotonic() + timeout_s
         while True:
             for t, s in self.texts:
-                if needle in s:
+                if needle in s and t > after:
                     return t
             if time.monotonic() >= end:
                 return None
@@ -85,8 +86,10 @@ class Gcs:
 
 
 def write_config(path: Path, servo_port: str, url: str, folder: str, extra: str = "") -> Path:
+    # servos.timeout_s 20 ms: three replies in a row that late (a FAULT) only on a real fault,
+    # not on a loaded test machine
     path.write_text(
-        f'[servos]\nport = "{servo_port}"\nbaud = 4000000\n'
+        f'[servos]\nport = "{servo_port}"\nbaud = 4000000\ntimeout_s = 0.02\n'
         f'[autopilot]\nurl = "{url}"\n'
         f'[control]\nrate_hz = 200\nstart_mode = "stowed"\n'
         f'[log]\nfolder = "{folder}"\n{extra}'

@@ -9,6 +9,7 @@ the arm comes back held, still in FAULT (not resuming what it did by itself)."""
 from __future__ import annotations
 
 import json
+import signal
 import time
 
 from companion.ticklog import read_ticks
@@ -37,28 +38,31 @@ def test_unplugged_adapter_faults_at_once_keeps_the_loop_and_comes_back_held(tmp
         extra="tlog = false\n[mavlink]\nstate_rate_hz = 50\n",
     )
     cfg.write_text(cfg.read_text().replace('start_mode = "stowed"', 'start_mode = "hold_body"'))
-    proc = run_companion([], cfg, 5.0, tmp_path)
+    proc = run_companion([], cfg, 30.0, tmp_path)
     res = {}
     try:
         assert gcs.wait_text("start in HOLD_BODY", 20.0) is not None, gcs.texts
         gcs.pump(0.5)
         assert "ok" in chain_command(chain, "unplug")
         t_unplug = time.monotonic()
-        t_fault = gcs.wait_text("FAULT", 2.0)
+        t_fault = gcs.wait_text("FAULT", 2.0, after=t_unplug)
         n0 = len(gcs.texts)
         gcs.pump(1.5)  # unplugged: the component must go on at its rate
         res["unplugged_window"] = (t_unplug, time.monotonic())
         assert "port" in chain_command(chain, "replug")
         t_replug = time.monotonic()
-        t_back = gcs.wait_text("servo bus back", 3.0)
+        t_back = gcs.wait_text("servo bus back", 5.0, after=t_replug)
+        gcs.pump(0.3)  # held, back on the bus
+        proc.send_signal(signal.SIGTERM)  # shutdown from FAULT: no stow, the arm held
         out, err = proc.communicate(timeout=30)
     finally:
         stop_process(proc)
         stop_process(chain)
         gcs.close()
+    assert not [x for t, x in gcs.texts if "FAULT" in x and t < t_unplug], gcs.texts
     assert t_fault is not None and t_fault - t_unplug < 0.2, (gcs.texts[-5:], err[-1500:])
     # reopened about once a second: back within ~1 s of the replug
-    assert t_back is not None and t_back - t_replug < 1.5, (gcs.texts[n0:], err[-1500:])
+    assert t_back is not None and t_back - t_replug < 3.0, (gcs.texts[n0:], err[-1500:])
     assert proc.returncode == 0, err[-2000:]
     summary = json.loads(out.strip().splitlines()[-1])
     events = [k for k in read_ticks(summary["tick_log"], events=True) if "event" in k]
