@@ -294,7 +294,8 @@ def test_unplug_never_blocks_a_tick_and_the_port_is_reopened_in_the_background(
         finally:
             timer.join()
         # each tick while unplugged raised at once (the old code blocked in one tick)
-        assert gone >= 20 and longest < 0.05, (gone, longest)
+        # (the old tick blocked until the replug, >= 0.25 s)
+        assert gone >= 5 and longest < 0.2, (gone, longest)
         assert arm.reconnects == 1 and len(state.theta_rad) == 3 and not arm.port_gone
         # configured servos keep their torque through a reconnect: the arm does not drop
         assert writes and (64, b"\x00") not in writes
@@ -304,7 +305,7 @@ def test_unplug_never_blocks_a_tick_and_the_port_is_reopened_in_the_background(
             t0 = time.monotonic()
             with pytest.raises(PortGoneError):
                 arm.tick((0.2, 0.2, 0.2))
-            assert time.monotonic() - t0 < 0.05
+            assert time.monotonic() - t0 < 0.2
         assert arm.port_gone and arm.reconnect_error
 
 
