@@ -1,5 +1,7 @@
 """Thesis-style error statistics and plots from a tick log (and the simulator's truth log).
 
+The tick log is read in either format, JSONL or MCAP (``companion.mcap_log.read_log``).
+
 ``delta-companion analyze LOG [--truth TRUTH] [--plots DIR]`` prints, like thesis Tables
 6.1–6.3, the mean, RMSE and standard deviation of the error per axis, and writes plots like
 figures 6.2–6.10 (each axis: the two signals above, the error below).
@@ -29,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .ticklog import read_header, read_ticks
+from .mcap_log import LogFormatError, read_log
 
 __all__ = [
     "ErrorStats",
@@ -310,8 +312,16 @@ def plot_series(series: Series, folder: str | Path, first_figure: int) -> list[P
 def analyze(
     log: str | Path, truth_path: str | Path | None, plots: str | Path | None, skip_s: float
 ) -> dict[str, Any]:
-    ticks = list(read_ticks(log))
-    q_mount = read_header(log).get("config", {}).get("mount", {}).get("q_frd_from_base") or (
+    contents = read_log(log)
+    if contents.truncated:
+        print(
+            f"delta-companion analyze: note: {log} ends early (its writer was killed?): "
+            f"read {len(contents.ticks)} ticks up to the last complete "
+            f"{'chunk' if contents.fmt == 'mcap' else 'line'}",
+            file=sys.stderr,
+        )
+    ticks = contents.ticks
+    q_mount = contents.header.get("config", {}).get("mount", {}).get("q_frd_from_base") or (
         0.0,
         1.0,
         0.0,
@@ -337,6 +347,9 @@ def analyze(
 def analyze_cli(args: argparse.Namespace) -> int:
     try:
         res = analyze(args.log, args.truth, args.plots, args.skip_s)
+    except LogFormatError as exc:  # not a log, another version: bad input
+        print(f"delta-companion analyze: {exc}", file=sys.stderr)
+        return 2
     except (OSError, ValueError, ImportError) as exc:
         print(f"delta-companion analyze: {exc}", file=sys.stderr)
         return 1

@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[tuple[str | None, str], ...] = (
     (None, "drivers.dynamixel.cli"),  # servos scan|ping|read|write
     (None, "companion.gcs"),  # gcs mode|goal|hold|status
     (None, "companion.service_cli"),  # run, demo, analyze
+    (None, "companion.log_cli"),  # export, view
     ("sitl", "sitl.servos.cli"),  # sitl servos
     ("sitl", "sitl.cli"),  # sitl world, sitl autopilot
     ("bench", "kinematics.bench"),  # bench kinematics

@@ -26,7 +26,7 @@ Sections (all optional; defaults are the thesis robot on the simulated world)::
                  goal_world_ned_m, feedforward, servo_lag_s
     [safety]     pose_stale_s, stow_after_stale_s, auto_stow_on_landed,
                  auto_stow_on_disarmed, transition_speed_m_s
-    [log]        folder, tick_log, tlog
+    [log]        folder, tick_log, tlog, format ("jsonl" | "mcap")
 """
 
 from __future__ import annotations
@@ -228,6 +228,7 @@ class LogConfig:
     folder: str = "logs"
     tick_log: bool = True
     tlog: bool = True
+    format: str = "jsonl"  # the tick log's format: "jsonl" or "mcap" (companion.mcap_log)
 
 
 @dataclass(frozen=True, slots=True)
@@ -681,11 +682,12 @@ def parse_config(
 
     d_l = LogConfig()
     t = c.table(data, "log")
-    c.unknown(t, "log", {"folder", "tick_log", "tlog"})
+    c.unknown(t, "log", {"folder", "tick_log", "tlog", "format"})
     log = LogConfig(
         folder=c.string(t, "log", "folder", d_l.folder, nonempty=True),
         tick_log=c.boolean(t, "log", "tick_log", d_l.tick_log),
         tlog=c.boolean(t, "log", "tlog", d_l.tlog),
+        format=c.string(t, "log", "format", d_l.format, ("jsonl", "mcap")),
     )
 
     if c.problems:

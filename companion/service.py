@@ -943,10 +943,19 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
     if cfg.log.tick_log:
         from .config import config_to_dict
 
-        tick_log = TickLogWriter(
-            folder / f"ticks-{stamp}-{os.getpid()}.jsonl",
-            header={"config": config_to_dict(cfg), "started_monotonic_s": time.monotonic()},
-        )
+        header = {
+            "config": config_to_dict(cfg),
+            "started_monotonic_s": time.monotonic(),
+            "wall_minus_monotonic_s": time.time() - time.monotonic(),
+        }
+        if cfg.log.format == "mcap":
+            from .mcap_log import open_mcap_tick_log
+
+            tick_log = open_mcap_tick_log(  # type: ignore[assignment]
+                folder / f"ticks-{stamp}-{os.getpid()}.mcap", header
+            )
+        else:
+            tick_log = TickLogWriter(folder / f"ticks-{stamp}-{os.getpid()}.jsonl", header=header)
     try:
         servos = _servos_from_config(cfg)
     except Exception as e:
@@ -1202,8 +1211,15 @@ def _param_apply(svc: CompanionService) -> dict[str, Callable[[float], None]]:
     }
 
 
-def run_service(cfg: Config, *, duration_s: float | None = None, log_dir: str | None = None) -> int:
-    """`delta-companion run`: build, run until SIGINT/SIGTERM (or duration), stow, torque off."""
+def run_service(
+    cfg: Config,
+    *,
+    duration_s: float | None = None,
+    log_dir: str | None = None,
+    view: tuple[str, int] | None = None,
+) -> int:
+    """`delta-companion run`: build, run until SIGINT/SIGTERM (or duration), stow, torque off;
+    with ``view`` = (host, port) also serve the live view (companion.view)."""
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
@@ -1212,6 +1228,15 @@ def run_service(cfg: Config, *, duration_s: float | None = None, log_dir: str | 
     except ServiceError as e:
         print(f"delta-companion run: {e}", file=sys.stderr)
         return 1
+    if view is not None:
+        from .view.attach import attach_view
+
+        try:
+            attach_view(svc, cfg, *view)
+        except OSError as e:
+            print(f"delta-companion run: view: cannot serve on {view}: {e}", file=sys.stderr)
+            svc.close()
+            return 1
 
     def on_signal(signum: int, _frame: Any) -> None:
         log.info("signal %d: stowing, then torque off", signum)
@@ -1241,7 +1266,7 @@ def run_service(cfg: Config, *, duration_s: float | None = None, log_dir: str | 
         "overruns": st.overruns,
         "servo_errors": st.servo_errors,
         "compute_ms_p50": 1e3 * cs[len(cs) // 2] if cs else None,
-        "tick_log": str(svc.tick_log.path) if svc.tick_log else None,
+        "tick_log": str(svc.tick_log.path) if svc.tick_log and svc.tick_log.path else None,
     }
     import json
 

@@ -17,9 +17,18 @@ def _run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"delta-companion run: invalid configuration\n{exc}", file=sys.stderr)
         return 2
+    view = None
+    if args.view is not None:
+        from .view.server import ViewAddressError, parse_addr
+
+        try:
+            view = parse_addr(args.view, allow_remote=args.view_remote)
+        except ViewAddressError as exc:
+            print(f"delta-companion run: --view: {exc}", file=sys.stderr)
+            return 2
     from .service import run_service
 
-    return run_service(cfg, duration_s=args.duration, log_dir=args.log_dir)
+    return run_service(cfg, duration_s=args.duration, log_dir=args.log_dir, view=view)
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -41,6 +50,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--config", required=True, help="TOML config file (see config/)")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument("--log-dir", default=None, help="override [log] folder")
+    p.add_argument(
+        "--view",
+        default=None,
+        metavar="[HOST:]PORT",
+        help="serve the live view (browser page) here; loopback only unless --view-remote",
+    )
+    p.add_argument("--view-remote", action="store_true", help="allow a non-loopback --view HOST")
     p.set_defaults(handler=_run)
 
     d = subparsers.add_parser(
@@ -82,7 +98,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     a = subparsers.add_parser(
         "analyze", help="thesis-style error tables (mean, RMSE, std) and plots from a tick log"
     )
-    a.add_argument("log", help="tick log (JSONL) written by the service")
+    a.add_argument("log", help="tick log (JSONL or MCAP) written by the service")
     a.add_argument("--truth", default=None, help="truth log of `sitl world` (true end effector)")
     a.add_argument("--plots", default=None, help="write PNG plots (figures 6.2–6.10) here")
     a.add_argument("--skip-s", type=float, default=1.0, help="ignore the first S seconds")

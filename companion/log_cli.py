@@ -1,0 +1,209 @@
+"""`delta-companion export IN OUT` (tick log JSONL ⇄ MCAP) and `delta-companion view`
+(the live view following a running companion's tick log).
+
+Bad input (not a log, another version, a missing file) is one line on stderr and exit 2; a
+log cut short by a crash converts up to its last complete chunk/line, with a note.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register", "export_log", "follow_jsonl"]
+
+
+def export_log(src: str | Path, dst: str | Path, truth: str | Path | None = None) -> dict[str, Any]:
+    """Convert a tick log; the output format follows dst's suffix (.mcap or .jsonl). With a
+    truth CSV (``sitl world --truth-log``) the MCAP also gets the /sim/truth topics."""
+    from .mcap_log import LogFormatError, McapSink, read_log
+
+    src, dst = Path(src), Path(dst)
+    if dst.suffix not in (".mcap", ".jsonl"):
+        raise LogFormatError(f"{dst}: the output must end in .mcap or .jsonl")
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise LogFormatError(f"{dst}: the output must not be the input")
+    c = read_log(src)
+    rows: list[tuple[float, int, dict[str, Any]]] = [(t["t"], 1, t) for t in c.ticks]
+    rows += [(e["t"], 0, e) for e in c.events]
+    if truth is not None:
+        if dst.suffix != ".mcap":
+            raise LogFormatError("--truth: only an MCAP output carries the truth")
+        rows += [(tr["t"], 2, {"t": tr["t"], "truth": tr}) for tr in _truth_rows(truth)]
+    elif dst.suffix == ".mcap":
+        rows += [(tr["t"], 2, {"t": tr["t"], "truth": tr}) for tr in c.truth]
+    rows.sort(key=lambda r: (r[0], r[1]))
+    if dst.suffix == ".mcap":
+        wall = c.header.get("wall_minus_monotonic_s", math.nan)  # nan: not known
+        sink = McapSink(dst, c.header, wall_minus_monotonic_s=wall)
+        try:
+            for _t, _k, rec in rows:
+                sink.write(rec)
+        finally:
+            sink.close()
+    else:
+        with dst.open("w", encoding="utf-8") as fh:
+            fh.write(json.dumps({"header": c.header}, separators=(",", ":")) + "\n")
+            for _t, kind, rec in rows:
+                if kind == 2:
+                    continue  # the truth stays in its CSV
+                fh.write(json.dumps(rec, separators=(",", ":")) + "\n")
+    return {
+        "input": str(src),
+        "input_format": c.fmt,
+        "output": str(dst),
+        "ticks": len(c.ticks),
+        "events": len(c.events),
+        "truncated": c.truncated,
+    }
+
+
+def _truth_rows(path: str | Path) -> list[dict[str, Any]]:
+    from sitl.truth import TruthLogError, read_truth
+
+    from .mcap_log import LogFormatError
+
+    try:
+        cols = read_truth(path)
+    except TruthLogError as e:
+        raise LogFormatError(str(e)) from None
+    out = []
+    for i in range(len(cols["t_s"])):
+        out.append(
+            {
+                "t": float(cols["t_s"][i]),
+                "ee_ned_m": [float(cols[k][i]) for k in ("ee_n", "ee_e", "ee_d")],
+                "body_ned_m": [float(cols[k][i]) for k in ("pos_n", "pos_e", "pos_d")],
+                "q_ned_from_frd": [float(cols[k][i]) for k in ("q_w", "q_x", "q_y", "q_z")],
+            }
+        )
+    return out
+
+
+def _export(args: argparse.Namespace) -> int:
+    from .mcap_log import LogFormatError
+
+    try:
+        res = export_log(args.input, args.output, args.truth)
+    except LogFormatError as e:
+        print(f"delta-companion export: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"delta-companion export: {e.filename or args.input}: {e.strerror}", file=sys.stderr)
+        return 2
+    if res["truncated"]:
+        print(
+            f"delta-companion export: note: {args.input} ends early (its writer was killed?): "
+            f"converted {res['ticks']} ticks",
+            file=sys.stderr,
+        )
+    print(json.dumps(res))
+    return 0
+
+
+# ------------------------------------------------------------------------------ view
+
+
+def newest_tick_log(path: Path) -> Path | None:
+    if path.is_file():
+        return path
+    logs = sorted(path.glob("ticks-*.jsonl"), key=lambda p: p.stat().st_mtime)
+    return logs[-1] if logs else None
+
+
+def follow_jsonl(path: Path, feed: Any, stop: Any, poll_s: float = 0.05) -> None:
+    """Publish every complete new tick line of a growing JSONL tick log to ``feed``."""
+    with path.open("rb") as fh:
+        fh.seek(0, 2)
+        buf = b""
+        while not stop.is_set():
+            chunk = fh.read()
+            if not chunk:
+                time.sleep(poll_s)
+                continue
+            buf += chunk
+            *lines, buf = buf.split(b"\n")
+            for line in lines:
+                try:
+                    obj = json.loads(line)
+                except ValueError:
+                    continue
+                if isinstance(obj, dict) and "mode" in obj and "th_cmd" in obj:
+                    feed.publish(obj)
+
+
+def _view(args: argparse.Namespace) -> int:
+    import threading
+
+    from .ticklog import read_header
+    from .view import ViewFeed, ViewServer, parse_addr
+    from .view.server import ViewAddressError
+
+    try:
+        host, port = parse_addr(args.addr, allow_remote=args.remote)
+    except ViewAddressError as e:
+        print(f"delta-companion view: {e}", file=sys.stderr)
+        return 2
+    src = Path(args.log)
+    log_path = newest_tick_log(src) if src.exists() else None
+    if log_path is None:
+        print(
+            f"delta-companion view: {src}: no JSONL tick log there (ticks-*.jsonl); for an "
+            "MCAP-logging companion use `run --view`",
+            file=sys.stderr,
+        )
+        return 2
+    cfg = read_header(log_path).get("config", {})
+    geometry = cfg.get("geometry")
+    mount = cfg.get("mount")
+    if not geometry or not mount:
+        print(
+            f"delta-companion view: {log_path}: no config header (not a tick log?)", file=sys.stderr
+        )
+        return 2
+    feed = ViewFeed(geometry, mount)
+    try:
+        server = ViewServer(feed, host, port).start()
+    except OSError as e:
+        print(f"delta-companion view: cannot serve on {host}:{port}: {e.strerror}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    print(json.dumps({"view": server.url, "following": str(log_path)}), flush=True)
+    try:
+        follow_jsonl(log_path, feed, stop)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stop.set()
+        server.close()
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    e = subparsers.add_parser("export", help="convert a tick log between JSONL and MCAP")
+    e.add_argument("input", help="tick log, JSONL or MCAP")
+    e.add_argument("output", help="output file: .mcap or .jsonl")
+    e.add_argument("--truth", default=None, help="add a `sitl world` truth CSV (MCAP output)")
+    e.set_defaults(handler=_export)
+
+    v = subparsers.add_parser(
+        "view", help="live 3D view in the browser of drone, arm and goal (read-only)"
+    )
+    v.add_argument(
+        "log",
+        help="the running companion's JSONL tick log, or its log folder (the newest is followed)",
+    )
+    v.add_argument(
+        "--addr", default="127.0.0.1:8765", help="[HOST:]PORT to serve on (default 127.0.0.1:8765)"
+    )
+    v.add_argument(
+        "--remote",
+        action="store_true",
+        help="allow a non-loopback HOST (anyone there sees the arm)",
+    )
+    v.set_defaults(handler=_view)
