@@ -347,7 +347,7 @@ def analyze(
 def analyze_cli(args: argparse.Namespace) -> int:
     try:
         res = analyze(args.log, args.truth, args.plots, args.skip_s)
-    except LogFormatError as exc:  # not a log, another version: bad input
+    except (LogFormatError, FileNotFoundError, IsADirectoryError) as exc:  # bad input
         print(f"delta-companion analyze: {exc}", file=sys.stderr)
         return 2
     except (OSError, ValueError, ImportError) as exc:

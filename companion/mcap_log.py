@@ -192,6 +192,8 @@ def _f(v: Any) -> Any:
         return v if math.isfinite(v) else None
     if isinstance(v, tuple | list):
         return [_f(c) for c in v]
+    if isinstance(v, dict):
+        return {k: _f(c) for k, c in v.items()}
     return v
 
 
