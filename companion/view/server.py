@@ -53,7 +53,8 @@ def parse_addr(text: str, *, allow_remote: bool = False) -> tuple[str, int]:
             loop = False
         if not loop:
             raise ViewAddressError(
-                f"view address: {host} is not loopback; add --view-remote to serve other hosts"
+                f"view address: {host} is not loopback; serving other hosts needs "
+                "`run --view-remote` / `view --remote`"
             )
     return host, port
 

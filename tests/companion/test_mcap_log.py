@@ -228,3 +228,18 @@ def test_export_round_trip_jsonl_mcap_jsonl(tmp_path, capsys):
     assert c.header.get("wall_minus_monotonic_s") is None
     res = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert res["input_format"] == "mcap" and res["ticks"] == 300
+
+
+def test_view_address_is_loopback_unless_asked():
+    from companion.view.server import ViewAddressError, parse_addr
+
+    assert parse_addr("8765") == ("127.0.0.1", 8765)
+    assert parse_addr("localhost:0") == ("localhost", 0)
+    assert parse_addr("[::1]:9000") == ("::1", 9000)
+    for bad in ("0.0.0.0:8765", "192.168.1.2:80", "example.com:80"):
+        with pytest.raises(ViewAddressError, match="not loopback"):
+            parse_addr(bad)
+    assert parse_addr("0.0.0.0:8765", allow_remote=True) == ("0.0.0.0", 8765)
+    for bad in ("http", "127.0.0.1:70000", ":"):
+        with pytest.raises(ViewAddressError, match="(?i)port"):
+            parse_addr(bad)
