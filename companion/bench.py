@@ -11,7 +11,10 @@ does (``companion.service.build_service``), holds a world point, and measures:
   (``baseline_fixed_rate_pose_to_servo_ms_p50`` / ``_p99``);
 - ``overrun_fraction_500hz``: ticks started more than a period late, at 500 Hz;
 - ``cpu_fraction_200hz``: CPU time of this (companion) process over wall time at 200 Hz
-  (the world runs in its own process and is not counted).
+  (the world runs in its own process and is not counted), with the JSONL tick log;
+  ``cpu_fraction_200hz_mcap`` the same with the MCAP tick log (``[log] format = "mcap"``,
+  written by the log writer's thread, which is counted), and their ratio
+  ``cpu_ratio_mcap_to_jsonl_200hz`` (issue 16 asks ≤ 1.1).
 """
 
 from __future__ import annotations
@@ -121,7 +124,7 @@ def bench_loop(seconds: float = 4.0, seed: int = 1) -> dict[str, Any]:
         try:
             ready = _read_json_line(world, 30.0)
 
-            def cfg(rate: int, timeout_s: float = 0.01) -> str:
+            def cfg(rate: int, timeout_s: float = 0.01, log_format: str = "jsonl") -> str:
                 return (
                     f"[mount]\nbase_position_frd_m = {list(MOUNT_FRD_M)}\n"
                     f"q_frd_from_base = {list(Q_FRD_FROM_BASE)}\n"
@@ -131,9 +134,11 @@ def bench_loop(seconds: float = 4.0, seed: int = 1) -> dict[str, Any]:
                     f'[pose]\nsource = "mocap"\n'
                     f'[control]\nrate_hz = {rate}\nstart_mode = "stowed"\n'
                     f'[log]\nfolder = "{folder}"\ntick_log = true\ntlog = true\n'
+                    f'format = "{log_format}"\n'
                 )
 
             p200 = _phase(cfg(200), folder, seconds, pose_sync=True)
+            mcap = _phase(cfg(200, log_format="mcap"), folder, seconds, pose_sync=True)
             base = _phase(cfg(200), folder, seconds, pose_sync=False)
             # at 500 Hz a late servo reply must not cost several periods: 1.5 ms slack
             p500 = _phase(cfg(500, 0.0015), folder, seconds, pose_sync=True)
@@ -145,10 +150,13 @@ def bench_loop(seconds: float = 4.0, seed: int = 1) -> dict[str, Any]:
     out["baseline_fixed_rate_pose_to_servo_ms_p99"] = _pct(base["lat_ms"], 99)
     out["overrun_fraction_500hz"] = p500["overrun_fraction"]
     out["cpu_fraction_200hz"] = p200["cpu_fraction"]
+    out["cpu_fraction_200hz_mcap"] = mcap["cpu_fraction"]  # the same, MCAP tick log
+    out["cpu_ratio_mcap_to_jsonl_200hz"] = mcap["cpu_fraction"] / p200["cpu_fraction"]
     out["cpu_fraction_200hz_baseline_fixed_rate"] = base["cpu_fraction"]
     out["cpu_fraction_500hz"] = p500["cpu_fraction"]
     out["tick_compute_ms_p50_200hz"] = p200["compute_ms_p50"]
     out["ticks_200hz"] = p200["ticks"]
+    out["ticks_200hz_mcap"] = mcap["ticks"]
     out["ticks_500hz"] = p500["ticks"]
     out["servo_errors_200hz"] = p200["servo_errors"]
     out["servo_errors_500hz"] = p500["servo_errors"]

@@ -415,19 +415,29 @@ def _v(v: Any) -> str:
     return "[" + ",".join(_n(c) for c in v) + "]" if v is not None else "null"
 
 
+# after the '{"timestamp":{...},' prefix, which each tick formats once
 _POSE = (
-    '{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"%s","pose":{"position":{"x":%r,"y":%r,'
-    '"z":%r},"orientation":{"x":%r,"y":%r,"z":%r,"w":%r}}}'
+    '"frame_id":"%s","pose":{"position":{"x":%r,"y":%r,"z":%r},'
+    '"orientation":{"x":%r,"y":%r,"z":%r,"w":%r}}}'
+)
+_POSE_ID = (
+    '"frame_id":"%s","pose":{"position":{"x":%r,"y":%r,"z":%r},'
+    '"orientation":{"x":0.0,"y":0.0,"z":0.0,"w":1.0}}}'
 )
 _TF = (
-    '{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"%s","child_frame_id":"%s",'
-    '"translation":{"x":%r,"y":%r,"z":%r},"rotation":{"x":%r,"y":%r,"z":%r,"w":%r}}'
+    '"parent_frame_id":"%s","child_frame_id":"%s","translation":{"x":%r,"y":%r,"z":%r},'
+    '"rotation":{"x":%r,"y":%r,"z":%r,"w":%r}}'
 )
+_TF_ID = (
+    '"parent_frame_id":"%s","child_frame_id":"%s","translation":{"x":%r,"y":%r,"z":%r},'
+    '"rotation":{"x":0.0,"y":0.0,"z":0.0,"w":1.0}}'
+)
+_TS = '{"timestamp":{"sec":%d,"nsec":%d},'
 
 
-def _tf_json(sec: int, nsec: int, parent: str, child: str, p: Any, q: Any = None) -> str:
-    w, x, y, z = q if q is not None else (1.0, 0.0, 0.0, 0.0)
-    return _TF % (sec, nsec, parent, child, p[0], p[1], p[2], x, y, z, w)
+def _tf_body(parent: str, child: str, p: Any, q: Any) -> str:
+    w, x, y, z = q
+    return _TF % (parent, child, p[0], p[1], p[2], x, y, z, w)
 
 
 class McapSink:
@@ -471,11 +481,14 @@ class McapSink:
             },
         )
         mount = (header.get("config") or {}).get("mount") or {}
-        self._mount: tuple[Any, Any] | None = None
+        self._mount_tf: str | None = None  # constant: formatted once
         if "base_position_frd_m" in mount and "q_frd_from_base" in mount:
-            self._mount = (mount["base_position_frd_m"], mount["q_frd_from_base"])
+            self._mount_tf = _tf_body(
+                "body", "base", mount["base_position_frd_m"], mount["q_frd_from_base"]
+            )
+        self._map_tf = _tf_body("map", "world", (0.0, 0.0, 0.0), _Q_MAP_FROM_NED)
         self._last_map_s = -math.inf
-        self._state_cache: dict[tuple[str, int, Any], str] = {}
+        self._state_cache: dict[tuple[str, int, Any], bytes] = {}
 
     def write(self, record: Any) -> int:
         """Log one record; returns the bytes the file grew by."""
@@ -483,6 +496,10 @@ class McapSink:
         if f is None:
             return 0
         before = f.out.pos
+        if type(record) is list:  # a batch (QueuedTickLog)
+            for one in record:
+                self.write(one)
+            return f.out.pos - before
         r = _as_dict(record)
         t = float(r["t"])
         ns = int(round(t * 1e9))
@@ -505,18 +522,18 @@ class McapSink:
         f = self._f
         assert f is not None
         ch = self._ch
-        sec, nsec = divmod(ns, 1_000_000_000)
+        msg = f.message
+        ts = _TS % divmod(ns, 1_000_000_000)
         th_meas, fk_b = r.get("th_meas"), r.get("fk_b")
         pos, q = r.get("pos"), r.get("q")
         if _ok3(th_meas):
-            tm = r.get("tm")
-            f.message(
+            msg(
                 ch["/arm/joints/measured"],
                 ns,
-                ('{"theta_rad":[%r,%r,%r],"t_read_s":%s}' % (*th_meas, _n(tm))).encode(),
+                ('{"theta_rad":[%r,%r,%r],"t_read_s":%s}' % (*th_meas, _n(r.get("tm")))).encode(),
             )
-        f.message(ch["/arm/joints/commanded"], ns, ('{"theta_rad":%s}' % _v(r["th_cmd"])).encode())
-        f.message(
+        msg(ch["/arm/joints/commanded"], ns, ('{"theta_rad":%s}' % _v(r["th_cmd"])).encode())
+        msg(
             ch["/arm/goal/base"],
             ns,
             ('{"requested_m":%s,"limited_m":%s}' % (_v(r["goal_b"]), _v(r["lim_b"]))).encode(),
@@ -524,38 +541,26 @@ class McapSink:
         tfs = []
         if t - self._last_map_s >= 1.0:
             self._last_map_s = t
-            tfs.append(_tf_json(sec, nsec, "map", "world", (0.0, 0.0, 0.0), _Q_MAP_FROM_NED))
+            tfs.append(ts + self._map_tf)
         pose_ok = _ok3(pos) and q is not None and len(q) == 4
         if pose_ok:
-            tfs.append(_tf_json(sec, nsec, "world", "body", pos, q))
-        if self._mount is not None:
-            tfs.append(_tf_json(sec, nsec, "body", "base", *self._mount))
+            tfs.append(ts + _tf_body("world", "body", pos, q))
+        if self._mount_tf is not None:
+            tfs.append(ts + self._mount_tf)
         if _ok3(fk_b):
-            tfs.append(_tf_json(sec, nsec, "base", "plate", fk_b))
-            f.message(
-                ch["/arm/plate/base"],
-                ns,
-                (_POSE % (sec, nsec, "base", *fk_b, 0.0, 0.0, 0.0, 1.0)).encode(),
-            )
+            tfs.append(ts + _TF_ID % ("base", "plate", *fk_b))
+            msg(ch["/arm/plate/base"], ns, (ts + _POSE_ID % ("base", *fk_b)).encode())
         if tfs:
-            f.message(ch["/tf"], ns, ('{"transforms":[%s]}' % ",".join(tfs)).encode())
+            msg(ch["/tf"], ns, ('{"transforms":[%s]}' % ",".join(tfs)).encode())
         ee_w = r.get("ee_w")
         if _ok3(ee_w):
-            f.message(
-                ch["/arm/plate/world"],
-                ns,
-                (_POSE % (sec, nsec, "world", *ee_w, 0.0, 0.0, 0.0, 1.0)).encode(),
-            )
+            msg(ch["/arm/plate/world"], ns, (ts + _POSE_ID % ("world", *ee_w)).encode())
         goal_w = r.get("goal_w")
         if _ok3(goal_w):
-            f.message(
-                ch["/goal/world"],
-                ns,
-                (_POSE % (sec, nsec, "world", *goal_w, 0.0, 0.0, 0.0, 1.0)).encode(),
-            )
+            msg(ch["/goal/world"], ns, (ts + _POSE_ID % ("world", *goal_w)).encode())
         pose_t = r.get("pose_t")
         if pose_t is not None and pose_ok:
-            f.message(
+            msg(
                 ch["/pose/used"],
                 ns,
                 (
@@ -574,9 +579,9 @@ class McapSink:
                     "controller": key[2],
                 },
                 separators=(",", ":"),
-            )
-        f.message(ch["/arm/state"], ns, state.encode())
-        f.message(
+            ).encode()
+        msg(ch["/arm/state"], ns, state)
+        msg(
             ch["/loop/timing"],
             ns,
             (
@@ -588,20 +593,16 @@ class McapSink:
     def _write_truth(self, ns: int, tr: dict[str, Any]) -> None:
         f = self._f
         assert f is not None
-        sec, nsec = divmod(ns, 1_000_000_000)
+        ts = _TS % divmod(ns, 1_000_000_000)
         ee = tr["ee_ned_m"]
-        f.message(
-            self._ch["/sim/truth/plate"],
-            ns,
-            (_POSE % (sec, nsec, "world", *ee, 0.0, 0.0, 0.0, 1.0)).encode(),
-        )
+        f.message(self._ch["/sim/truth/plate"], ns, (ts + _POSE_ID % ("world", *ee)).encode())
         body, q = tr.get("body_ned_m"), tr.get("q_ned_from_frd")
         if body is not None and q is not None:
             w, x, y, z = q
             f.message(
                 self._ch["/sim/truth/body"],
                 ns,
-                (_POSE % (sec, nsec, "world", *body, x, y, z, w)).encode(),
+                (ts + _POSE % ("world", *body, x, y, z, w)).encode(),
             )
 
     def close(self) -> None:
@@ -625,21 +626,32 @@ def mcap_sink_factory(
 
 class QueuedTickLog:
     """What the service calls a tick log (``write(TickRecord)``, ``event(t, text)``,
-    ``close()``, ``path``) on top of a ``LogWriter``: the loop only enqueues."""
+    ``close()``, ``path``) on top of a ``LogWriter``. The loop appends to a list and hands
+    the writer one batch of ``batch`` records (0.1 s at 200 Hz): one wake-up of the writer
+    thread per batch, not per tick. A full queue drops a whole batch (LogWriter counts 1)."""
 
-    def __init__(self, writer: Any, path: Path) -> None:
+    def __init__(self, writer: Any, path: Path, batch: int = 20) -> None:
         self.writer = writer
         self.path = path
         self.lines = 0
+        self._batch_n = batch
+        self._batch: list[Any] = []
 
     def write(self, rec: Any) -> None:
-        self.writer.submit(rec)  # a frozen TickRecord: safe to hand to the writer thread
+        b = self._batch
+        b.append(rec)  # a frozen TickRecord: safe to hand to the writer thread
         self.lines += 1
+        if len(b) >= self._batch_n:
+            self._batch = []
+            self.writer.submit(b)
 
     def event(self, t_s: float, text: str) -> None:
-        self.writer.submit({"t": t_s, "event": text})
+        self._batch.append({"t": t_s, "event": text})
 
     def close(self) -> None:
+        if self._batch:
+            self.writer.submit(self._batch)
+            self._batch = []
         self.writer.close()
 
 
