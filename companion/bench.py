@@ -14,7 +14,8 @@ does (``companion.service.build_service``), holds a world point, and measures:
   (the world runs in its own process and is not counted), with the JSONL tick log;
   ``cpu_fraction_200hz_mcap`` the same with the MCAP tick log (``[log] format = "mcap"``,
   written by the log writer's thread, which is counted), and their ratio
-  ``cpu_ratio_mcap_to_jsonl_200hz`` (issue 16 asks ≤ 1.1).
+  ``cpu_ratio_mcap_to_jsonl_200hz`` (issue 16 asks ≤ 1.1); ``cpu_ms_per_tick_200hz`` /
+  ``_mcap``: the same CPU per tick (comparable when a loaded machine ticks them unequally).
 """
 
 from __future__ import annotations
@@ -71,6 +72,7 @@ def _phase(cfg_text: str, folder: Path, seconds: float, pose_sync: bool) -> dict
             "overruns": svc.stats.overruns - ovr0,
             "overrun_fraction": (svc.stats.overruns - ovr0) / max(1, n),
             "cpu_fraction": cpu / wall,
+            "cpu_ms_per_tick": 1e3 * cpu / max(1, n),
             "lat_ms": [1e3 * x for x in svc.stats.pose_to_write_s],
             "compute_ms_p50": 1e3 * (_pct(svc.stats.compute_s, 50) or 0.0),
             "mode": svc.modes.mode.name,
@@ -152,6 +154,9 @@ def bench_loop(seconds: float = 4.0, seed: int = 1) -> dict[str, Any]:
     out["cpu_fraction_200hz"] = p200["cpu_fraction"]
     out["cpu_fraction_200hz_mcap"] = mcap["cpu_fraction"]  # the same, MCAP tick log
     out["cpu_ratio_mcap_to_jsonl_200hz"] = mcap["cpu_fraction"] / p200["cpu_fraction"]
+    # the same per tick: fair when a loaded machine lets the two phases tick differently
+    out["cpu_ms_per_tick_200hz"] = p200["cpu_ms_per_tick"]
+    out["cpu_ms_per_tick_200hz_mcap"] = mcap["cpu_ms_per_tick"]
     out["cpu_fraction_200hz_baseline_fixed_rate"] = base["cpu_fraction"]
     out["cpu_fraction_500hz"] = p500["cpu_fraction"]
     out["tick_compute_ms_p50_200hz"] = p200["compute_ms_p50"]

@@ -276,7 +276,11 @@ tlog = true
 
 
 def _start(
-    spec: RunSpec, world_args: list[str], folder: Path, env: dict[str, str]
+    spec: RunSpec,
+    world_args: list[str],
+    folder: Path,
+    env: dict[str, str],
+    view: str | None = None,
 ) -> tuple[subprocess.Popen[str], subprocess.Popen[str], GcsClient]:
     """Start the world, then the companion on the endpoints it printed; wait for the arm."""
     world = comp = None
@@ -289,7 +293,10 @@ def _start(
         cfg.write_text(_companion_config(spec, ready, folder))
         total = spec.settle_s + spec.duration_s + 6.0
         comp = _popen(
-            ["run", "--config", str(cfg), "--duration", str(total)], folder / "companion.err", env
+            ["run", "--config", str(cfg), "--duration", str(total)]
+            + (["--view", view] if view else []),
+            folder / "companion.err",
+            env,
         )
         gcs = GcsClient(ready["gcs"])
         if not gcs.wait_arm(20.0):
@@ -304,7 +311,12 @@ def _start(
 
 
 def run_one(
-    spec: RunSpec, out: Path, *, verbose: bool = False, start_gate: Any = None
+    spec: RunSpec,
+    out: Path,
+    *,
+    verbose: bool = False,
+    start_gate: Any = None,
+    view: str | None = None,
 ) -> RunResult:
     """One world + one companion + the GCS script; returns the logs to score.
 
@@ -337,7 +349,7 @@ def run_one(
     gate = start_gate if start_gate is not None else contextlib.nullcontext()
     try:
         with gate:
-            world, comp, gcs = _start(spec, world_args, folder, env)
+            world, comp, gcs = _start(spec, world_args, folder, env, view)
         c = ArmCommand
         if spec.scenario == "tracking":
             gcs.pump(spec.settle_s)  # scored over the same stretch of wind as the holds
@@ -568,10 +580,12 @@ def _run_plan(
     parallel: int,
     results: dict[str, RunResult],
     progress: Any = None,
+    view: str | None = None,
 ) -> None:
     """Run every (world, companion, GCS) triple of the plan, ``parallel`` at a time (each
     world is its own process with the run's seed and wind); results keyed
-    ``scenario-source-controller``."""
+    ``scenario-source-controller``. With ``view`` ([HOST:]PORT) every companion serves the
+    live view there, one run at a time."""
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil  # noqa: F401  (imported once, before the threads)
 
@@ -580,7 +594,7 @@ def _run_plan(
     def one(spec: RunSpec) -> RunResult:
         if progress:
             progress(f"run: {spec.scenario} / {spec.pose_source} / {spec.controller} …")
-        return run_one(spec, out, start_gate=gate)
+        return run_one(spec, out, start_gate=gate, view=view)
 
     errors: list[str] = []
     with ThreadPoolExecutor(max_workers=max(1, parallel)) as pool:
@@ -607,6 +621,7 @@ def run_demo(
     plots: bool = True,
     imu_settle_s: float = 8.0,
     parallel: int = 1,
+    view: str | None = None,
 ) -> dict[str, Any]:
     from .analyze import THESIS_TABLES
 
@@ -647,7 +662,7 @@ def run_demo(
             RunSpec("tracking", c, "autopilot", duration_s, seed, wind, flavor, True, imu_settle_s)
             for c in ("thesis", "ours")
         ]
-    _run_plan(plan, out, parallel, results, progress)
+    _run_plan(plan, out, 1 if view else parallel, results, progress, view)
 
     def run_all(scn: str, ctls: tuple[str, ...], src: str) -> dict[str, RunResult]:
         return {c: results[f"{scn}-{src}-{c}"] for c in ctls}
@@ -822,6 +837,18 @@ def run_demo_cli(args: argparse.Namespace) -> int:
         print("delta-companion demo: --settle must be in [0, 60] s", file=sys.stderr)
         return 2
 
+    view = getattr(args, "view", None)
+    if view is not None:
+        from .view.server import ViewAddressError, parse_addr
+
+        try:
+            host, port = parse_addr(view)
+        except ViewAddressError as e:
+            print(f"delta-companion demo: --view: {e}", file=sys.stderr)
+            return 2
+        if not args.json:
+            print(f"live view: http://{host}:{port}/ (runs one at a time)", file=sys.stderr)
+
     def progress(msg: str) -> None:
         if not args.json:
             print(msg, file=sys.stderr, flush=True)
@@ -838,6 +865,7 @@ def run_demo_cli(args: argparse.Namespace) -> int:
             plots=not args.no_plots,
             parallel=_parallel_from_env(),
             imu_settle_s=args.settle,
+            view=view,
         )
     except DemoError as e:
         print(f"delta-companion demo: {e}", file=sys.stderr)

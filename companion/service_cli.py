@@ -93,6 +93,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "(the IMU filter's settling; the same for all runs so all face the same wind; default 8)",
     )
     d.add_argument("--no-plots", action="store_true")
+    d.add_argument(
+        "--view",
+        default=None,
+        metavar="[HOST:]PORT",
+        help="each run's companion serves the live view here (loopback; runs one at a time)",
+    )
     d.set_defaults(handler=_demo)
 
     a = subparsers.add_parser(
