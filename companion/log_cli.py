@@ -116,10 +116,26 @@ def newest_tick_log(path: Path) -> Path | None:
     return logs[-1] if logs else None
 
 
-def follow_jsonl(path: Path, feed: Any, stop: Any, poll_s: float = 0.05) -> None:
-    """Publish every complete new tick line of a growing JSONL tick log to ``feed``."""
+def follow_jsonl(path: Path, feed: Any, stop: Any, start_offset: int, poll_s: float = 0.05) -> None:
+    """Publish every complete tick line of a growing JSONL tick log from ``start_offset`` on
+    to ``feed`` (the last tick before it first, so the page has something to draw)."""
+
+    def publish(line: bytes) -> bool:
+        try:
+            obj = json.loads(line)
+        except ValueError:
+            return False
+        if isinstance(obj, dict) and "mode" in obj and "th_cmd" in obj:
+            feed.publish(obj)
+            return True
+        return False
+
     with path.open("rb") as fh:
-        fh.seek(0, 2)
+        fh.seek(max(0, start_offset - 65536))
+        for line in reversed(fh.read(start_offset - fh.tell()).split(b"\n")[1:]):
+            if publish(line):
+                break
+        fh.seek(start_offset)
         buf = b""
         while not stop.is_set():
             chunk = fh.read()
@@ -129,12 +145,7 @@ def follow_jsonl(path: Path, feed: Any, stop: Any, poll_s: float = 0.05) -> None
             buf += chunk
             *lines, buf = buf.split(b"\n")
             for line in lines:
-                try:
-                    obj = json.loads(line)
-                except ValueError:
-                    continue
-                if isinstance(obj, dict) and "mode" in obj and "th_cmd" in obj:
-                    feed.publish(obj)
+                publish(line)
 
 
 def _view(args: argparse.Namespace) -> int:
@@ -173,9 +184,10 @@ def _view(args: argparse.Namespace) -> int:
         print(f"delta-companion view: cannot serve on {host}:{port}: {e.strerror}", file=sys.stderr)
         return 2
     stop = threading.Event()
+    start = log_path.stat().st_size  # lines from here on are followed, none missed
     print(json.dumps({"view": server.url, "following": str(log_path)}), flush=True)
     try:
-        follow_jsonl(log_path, feed, stop)
+        follow_jsonl(log_path, feed, stop, start)
     except KeyboardInterrupt:
         pass
     finally:

@@ -243,3 +243,48 @@ def test_view_address_is_loopback_unless_asked():
     for bad in ("http", "127.0.0.1:70000", ":"):
         with pytest.raises(ViewAddressError, match="(?i)port"):
             parse_addr(bad)
+
+
+def test_view_command_follows_a_growing_jsonl_log(tmp_path):
+    """`delta-companion view LOG` in a real process: the page's /state shows the newest tick
+    appended to the log, and the server answers nothing but GET."""
+    import os
+    import time
+    import urllib.error
+    import urllib.request
+
+    from tests._proc import stop_process
+
+    log = tmp_path / "ticks-1.jsonl"
+    j = TickLogWriter(log, HEADER)
+    recs = _ticks(40)
+    j.write(recs[0])
+    p = subprocess.Popen(
+        [sys.executable, "-m", "companion", "view", str(tmp_path), "--addr", "127.0.0.1:0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, HOME=str(tmp_path)),
+    )  # fmt: skip
+    try:
+        ready = json.loads(p.stdout.readline())
+        assert ready["following"] == str(log)
+        url = ready["view"]
+        for r in recs[1:]:
+            j.write(r)
+        end = time.monotonic() + 10.0
+        state: dict = {}
+        while time.monotonic() < end and state.get("t") != recs[-1].t:
+            with urllib.request.urlopen(url + "state", timeout=5) as resp:
+                state = json.loads(resp.read())
+            time.sleep(0.05)
+        assert state["t"] == recs[-1].t and state["theta_rad"] == list(recs[-1].th_meas)
+        assert state["geometry"] == HEADER["config"]["geometry"]
+        assert len(state["err"]) >= 2  # plate − goal history over the last seconds
+        page = urllib.request.urlopen(url, timeout=5).read().decode()
+        assert 'src="view.js"' in page and "http" not in page.replace(url, "")  # no CDN
+        req = urllib.request.Request(url + "state", data=b"x", method="PUT")
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(req, timeout=5)
+        assert e.value.code == 405
+    finally:
+        j.close()
+        stop_process(p)
