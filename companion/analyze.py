@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .mcap_log import LogFormatError, read_log
+from .mcap_log import LogFormatError, read_log, truth_from_log
 
 __all__ = [
     "ErrorStats",
@@ -328,6 +328,8 @@ def analyze(
         0.0,
     )
     truth = load_truth(truth_path, q_mount) if truth_path else None
+    if truth is None:
+        truth = truth_from_log(contents.truth, q_mount)  # an MCAP log's /sim/truth, if any
     result: dict[str, Any] = {}
     figures = {"tracking": 2, "fk_vs_truth": 5, "hold_world": 8}
     candidates: list[Series] = [tracking_series(ticks, skip_s)]

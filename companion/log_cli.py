@@ -80,6 +80,9 @@ def _truth_rows(path: str | Path) -> list[dict[str, Any]]:
                 "ee_ned_m": [float(cols[k][i]) for k in ("ee_n", "ee_e", "ee_d")],
                 "body_ned_m": [float(cols[k][i]) for k in ("pos_n", "pos_e", "pos_d")],
                 "q_ned_from_frd": [float(cols[k][i]) for k in ("q_w", "q_x", "q_y", "q_z")],
+                "base_ned_m": [float(cols[k][i]) for k in ("base_n", "base_e", "base_d")],
+                "theta_rad": [float(cols[k][i]) for k in ("theta1", "theta2", "theta3")],
+                "pace_lag_s": float(cols["pace_lag_s"][i]) if "pace_lag_s" in cols else 0.0,
             }
         )
     return out

@@ -24,10 +24,13 @@ Topics (frames: world = NED, body = FRD, base = the arm's base frame, x toward l
     /arm/state             delta.ArmState      mode, flags (int), flag_names, controller
     /loop/timing           delta.LoopTiming    dt_s, late_s, overruns
     /events                foxglove.Log        mode changes, faults, commands
+    /sim/truth             delta.Truth         the simulator's truth row: ee_ned_m, base_ned_m,
+                                               body_ned_m, q_ned_from_frd, theta_rad, pace_lag_s
     /sim/truth/plate       foxglove.PoseInFrame  the simulator's true plate, frame world
     /sim/truth/body        foxglove.PoseInFrame  the simulator's true body pose, frame world
 
-(the two /sim/truth topics come from ``delta-companion export --truth``). Quaternions in
+(the /sim/truth topics come from ``delta-companion export --truth``; ``analyze`` uses them
+when no --truth CSV is given). Quaternions in
 the delta.* messages are (w, x, y, z) lists; in the foxglove.* ones named fields x, y, z, w.
 
 Crash safety: chunks go to the OS as each one is closed (the file is unbuffered), so after a
@@ -62,6 +65,7 @@ __all__ = [
     "QueuedTickLog",
     "open_mcap_tick_log",
     "TOPICS",
+    "truth_from_log",
 ]
 
 LOG_VERSION = 1
@@ -146,6 +150,18 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "controller": {"type": "string"},
         },
     },
+    "delta.Truth": {
+        "type": "object",
+        "description": "the simulator's truth row (sitl world --truth-log), NED m, (w, x, y, z)",
+        "properties": {
+            "ee_ned_m": _ARR3,
+            "base_ned_m": _ARR3,
+            "body_ned_m": _ARR3,
+            "q_ned_from_frd": {"type": "array", "items": _NUM, "minItems": 4, "maxItems": 4},
+            "theta_rad": _ARR3,
+            "pace_lag_s": _NUM,
+        },
+    },
     "delta.LoopTiming": {
         "type": "object",
         "properties": {"dt_s": _NUM, "late_s": _NUM, "overruns": {"type": "integer"}},
@@ -165,6 +181,7 @@ TOPICS: dict[str, str] = {
     "/arm/state": "delta.ArmState",
     "/loop/timing": "delta.LoopTiming",
     "/events": "foxglove.Log",
+    "/sim/truth": "delta.Truth",
     "/sim/truth/plate": "foxglove.PoseInFrame",
     "/sim/truth/body": "foxglove.PoseInFrame",
 }
@@ -595,6 +612,7 @@ class McapSink:
         assert f is not None
         ts = _TS % divmod(ns, 1_000_000_000)
         ee = tr["ee_ned_m"]
+        f.message(self._ch["/sim/truth"], ns, json.dumps(_f(tr), separators=(",", ":")).encode())
         f.message(self._ch["/sim/truth/plate"], ns, (ts + _POSE_ID % ("world", *ee)).encode())
         body, q = tr.get("body_ned_m"), tr.get("q_ned_from_frd")
         if body is not None and q is not None:
@@ -692,10 +710,6 @@ def _v3(d: dict[str, Any]) -> list[float]:
     return [d["x"], d["y"], d["z"]]
 
 
-def _q(d: dict[str, Any]) -> list[float]:
-    return [d["w"], d["x"], d["y"], d["z"]]
-
-
 def _iter_records(fh: Any) -> Iterator[Any]:
     from mcap.stream_reader import StreamReader
 
@@ -714,7 +728,6 @@ def read_mcap(path: str | Path) -> LogContents:
     cur: dict[str, Any] | None = None
     cur_ns = -1
     truncated = True
-    tr_cur: dict[str, Any] | None = None
     with p.open("rb") as fh:
         if fh.read(len(MAGIC)) != MAGIC:
             raise LogFormatError(f"{p}: not a tick log (neither JSONL nor MCAP)")
@@ -731,16 +744,11 @@ def read_mcap(path: str | Path) -> LogContents:
                     if topic == "/events":
                         events.append({"t": rec.log_time / 1e9, "event": obj.get("message", "")})
                         continue
-                    if topic.startswith("/sim/truth/"):
-                        if tr_cur is None or tr_cur["_ns"] != rec.log_time:
-                            tr_cur = {"_ns": rec.log_time, "t": rec.log_time / 1e9}
-                            truth.append(tr_cur)
-                        if topic == "/sim/truth/plate":
-                            tr_cur["ee_ned_m"] = _v3(obj["pose"]["position"])
-                        else:
-                            tr_cur["body_ned_m"] = _v3(obj["pose"]["position"])
-                            tr_cur["q_ned_from_frd"] = _q(obj["pose"]["orientation"])
+                    if topic == "/sim/truth":
+                        truth.append({**obj, "t": rec.log_time / 1e9})
                         continue
+                    if topic.startswith("/sim/truth/"):
+                        continue  # the same rows, as poses for Foxglove
                     if cur is None or rec.log_time != cur_ns:
                         cur_ns = rec.log_time
                         cur = _empty_tick(rec.log_time / 1e9)
@@ -756,8 +764,6 @@ def read_mcap(path: str | Path) -> LogContents:
     if header is None:
         raise LogFormatError(f"{p}: an MCAP file, but not a delta-companion tick log")
     ticks = [tk for tk in ticks if "mode" in tk]  # a tick torn between chunks is dropped
-    for tr in truth:
-        tr.pop("_ns", None)
     return LogContents(header, ticks, events, truth, truncated, "mcap")
 
 
@@ -865,3 +871,22 @@ def read_log(path: str | Path) -> LogContents:
     if head[:1] not in (b"{", b"\n", b" ", b"\r") and head:
         raise LogFormatError(f"{p}: not a tick log (neither JSONL nor MCAP)")
     return read_jsonl(p)
+
+
+def truth_from_log(rows: list[dict[str, Any]], q_frd_from_base: Any) -> Any:
+    """``analyze.Truth`` from a log's /sim/truth rows (as ``analyze.load_truth`` builds it
+    from the CSV), or None when there are none."""
+    if not rows:
+        return None
+    import numpy as np
+
+    from .analyze import Truth, ee_in_base
+
+    def col(k: str, n: int) -> Any:
+        return np.array([r.get(k) or [math.nan] * n for r in rows], dtype=float)
+
+    t = np.array([r["t"] for r in rows], dtype=float)
+    ee, base, body, q = col("ee_ned_m", 3), col("base_ned_m", 3), col("body_ned_m", 3), None
+    q = col("q_ned_from_frd", 4)
+    lag = np.array([r.get("pace_lag_s", 0.0) or 0.0 for r in rows], dtype=float)
+    return Truth(t, ee, ee_in_base(ee, base, q, q_frd_from_base), body, q, base, lag)

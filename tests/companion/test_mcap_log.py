@@ -288,3 +288,48 @@ def test_view_command_follows_a_growing_jsonl_log(tmp_path):
     finally:
         j.close()
         stop_process(p)
+
+
+def test_truth_exported_into_mcap_gives_analyze_the_same_tables(tmp_path, capsys):
+    from sitl.truth import TRUTH_COLUMNS, TruthLogger
+
+    recs = _ticks(400)
+    j = TickLogWriter(tmp_path / "a.jsonl", HEADER)
+    for r in recs:
+        j.write(r)
+    j.close()
+    rng = np.random.default_rng(5)
+    truth = TruthLogger.open(tmp_path / "truth.csv")
+    m = CFG.mount
+    for k in range(0, 800):  # 400 Hz truth rows spanning the log
+        t = recs[0].t - 0.01 + 0.0025 * k
+        row = dict.fromkeys(TRUTH_COLUMNS, 0.0)
+        q = tf.from_euler_zyx(0.1 * math.sin(t), 0.05, 0.3 * t)
+        pos = (1.0, -2.0, -5.0 + 0.01 * math.sin(5 * t))
+        base = tuple(p + d for p, d in zip(pos, tf.rotate(q, m.base_position_frd_m), strict=True))
+        ee = world_from_base((0.0, 0.01, -0.24), BodyPose(t, pos, q), m.base_position_frd_m,
+                             m.q_frd_from_base)  # fmt: skip
+        ee = tuple(e + 0.003 * rng.standard_normal() for e in ee)
+        for keys, vals in (
+            (("pos_n", "pos_e", "pos_d"), pos),
+            (("q_w", "q_x", "q_y", "q_z"), q),
+            (("base_n", "base_e", "base_d"), base),
+            (("ee_n", "ee_e", "ee_d"), ee),
+        ):
+            row.update(zip(keys, vals, strict=True))  # fmt: skip
+        row["t_s"] = t
+        truth.write([row[c] for c in TRUTH_COLUMNS])
+    truth.close()
+    assert main(["analyze", str(tmp_path / "a.jsonl"), "--truth", str(tmp_path / "truth.csv"),
+                 "--json", "--skip-s", "0.1"]) == 0  # fmt: skip
+    want = json.loads(capsys.readouterr().out)
+    assert main(["export", str(tmp_path / "a.jsonl"), str(tmp_path / "b.mcap"),
+                 "--truth", str(tmp_path / "truth.csv")]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert len(read_log(tmp_path / "b.mcap").truth) == 800
+    assert main(["analyze", str(tmp_path / "b.mcap"), "--json", "--skip-s", "0.1"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert set(got) == set(want) == {"tracking", "fk_vs_truth", "hold_world"}
+    for name in want:
+        for k in ("mean_m", "rmse_m", "std_m"):
+            assert got[name][k] == pytest.approx(want[name][k], abs=2e-7), (name, k)
