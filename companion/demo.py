@@ -594,6 +594,8 @@ def _run_plan(
     def one(spec: RunSpec) -> RunResult:
         if progress:
             progress(f"run: {spec.scenario} / {spec.pose_source} / {spec.controller} …")
+        if view is None:
+            return run_one(spec, out, start_gate=gate)
         return run_one(spec, out, start_gate=gate, view=view)
 
     errors: list[str] = []

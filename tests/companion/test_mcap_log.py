@@ -333,3 +333,20 @@ def test_truth_exported_into_mcap_gives_analyze_the_same_tables(tmp_path, capsys
     for name in want:
         for k in ("mean_m", "rmse_m", "std_m"):
             assert got[name][k] == pytest.approx(want[name][k], abs=2e-7), (name, k)
+
+
+def test_demo_view_reaches_every_run_one_at_a_time(monkeypatch, tmp_path, capsys):
+    from companion import demo
+
+    seen = []
+
+    def fake_run_one(spec, out, *, verbose=False, start_gate=None, view=None):
+        seen.append((view, start_gate))
+        raise demo.DemoError("stop here")
+
+    monkeypatch.setattr(demo, "run_one", fake_run_one)
+    monkeypatch.setenv("DELTA_DEMO_PARALLEL", "3")
+    rc = main(["demo", "--view", "8799", "--scenarios", "hold_world", "--out", str(tmp_path)])
+    assert rc == 1 and seen and all(v == ("8799", None) for v in seen)  # no gate: one at a time
+    assert "http://127.0.0.1:8799/" in capsys.readouterr().err
+    assert main(["demo", "--view", "10.0.0.1:80", "--out", str(tmp_path)]) == 2
