@@ -350,3 +350,12 @@ def test_demo_view_reaches_every_run_one_at_a_time(monkeypatch, tmp_path, capsys
     assert rc == 1 and seen and all(v == ("8799", None) for v in seen)  # no gate: one at a time
     assert "http://127.0.0.1:8799/" in capsys.readouterr().err
     assert main(["demo", "--view", "10.0.0.1:80", "--out", str(tmp_path)]) == 2
+
+
+def test_log_format_key_is_checked():
+    from companion.config import ConfigError, parse_config
+
+    assert parse_config({"log": {"format": "mcap"}}).log.format == "mcap"
+    assert parse_config({}).log.format == "jsonl"
+    with pytest.raises(ConfigError, match=r"log\.format: must be one of jsonl, mcap, got 'csv'"):
+        parse_config({"log": {"format": "csv"}})
