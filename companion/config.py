@@ -699,7 +699,9 @@ def parse_config(
     d_l = LogConfig()
     t = c.table(data, "log")
     c.unknown(
-        t, "log", {"folder", "tick_log", "tlog", "format", "max_file_mb", "max_files", "queue_records"}
+        t,
+        "log",
+        {"folder", "tick_log", "tlog", "format", "max_file_mb", "max_files", "queue_records"},
     )
     log = LogConfig(
         folder=c.string(t, "log", "folder", d_l.folder, nonempty=True),
