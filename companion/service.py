@@ -154,6 +154,7 @@ class PoseKeeper:
         self.armed: bool | None = None
         self.landed: bool | None = None
         self.n_samples = 0
+        self._imu_has_q = False  # the IMU stream carries its own orientation
 
     def feed(self, s: Any) -> None:
         if isinstance(s, HeartbeatSample):
@@ -174,9 +175,12 @@ class PoseKeeper:
                 self.raw_q, self.raw_q_t, self.raw_q_rx = s.q_ned_from_frd, s.t_s, s.rx_t_s
                 self.raw_p, self.raw_p_t, self.raw_p_rx = s.position_ned_m, s.t_s, s.rx_t_s
         elif isinstance(s, AttitudeSample):
-            # autopilot: the attitude of the pose; imu: the raw attitude the thesis's way uses
-            # (the IMU's own orientation output), not fed to our IMU filter
-            self.raw_q, self.raw_q_t, self.raw_q_rx = s.q_ned_from_frd, s.t_s, s.rx_t_s
+            # only the configured source's attitude: autopilot, the attitude of the pose;
+            # imu, the autopilot's attitude is that of its own IMU, the raw attitude the
+            # thesis's way uses while the IMU stream carries no orientation of its own (not
+            # fed to our IMU filter); mocap, never (the mocap sample carries the attitude)
+            if src == "autopilot" or (src == "imu" and not self._imu_has_q):
+                self.raw_q, self.raw_q_t, self.raw_q_rx = s.q_ned_from_frd, s.t_s, s.rx_t_s
             use = src == "autopilot"
         elif isinstance(s, PositionSample):
             if src == "autopilot" and s.source == "autopilot":
@@ -188,6 +192,7 @@ class PoseKeeper:
             if src == "imu":
                 use = True
                 if s.q_orientation is not None and all(math.isfinite(c) for c in s.q_orientation):
+                    self._imu_has_q = True  # from now on the IMU's own attitude only
                     q = s.q_orientation
                     if s.frame == "imu":
                         q = tf.normalize(tf.multiply(q, self._q_imu_from_frd))

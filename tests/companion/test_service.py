@@ -190,6 +190,33 @@ def test_pose_keeper_sources_and_staleness():
     assert pi.n_samples == 1 and pi.raw_pose(2.01)[1]
 
 
+def test_pose_keeper_keeps_to_the_configured_source_attitude():
+    """Issue 14: the autopilot's ATTITUDE_QUATERNION between mocap samples (or between an
+    external IMU's orientation outputs) must not replace the configured source's attitude."""
+    from companion.service import PoseKeeper
+    from drivers.samples import AttitudeSample, ImuSample, OdometrySample
+    from kinematics import transforms as tf
+
+    q_mocap = tf.from_euler_zyx(0.02, -0.01, 0.5)
+    q_ap = tf.from_euler_zyx(-0.03, 0.04, 0.45)  # the autopilot's (different) estimate
+    pk = PoseKeeper("mocap", None, stale_s=0.1)
+    pk.feed(OdometrySample(1.0, 1.0, (1.0, 2.0, -3.0), q_mocap, None, None, "mocap"))
+    pk.feed(AttitudeSample(1.005, 1.005, q_ap, (0.0, 0.0, 0.0), "autopilot"))
+    pose, fresh = pk.raw_pose(1.006)
+    assert fresh and pose.q_ned_from_frd == q_mocap and pose.t_s == 1.0
+    # IMU only with an IMU that sends its orientation: that orientation, never the autopilot's
+    pi = PoseKeeper("imu", None, stale_s=0.1, imu_frame="imu")
+    pi.feed(ImuSample(2.0, 2.0, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0), "imu", "xsens", q_mocap))
+    pi.feed(AttitudeSample(2.002, 2.002, q_ap, (0.0, 0.0, 0.0), "autopilot"))
+    pose, _ = pi.raw_pose(2.003)
+    assert pose.q_ned_from_frd == pytest.approx(q_mocap, abs=1e-12)
+    # the autopilot's own IMU (no orientation in HIGHRES_IMU): its attitude is the IMU's
+    pa = PoseKeeper("imu", None, stale_s=0.1, imu_frame="frd")
+    pa.feed(ImuSample(3.0, 3.0, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0), "frd", "autopilot"))
+    pa.feed(AttitudeSample(3.001, 3.001, q_ap, (0.0, 0.0, 0.0), "autopilot"))
+    assert pa.raw_pose(3.002)[0].q_ned_from_frd == q_ap
+
+
 def test_exception_in_the_loop_torques_off_even_with_stop_policy_hold(chain, tmp_path):
     cfg = parse_config(
         {
