@@ -94,6 +94,10 @@ class ControllerSettings:
     friction_nm: float = 0.0
     masses: object | None = None  # kinematics.dynamics.Masses for the load torque
     accel_filter_s: float = 0.01  # low-pass of the θ̈ estimate
+    # the speed/acceleration limiter (ours, off); False: the thesis's way, the clamped goal
+    # straight to IK every tick
+    motion_limit: bool = True
+    jump_tolerance_m: float = 0.003  # limiter's allowance for sensor noise (see limit_motion)
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,14 +214,27 @@ def limit_motion(
     max_speed_m_s: float,
     max_accel_m_s2: float,
     target_a_m_s2: Sequence[float] | None = None,
+    *,
+    tolerance_m: float = 0.0,
+    engaged: bool = False,
 ) -> tuple[Vec3, Vec3, bool]:
-    """One step of a speed- and acceleration-limited follower (base frame).
+    """One step of a speed- and acceleration-limited follower (base frame): a safety
+    limiter for jumps (a new goal, a mode change, a pose that comes back), not a filter.
 
-    Within the limits it lands exactly on the target each tick (no lag); otherwise (a jump
-    in the target, a target faster than the limits) a critically damped follower with the
-    target's velocity fed forward, acceleration and speed clipped and the approach speed
-    bounded by the braking law √(2 a d): never a step, and it converges back to exact
-    landing. Returns (p, v, limited)."""
+    It lands exactly on the target each tick (no lag, no error added) while the step is
+    within the speed limit and its departure from the last velocity, ‖e − v·dt‖ (e = target −
+    p; v the target's own velocity when it is given, else the last step's), is within what
+    the acceleration limit allows in one tick, a·dt², plus ``tolerance_m``: the allowance
+    for sensor noise, for a pose that arrives at a lower rate than the ticks (a staircase)
+    and for ticks of uneven length, whose second difference would otherwise read as tens of
+    m/s² and engage the limiter on most ticks of a steady hold. Otherwise (a jump larger
+    than the allowance, a target faster than the limits) a critically damped follower with
+    the target's velocity fed forward, acceleration and speed clipped and the approach speed
+    bounded by the braking law √(2 a d). ``engaged`` (the last tick was limited): the
+    allowance is a·dt² alone and the landing velocity must be within a·dt of the target's,
+    so that the follower hands back to exact landing only within the limits (never a step
+    at the end of a limited move), and noise below the allowance does not re-engage it
+    (hysteresis). Returns (p, v, limited)."""
     e = [target_m[k] - p_m[k] for k in range(3)]
     tv = target_v_m_s if target_v_m_s is not None else (0.0, 0.0, 0.0)
     # exact-landing velocity
@@ -225,10 +242,20 @@ def limit_motion(
     dv = [v_exact[k] - v_m_s[k] for k in range(3)]
     dvn = math.sqrt(sum(c * c for c in dv))
     vn = math.sqrt(sum(c * c for c in v_exact))
-    if dvn <= max_accel_m_s2 * dt_s * (1.0 + 1e-9) and vn <= max_speed_m_s * (1.0 + 1e-9):
+    allow_dv = max_accel_m_s2 * dt_s + (0.0 if engaged else max(0.0, tolerance_m) / dt_s)
+    ok = dvn <= allow_dv * (1.0 + 1e-9) and vn <= max_speed_m_s * (1.0 + 1e-9)
+    if ok and engaged:
+        # hand back only at the target's own velocity (within one tick's acceleration): the
+        # next tick's exact landing then needs no more than the limits either
+        rel = math.sqrt(sum((v_exact[k] - tv[k]) ** 2 for k in range(3)))
+        ok = rel <= max_accel_m_s2 * dt_s * (1.0 + 1e-9)
+    if ok:
+        # the velocity carried to the next tick: the target's own when known (a filter's
+        # velocity, smooth), else the step just made
+        vo = target_v_m_s if target_v_m_s is not None and _finite(target_v_m_s) else v_exact
         return (
             (float(target_m[0]), float(target_m[1]), float(target_m[2])),
-            (v_exact[0], v_exact[1], v_exact[2]),
+            (float(vo[0]), float(vo[1]), float(vo[2])),
             False,
         )
     # otherwise a critically damped second-order follower toward the target (its velocity
@@ -315,9 +342,16 @@ def step(
     ta = None
     if tv is not None and state.target_v_m_s is not None:
         ta = tuple((tv[k] - state.target_v_m_s[k]) / dt_s for k in range(3))
-    p, v, limited = limit_motion(
-        state.p_m, state.v_m_s, clamped, tv, dt_s, s.max_speed_m_s, s.max_accel_m_s2, ta
-    )
+    if s.motion_limit:
+        p, v, limited = limit_motion(
+            state.p_m, state.v_m_s, clamped, tv, dt_s, s.max_speed_m_s, s.max_accel_m_s2, ta,
+            tolerance_m=s.jump_tolerance_m, engaged=state.target_m is not None
+            and state.p_m != state.target_m,
+        )  # fmt: skip
+    else:  # the thesis's way: the clamped goal straight to IK, no limiter
+        p = clamped
+        v = tuple((clamped[k] - state.p_m[k]) / dt_s for k in range(3))  # type: ignore[assignment]
+        limited = False
     if limited:
         flags |= Flags.RATE_LIMITED
     if kin.workspace_margin_m(s.geometry, p) < 0.0:

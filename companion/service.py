@@ -334,6 +334,7 @@ class CompanionService:
             joint_min_rad=cfg.servos.joint_min_rad,
             joint_max_rad=cfg.servos.joint_max_rad,
             feedforward=c.feedforward and ours,
+            motion_limit=c.controller != "thesis",  # the thesis's way has no limiter
             **(_servo_model_ff(cfg) if ours else {}),
         )
         self.modes = ModeMachine(

@@ -263,3 +263,62 @@ def test_clamp_of_a_moving_goal_outside_is_warm_started_from_the_last_target():
         cold, _ = kin.nearest_reachable(G, goal, s.workspace_margin_m)
         assert np.allclose(cmd.clamped_base_m, cold, atol=1e-6)
         assert kin.workspace_margin_m(G, cmd.clamped_base_m) >= s.workspace_margin_m - 1e-9
+
+
+def _noisy_hold_goals(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A steady hold's base-frame goal as a pose filter delivers it (issue 14): the drone's
+    hover wander, a staircase of 100 Hz samples at 200 Hz ticks with 0.3 mm of jitter on
+    every sample, and the wander's velocity (the filter's, smooth)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.005
+    w = np.array([0.7, 0.5, 0.9])
+    amp = np.array([0.004, 0.004, 0.002])
+    wander = amp * np.sin(w * t[:, None])
+    vel = amp * w * np.cos(w * t[:, None])
+    samples = wander[::2] + rng.normal(0.0, 0.0003, wander[::2].shape)
+    return np.array((0.0, 0.0, -0.24)) + np.repeat(samples, 2, axis=0)[:n], vel
+
+
+def test_limiter_does_not_engage_on_sensor_noise_in_a_steady_hold():
+    """Issue 14: the limiter tripped on a pose's noise and staircase (RATE_LIMITED on most
+    hold ticks, the limited goal off the wanted one by mm); now < 1 % of ticks and
+    RMS(wanted − limited) ≤ 0.1 mm."""
+    s = settings_(feedforward=False)
+    goals, vel = _noisy_hold_goals(1000, 3)
+    state = initial_state(s, kin.ik_least_travel(G, tuple(goals[0])))
+    limited, diff = [], []
+    for g, v in zip(goals, vel, strict=True):
+        state, cmd = step(s, state, tuple(g), 0.005, goal_v_base_m_s=tuple(v))
+        limited.append(bool(cmd.flags & Flags.RATE_LIMITED))
+        diff.append(np.subtract(cmd.goal_base_m, cmd.limited_base_m))
+    assert np.mean(limited) < 0.01
+    assert np.sqrt(np.mean(np.square(diff), axis=0)).max() <= 0.0001
+
+
+def test_limiter_still_limits_a_jump_in_a_noisy_hold_and_hands_back():
+    s = settings_(feedforward=False, max_speed_m_s=0.5)
+    goals, vel = _noisy_hold_goals(600, 4)
+    goals[100:] += (0.04, 0.0, -0.02)  # a new goal 4.5 cm away
+    state = initial_state(s, kin.ik_least_travel(G, tuple(goals[0])))
+    ps, flags = [], []
+    for g, v in zip(goals, vel, strict=True):
+        state, cmd = step(s, state, tuple(g), 0.005, goal_v_base_m_s=tuple(v))
+        ps.append(cmd.limited_base_m)
+        flags.append(cmd.flags)
+    steps = np.linalg.norm(np.diff(np.array(ps), axis=0), axis=1)
+    assert flags[100] & Flags.RATE_LIMITED  # the jump is limited, not passed on
+    assert steps[99:].max() <= 0.5 * 0.005 + 1e-9  # never faster than the speed limit
+    assert not any(f & Flags.RATE_LIMITED for f in flags[-200:])  # and it hands back
+    assert np.linalg.norm(np.subtract(ps[-1], goals[-1])) < 1e-12
+
+
+def test_thesis_way_has_no_limiter_only_clamp_and_joint_limits():
+    s = settings_(feedforward=False, motion_limit=False)
+    state = initial_state(s, kin.ik_least_travel(G, (0.0, 0.0, -0.24)))
+    state, cmd = step(s, state, (0.05, 0.0, -0.28), 0.005)  # a 6 cm jump: straight to IK
+    assert not cmd.flags & Flags.RATE_LIMITED
+    assert cmd.limited_base_m == pytest.approx((0.05, 0.0, -0.28), abs=1e-12)
+    assert cmd.theta_goal_rad == pytest.approx(kin.ik_least_travel(G, (0.05, 0.0, -0.28)))
+    state, cmd = step(s, state, (0.5, 0.0, -0.28), 0.005)  # out of reach: still clamped
+    assert cmd.flags & Flags.CLAMPED_WORKSPACE
+    assert kin.workspace_margin_m(G, cmd.limited_base_m) >= s.workspace_margin_m - 1e-9
