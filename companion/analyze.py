@@ -45,6 +45,10 @@ __all__ = [
     "plot_series",
     "analyze_cli",
     "THESIS_TABLES",
+    "BANDS_HZ",
+    "band_rmse",
+    "tilt_part",
+    "window_rmse",
 ]
 
 AXES = ("x", "y", "z")
@@ -258,6 +262,136 @@ def hold_world_series(
         meas = _arr(sel, "ee_w")
         label = "FK via pose"
     return Series("hold_world", t, goal, meas, "goal", label, "NED")
+
+
+# Frequency bands of a hold's error (Hz): what no inertial sensor observes (< 0.5 Hz: the drift
+# since the hold began and the hover's slow wander), the band IMU-only compensation is for,
+# and what is above it.
+BANDS_HZ: tuple[tuple[str, float, float], ...] = (
+    ("lt_0p5_hz", 0.0, 0.5),
+    ("0p5_5_hz", 0.5, 5.0),
+    ("gt_5_hz", 5.0, math.inf),
+)
+
+
+def _uniform(
+    t_s: NDArray[np.float64], x: NDArray[np.float64], rate_hz: float
+) -> NDArray[np.float64]:
+    """x (N, 3) at times t_s resampled on a uniform grid of ``rate_hz`` (linear)."""
+    n = max(2, int((t_s[-1] - t_s[0]) * rate_hz) + 1)
+    tu = t_s[0] + np.arange(n) / rate_hz
+    return np.column_stack([np.interp(tu, t_s, x[:, k]) for k in range(x.shape[1])])
+
+
+def band_rmse(
+    t_s: NDArray[np.float64] | Sequence[float],
+    err: NDArray[np.float64] | Sequence[Sequence[float]],
+    *,
+    rate_hz: float = 200.0,
+    bands: Sequence[tuple[str, float, float]] = BANDS_HZ,
+) -> dict[str, list[float]]:
+    """The RMS (per axis, m) of an error series in each frequency band, by Parseval on the
+    FFT of the series resampled at ``rate_hz``: {band name: [x, y, z]}. The mean (0 Hz)
+    counts in the band that starts at 0, so the squares of the bands add up to the square
+    of the whole-spectrum RMSE of the same samples."""
+    t = np.asarray(t_s, float)
+    e = np.asarray(err, float)
+    ok = np.all(np.isfinite(e), axis=1) & np.isfinite(t)
+    t, e = t[ok], e[ok]
+    if len(t) < 4 or t[-1] <= t[0]:
+        return {name: [math.nan] * 3 for name, _, _ in bands}
+    u = _uniform(t, e, rate_hz)
+    n = len(u)
+    spec = np.fft.rfft(u, axis=0)
+    f = np.fft.rfftfreq(n, 1.0 / rate_hz)
+    w = np.full(len(f), 2.0)  # one-sided: every bin but 0 and Nyquist stands for two
+    w[0] = 1.0
+    if n % 2 == 0:
+        w[-1] = 1.0
+    power = w[:, None] * np.abs(spec) ** 2 / (n * n)  # Σ power = mean(u²) per axis
+    out: dict[str, list[float]] = {}
+    for name, lo, hi in bands:
+        m = (f >= lo) & (f < hi) if lo > 0.0 else (f < hi)
+        out[name] = [float(v) for v in np.sqrt(power[m].sum(axis=0))]
+    return out
+
+
+def tilt_part(
+    truth: Truth,
+    t_capture: float,
+    t_s: NDArray[np.float64] | Sequence[float],
+    q_used: NDArray[np.float64] | Sequence[Sequence[float]] | None,
+    q_used_capture: Sequence[float] | None = None,
+) -> dict[str, list[float]]:
+    """The tilt-induced part of a hold's error (NED, per axis, m), from the truth log.
+
+    The plate's lever arm from the body origin at the capture, r = R(t_c)ᵀ (ee(t_c) −
+    O(t_c)) (FRD), turned by the true attitude R(t), moves the plate by (R(t) − R(t_c)) r:
+    the tilt disturbance (``tilt_disturbance_rms_m``), i.e. (R(t) R(t_c)ᵀ − I) w with w =
+    R(t_c) r the lever arm in NED. A controller turns its goal by (R_u(t) R_u(t_c)ᵀ − I) w,
+    R_u the attitude it computed the goal with at tick t (``q_used``, (N, 4) w, x, y, z,
+    from the tick log; ``q_used_capture`` the one at the capture; a constant bias of the
+    pose source, on either side, cancels); what it leaves, the difference of the two, is
+    ``tilt_part_rmse_m``. None for no compensation: the part is the whole disturbance.
+    It is the change of attitude the controller did not know, times the lever arm (the
+    servos' following of the goal is in the whole error, not here)."""
+    nan3 = [math.nan] * 3
+    t = np.asarray(t_s, float)
+    if truth.body_ned_m is None or truth.q_ned_from_frd is None or len(t) < 2:
+        return {"tilt_part_rmse_m": nan3, "tilt_disturbance_rms_m": nan3}
+    tc = np.array([t_capture])
+    ee_c = truth.at(tc)[0]
+    o_c = truth.at(tc, "body_ned_m")[0]
+    q_true = np.column_stack(
+        [np.interp(t, truth.t_s, truth.q_ned_from_frd[:, k]) for k in range(4)]
+    )
+    q_c = np.column_stack([np.interp(tc, truth.t_s, truth.q_ned_from_frd[:, k]) for k in range(4)])
+    q_true /= np.linalg.norm(q_true, axis=1, keepdims=True)
+    q_c /= np.linalg.norm(q_c, axis=1, keepdims=True)
+    r_c = _rotmats(q_c)[0]
+    lever = r_c.T @ (ee_c - o_c)
+    moved = np.einsum("nij,j->ni", _rotmats(q_true), lever)
+    dist = moved - r_c @ lever
+    if q_used is None:
+        left = dist
+    else:
+        qu = np.asarray(q_used, float)
+        ok = np.all(np.isfinite(qu), axis=1)
+        qu = qu[ok] / np.linalg.norm(qu[ok], axis=1, keepdims=True)
+        qc = np.asarray(q_used_capture if q_used_capture is not None else q_c[0], float)
+        r_uc = _rotmats((qc / np.linalg.norm(qc))[None, :])[0]
+        dist = dist[ok]
+        w_u = r_uc.T @ (r_c @ lever)  # the same NED lever arm in the used body frame
+        left = dist - (np.einsum("nij,j->ni", _rotmats(qu), w_u) - r_c @ lever)
+    if len(left) == 0:
+        return {"tilt_part_rmse_m": nan3, "tilt_disturbance_rms_m": nan3}
+    return {
+        "tilt_part_rmse_m": [float(v) for v in np.sqrt(np.mean(left**2, axis=0))],
+        "tilt_disturbance_rms_m": [float(v) for v in np.sqrt(np.mean(dist**2, axis=0))],
+    }
+
+
+def window_rmse(
+    t_s: NDArray[np.float64] | Sequence[float],
+    ee: NDArray[np.float64] | Sequence[Sequence[float]],
+    window_s: float = 5.0,
+) -> list[float]:
+    """Short holds: the series cut into consecutive ``window_s`` windows, each scored
+    against its own first sample (a hold that began there); the median over windows of
+    the per-axis RMS (m)."""
+    t = np.asarray(t_s, float)
+    x = np.asarray(ee, float)
+    if len(t) < 2 or t[-1] - t[0] < window_s:
+        return [math.nan] * 3
+    rms = []
+    start = t[0]
+    while start + window_s <= t[-1] + 1e-9:
+        m = (t >= start) & (t < start + window_s)
+        if m.sum() >= 2:
+            w = x[m]
+            rms.append(np.sqrt(np.mean((w - w[0]) ** 2, axis=0)))
+        start += window_s
+    return [float(v) for v in np.median(np.array(rms), axis=0)]
 
 
 def format_table(title: str, stats: ErrorStats, thesis: Sequence[float] | None = None) -> str:

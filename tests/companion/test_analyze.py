@@ -110,3 +110,68 @@ def test_tlog_is_readable_by_pymavlink(tmp_path, monkeypatch):
     while (m := log.recv_match(type="HEARTBEAT")) is not None:
         got.append(m.custom_mode)
     assert got == [0, 1, 2, 3, 4]
+
+
+def test_band_rmse_splits_a_known_spectrum_and_adds_up_to_the_whole():
+    from companion.analyze import band_rmse
+
+    t = np.arange(0.0, 20.0, 0.004)  # 250 Hz, 20 s: whole periods of every tone below
+    x = 0.003 + 0.01 * np.sin(2 * np.pi * 0.2 * t)  # mean + slow: < 0.5 Hz
+    y = 0.002 * np.sin(2 * np.pi * 2.0 * t)  # the 0.5–5 Hz band
+    z = 0.001 * np.sin(2 * np.pi * 12.0 * t)  # above 5 Hz
+    err = np.column_stack([x, y, z])
+    b = band_rmse(t, err)
+    amp = np.sqrt(np.array([0.003**2 + 0.01**2 / 2, 0.002**2 / 2, 0.001**2 / 2]))
+    assert b["lt_0p5_hz"] == pytest.approx([amp[0], 0.0, 0.0], abs=2e-5)
+    assert b["0p5_5_hz"] == pytest.approx([0.0, amp[1], 0.0], abs=2e-5)
+    assert b["gt_5_hz"] == pytest.approx([0.0, 0.0, amp[2]], abs=2e-5)
+    total = np.sqrt(sum(np.square(v) for v in b.values()))
+    # (linear resampling at 200 Hz takes < 1 % off the 12 Hz tone)
+    assert total == pytest.approx(np.sqrt(np.mean(err**2, axis=0)), rel=1e-2)
+
+
+def _tilting_truth(roll_amp_rad: float):
+    """A drone at rest rolling ±roll_amp at 1 Hz, the plate 0.36 m below its origin, fixed to
+    the body (no compensation)."""
+    from companion.analyze import Truth
+    from kinematics import transforms as tf
+
+    t = np.arange(0.0, 10.0, 0.004)
+    roll = roll_amp_rad * np.sin(2 * np.pi * t)
+    q = np.array([tf.from_euler_zyx(float(r), 0.0, 0.0) for r in roll])
+    lever = np.array([0.0, 0.0, 0.36])
+    ee = np.array([tf.rotate(tuple(qq), tuple(lever)) for qq in q])
+    body = np.zeros((len(t), 3))
+    return Truth(t, ee, None, body, q, body), q
+
+
+def test_tilt_part_is_the_whole_tilt_for_no_compensation_and_what_the_attitude_misses():
+    from companion.analyze import tilt_part
+
+    truth, q = _tilting_truth(math.radians(2.0))
+    t = truth.t_s[250:]
+    none = tilt_part(truth, 0.0, t, None)
+    # roll 2° at 0.36 m: ≈ 12.6 mm peak sideways (y), RMS /√2; z is second order
+    want_y = 0.36 * math.sin(math.radians(2.0)) / math.sqrt(2.0)
+    assert none["tilt_disturbance_rms_m"][1] == pytest.approx(want_y, rel=0.02)
+    assert none["tilt_part_rmse_m"] == none["tilt_disturbance_rms_m"]
+    # a controller that knew the attitude exactly (even with a constant bias) leaves nothing
+    from kinematics import transforms as tf
+
+    bias = tf.from_euler_zyx(0.0, math.radians(0.5), math.radians(3.0))
+    biased = np.array([tf.multiply(tuple(qq), bias) for qq in q])
+    exact = tilt_part(truth, 0.0, t, biased[250:], tuple(biased[0]))
+    assert max(exact["tilt_part_rmse_m"]) < 1e-6
+    # one that saw half the roll leaves half of it
+    half = np.array([tf.from_euler_zyx(0.5 * tf.to_euler_zyx(tuple(qq))[0], 0.0, 0.0) for qq in q])
+    part = tilt_part(truth, 0.0, t, half[250:], tuple(half[0]))
+    assert part["tilt_part_rmse_m"][1] == pytest.approx(0.5 * want_y, rel=0.03)
+
+
+def test_window_rmse_scores_each_short_hold_against_its_own_start():
+    from companion.analyze import window_rmse
+
+    t = np.arange(0.0, 20.0, 0.01)
+    drift = np.column_stack([0.001 * t, np.zeros_like(t), np.zeros_like(t)])  # 1 mm/s
+    # over each 5 s window the drift from its start is 0..5 mm: RMS 5/√3 mm
+    assert window_rmse(t, drift, 5.0)[0] == pytest.approx(0.005 / math.sqrt(3.0), rel=0.01)
