@@ -11,10 +11,12 @@ autopilot to the arm's component. The tick logs and truth logs are then scored.
 Controllers (same seed, wind, pose source, rates and servo settings):
 - ``off``: no compensation: the base-frame goal of the world point is frozen when
   HOLD_WORLD is entered;
-- ``thesis``: the thesis's way: IK on the latest pose as received, 200 Hz, no filtering,
-  no prediction, no feed-forward;
+- ``thesis``: the thesis's way (ch. 5): the latest pose of the configured source as
+  received, the quaternion transform and IK, straight to the servos every tick (200 Hz): no
+  filtering, no prediction, no feed-forward, no speed/acceleration limiter (only the
+  workspace clamp and the joint limits);
 - ``ours``: the pose filter predicted at now + lead, goal velocity and servo-lag
-  feed-forward.
+  feed-forward, the motion limiter for jumps.
 
 Scenarios:
 1. ``tracking`` (Table 6.1): the thesis sinusoid; commanded vs FK of measured joints.
@@ -24,7 +26,14 @@ Scenarios:
    the first half, scored on the second half.
 3. ``hold_world`` (Table 6.3): hold a world point on the hovering drone, mocap-grade pose;
    ``hold_world_autopilot`` with the autopilot's estimate; ``hold_world_imu_only`` from the
-   IMU alone.
+   IMU alone; ``hold_world_gust_step`` (on request): mocap, the mean wind steps up by
+   ``GUST_STEP_M_S`` (PARAM_SET SIM_WIND_SPD) a third into the hold, "after_step" scored
+   from then on (its own off run).
+Every hold also reports, per controller, the motion limiter's share of ticks
+(``rate_limited_fraction``) and the error it added (``limited_minus_wanted_rms_m``), the
+error split into frequency bands (``band_rmse_m``: < 0.5, 0.5–5, > 5 Hz, from the truth
+log), its tilt-induced part (``tilt_part_rmse_m``, ``companion.analyze.tilt_part``) and
+short holds (``window_5s_rmse_m``: 5 s windows each scored against its own start).
 Each reports ``disturbance_rms_m``: the RMS (per axis, NED) of the base's true motion.
 
 The runs of the plan go ``parallel`` at a time (1.5 per core, at most 3;
@@ -73,7 +82,10 @@ ALL_SCENARIOS = (
     "hold_world",
     "hold_world_autopilot",
     "hold_world_imu_only",
+    "hold_world_gust_step",
 )
+DEFAULT_SCENARIOS = ALL_SCENARIOS[:5]  # the gust step on request (three more runs)
+GUST_STEP_M_S = 5.0  # the gust step: the mean wind's speed up by this, a third into the hold
 
 
 class DemoError(RuntimeError):
@@ -104,6 +116,7 @@ class RunResult:
     acks: dict[str, int]
     t_hold: float | None = None  # when HOLD_CURRENT was acknowledged (monotonic s)
     world_status: dict[str, Any] | None = None  # the world's exit line (pace error)
+    t_step: float | None = None  # gust step: when the wind stepped (monotonic s)
 
 
 # ------------------------------------------------------------------------------ GCS side
@@ -161,6 +174,23 @@ class GcsClient:
             if m is not None and m.command == cmd and m.get_srcComponent() == self.tc:
                 return int(m.result)
         return -1
+
+    def param_set(self, name: str, value: float, timeout_s: float = 3.0) -> bool:
+        """PARAM_SET to the autopilot (component 1), re-sent every 0.5 s until its
+        PARAM_VALUE echoes the value; False on timeout."""
+        end = time.monotonic() + timeout_s
+        next_send = 0.0
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if now >= next_send:
+                self.conn.mav.param_set_send(self.ts, 1, name.encode(), float(value), 9)
+                next_send = now + 0.5
+            self._heartbeat()
+            m = self.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.1)
+            if m is not None and str(m.param_id).rstrip("\x00") == name:
+                if abs(float(m.param_value) - float(value)) < 1e-3:
+                    return True
+        return False
 
     def close(self) -> None:
         try:
@@ -331,6 +361,7 @@ def run_one(
         world_args += ["--mocap-hz", "100"]
     world = comp = None
     t_hold: float | None = None
+    t_step: float | None = None
     gcs: GcsClient | None = None
     acks: dict[str, int] = {}
     summary: dict[str, Any] = {}
@@ -361,7 +392,17 @@ def run_one(
                 gcs.pump(0.5)
             t_hold = time.monotonic()
             t0 = time.monotonic() + 1.0  # the blend into the compensated target
-            gcs.pump(1.0 + spec.duration_s)
+            if spec.scenario == "gust":
+                from sitl.vehicle.wind import WIND_PRESETS
+
+                gcs.pump(1.0 + spec.duration_s / 3.0)
+                speed = WIND_PRESETS[spec.wind].speed_m_s + GUST_STEP_M_S
+                if not gcs.param_set("SIM_WIND_SPD", speed):
+                    raise DemoError("the world did not take the gust step (SIM_WIND_SPD)")
+                t_step = time.monotonic()
+                gcs.pump(max(0.0, t0 + spec.duration_s - time.monotonic()))
+            else:
+                gcs.pump(1.0 + spec.duration_s)
             t1 = time.monotonic()
         _stop(comp, 15.0)
         if comp.stdout is not None:
@@ -377,7 +418,16 @@ def run_one(
     if not logs:
         raise DemoError(f"no tick log in {folder} (see companion.err)")
     return RunResult(
-        spec, folder, logs[-1], truth, (t0, t1), summary, acks, t_hold, _world_status(folder)
+        spec,
+        folder,
+        logs[-1],
+        truth,
+        (t0, t1),
+        summary,
+        acks,
+        t_hold,
+        _world_status(folder),
+        t_step,
     )
 
 
@@ -432,6 +482,44 @@ def _stats(err: np.ndarray) -> dict[str, Any]:
     return {"rmse_m": list(s.rmse_m), "mean_m": list(s.mean_m), "std_m": list(s.std_m), "n": s.n}
 
 
+def _limiter(ticks: list[dict[str, Any]]) -> dict[str, Any]:
+    """How much the motion limiter did in the scored ticks: the fraction with RATE_LIMITED,
+    and the RMS (per axis, base frame, m) of wanted − limited goal (what IK solved for)."""
+    lim = [(k["flags"] & 2) != 0 for k in ticks]
+    d = _arr(ticks, "goal_b") - _arr(ticks, "lim_b")
+    clamped = np.array([(k["flags"] & 1) != 0 for k in ticks], bool)
+    d = d[~clamped & np.all(np.isfinite(d), axis=1)]  # the workspace clamp is not the limiter
+    rms = [float(v) for v in np.sqrt((d * d).mean(axis=0))] if len(d) else [math.nan] * 3
+    return {"rate_limited_fraction": float(np.mean(lim)), "limited_minus_wanted_rms_m": rms}
+
+
+def _spectral(
+    truth: Any, capture: dict[str, Any], ticks: list[dict[str, Any]], t: np.ndarray, off: bool
+) -> dict[str, Any]:
+    """From the truth log over the scored stretch: the hold's error (true plate − where it
+    was at the capture) split into frequency bands, its tilt-induced part (with the attitude
+    each tick used; "off" uses none), and short holds (5 s windows each scored against its
+    own start)."""
+    from .analyze import band_rmse, tilt_part, window_rmse
+
+    w = truth.window(t[0], t[-1])
+    if len(w.t_s) < 4:
+        return {}
+    t_capture = float(capture["t"])
+    goal = truth.at(np.array([t_capture]))[0]
+    q_used = None
+    if not off:
+        q_used = np.full((len(ticks), 4), np.nan)
+        for i, k in enumerate(ticks):
+            if k.get("q") is not None:
+                q_used[i] = k["q"]
+    return {
+        "band_rmse_m": band_rmse(w.t_s, w.ee_ned_m - goal),
+        **tilt_part(truth, t_capture, t, q_used, None if off else capture.get("q")),
+        "window_5s_rmse_m": window_rmse(w.t_s, w.ee_ned_m, 5.0),
+    }
+
+
 def _disturbance(truth: Any, t0: float, t1: float) -> list[float]:
     w = truth.window(t0, t1)
     if w.base_ned_m is None or len(w.t_s) < 2:
@@ -443,13 +531,18 @@ def _disturbance(truth: Any, t0: float, t1: float) -> list[float]:
 def _hold_capture_t(r: RunResult) -> float:
     """When the companion took the hold point: its first HOLD_WORLD tick after the GCS's
     HOLD_CURRENT (monotonic s, the truth log's clock)."""
+    return float(_hold_capture_tick(r)["t"])
+
+
+def _hold_capture_tick(r: RunResult) -> dict[str, Any]:
+    """The first HOLD_WORLD tick after the GCS's HOLD_CURRENT."""
     from .ticklog import read_ticks
 
     if r.t_hold is None:
         raise DemoError(f"{r.folder.name}: HOLD_CURRENT was never acknowledged (acks {r.acks})")
     for k in read_ticks(r.tick_log):
         if k.get("mode") == "HOLD_WORLD" and k["t"] >= r.t_hold - 1.0:
-            return float(k["t"])
+            return k
     raise DemoError(f"{r.folder.name}: no HOLD_WORLD tick after HOLD_CURRENT")
 
 
@@ -467,7 +560,8 @@ def score_hold(r: RunResult) -> dict[str, Any]:
         raise DemoError(f"{r.folder.name}: the simulator fell behind real time for the whole run")
     t = t_all[keep]
     ee = truth.at(t)
-    t_capture = _hold_capture_t(r)
+    capture = _hold_capture_tick(r)
+    t_capture = float(capture["t"])
     # The GCS said "hold the current end-effector position": the goal is where the plate
     # truly was when the companion took it (its first HOLD_WORLD tick), the same reference
     # for every controller and pose source (for "off", which uses no pose, and for IMU
@@ -482,6 +576,17 @@ def score_hold(r: RunResult) -> dict[str, Any]:
         out["vs_own_goal"] = _stats(ee - _arr(ticks, "goal_w"))
     out["disturbance_rms_m"] = _disturbance(truth, t[0], t[-1])
     out["clamped_fraction"] = float(np.mean([(k["flags"] & 1) != 0 for k in ticks]))
+    out.update(_limiter(ticks))
+    out.update(_spectral(truth, capture, ticks, t, r.spec.controller == "off"))
+    if r.t_step is not None:
+        after = t >= r.t_step
+        if after.sum() >= 10:
+            err = ee[after] - goal[after]
+            out["after_step"] = {
+                **_stats(err),
+                "peak_abs_m": [float(v) for v in np.max(np.abs(err), axis=0)],
+                "t_step": r.t_step,
+            }
     out["health"] = {**_health(r), "scored_fraction": float(keep.mean())}
     return out
 
@@ -501,6 +606,7 @@ def score_tracking(r: RunResult) -> dict[str, Any]:
     out = _stats(_arr(ticks, "fk_b") - _arr(ticks, "goal_b"))
     t = t_all[keep]
     out["disturbance_rms_m"] = _disturbance(truth, t[0], t[-1])
+    out.update(_limiter(ticks))
     out["health"] = {**_health(r), "scored_fraction": float(keep.mean())}
     return out
 
@@ -602,7 +708,7 @@ def run_demo(
     duration_s: float,
     flavor: str,
     out: Path,
-    scenarios: tuple[str, ...] = ALL_SCENARIOS,
+    scenarios: tuple[str, ...] = DEFAULT_SCENARIOS,
     progress: Any = None,
     plots: bool = True,
     imu_settle_s: float = 8.0,
@@ -642,6 +748,11 @@ def run_demo(
                 RunSpec("hold", c, src, duration_s, seed, wind, flavor, False, imu_settle_s)
                 for c in ("thesis", "ours")
             ]
+    if "hold_world_gust_step" in scenarios:
+        plan += [
+            RunSpec("gust", c, "mocap", duration_s, seed, wind, flavor, False, imu_settle_s)
+            for c in ("off", "thesis", "ours")
+        ]
     if "tracking" in scenarios or "fk_vs_truth" in scenarios:
         plan += [
             RunSpec("tracking", c, "autopilot", duration_s, seed, wind, flavor, True, imu_settle_s)
@@ -681,12 +792,35 @@ def run_demo(
         sec["ratio_ours_to_thesis_way"] = _ratio(sec["ours"]["rmse_m"], sec["thesis"]["rmse_m"])
         sec["ratio_ours_to_off"] = _ratio(sec["ours"]["rmse_m"], sec["off"]["rmse_m"])
         sec["disturbance_rms_m"] = sec["off"]["disturbance_rms_m"]
+        _band_ratios(sec)
         summary[name] = sec
+    if "hold_world_gust_step" in scenarios:
+        runs = run_all("gust", ("off", "thesis", "ours"), "mocap")
+        sec = {c: score_hold(r) for c, r in runs.items()}
+        sec["pose_source"] = "mocap"
+        sec["gust_step_m_s"] = GUST_STEP_M_S
+        sec["ratio_ours_to_thesis_way"] = _ratio(sec["ours"]["rmse_m"], sec["thesis"]["rmse_m"])
+        sec["ratio_ours_to_off"] = _ratio(sec["ours"]["rmse_m"], sec["off"]["rmse_m"])
+        sec["disturbance_rms_m"] = sec["off"]["disturbance_rms_m"]
+        _band_ratios(sec)
+        summary["hold_world_gust_step"] = sec
     summary["elapsed_s"] = time.monotonic() - t_start
     if plots:
         summary["plots"] = _plots(results, out)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _band_ratios(sec: dict[str, Any]) -> None:
+    """Ours against off on the same run, in the 0.5–5 Hz band and in the tilt-induced part
+    (the IMU-only goals: ≤ 0.4 and ≤ 0.2 per axis)."""
+    o, u = sec["off"], sec["ours"]
+    if "band_rmse_m" in o and "band_rmse_m" in u:
+        sec["ratio_ours_to_off_0p5_5_hz"] = _ratio(
+            u["band_rmse_m"]["0p5_5_hz"], o["band_rmse_m"]["0p5_5_hz"]
+        )
+        sec["ratio_ours_tilt_part_to_off"] = _ratio(u["tilt_part_rmse_m"], o["tilt_part_rmse_m"])
+        sec["ratio_ours_to_off_5s_windows"] = _ratio(u["window_5s_rmse_m"], o["window_5s_rmse_m"])
 
 
 def _plots(results: dict[str, RunResult], out: Path) -> list[str]:
@@ -775,6 +909,7 @@ def print_tables(s: dict[str, Any]) -> None:
         ("hold_world", "3. Hold a world point, mocap-grade pose (Table 6.3)"),
         ("hold_world_autopilot", "3b. Hold a world point, the autopilot's estimate"),
         ("hold_world_imu_only", "3c. Hold a world point, IMU only"),
+        ("hold_world_gust_step", "3d. Hold a world point, mocap, the wind steps up a third in"),
     ):
         if name not in s:
             continue
@@ -788,6 +923,19 @@ def print_tables(s: dict[str, Any]) -> None:
             print(f"   {label:<20} {_fmt3(h[c]['rmse_m'])}")
         print(f"   ours / thesis way    {_fmt3(h['ratio_ours_to_thesis_way'], 1)}")
         print(f"   ours / off           {_fmt3(h['ratio_ours_to_off'], 1)}")
+        if "ratio_ours_to_off_0p5_5_hz" in h:
+            print(f"   ours / off 0.5–5 Hz  {_fmt3(h['ratio_ours_to_off_0p5_5_hz'], 1)}")
+            print(f"   tilt part ours / off {_fmt3(h['ratio_ours_tilt_part_to_off'], 1)}")
+            print(f"   ours / off, 5 s      {_fmt3(h['ratio_ours_to_off_5s_windows'], 1)}")
+        for c in ("off", "thesis", "ours"):
+            a = h[c].get("after_step")
+            if a:
+                print(
+                    f"   after step, {c:<8} {_fmt3(a['rmse_m'])}  (peak {_fmt3(a['peak_abs_m'])})"
+                )
+        lim = ", ".join(f"{c} {100 * h[c].get('rate_limited_fraction', 0.0):.1f} %"
+                        for c in ("off", "thesis", "ours"))  # fmt: skip
+        print(f"   (RATE_LIMITED on {lim} of the ticks)")
         _print_health(h)
 
 

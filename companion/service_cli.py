@@ -52,7 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     d.add_argument(
         "--wind",
         default="moderate",
-        choices=("calm", "light", "moderate", "gusty"),
+        choices=("calm", "light", "moderate", "gusty", "strong"),
         help="wind preset of `sitl world` (default moderate)",
     )
     d.add_argument(

@@ -21,7 +21,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flavor", choices=("ardupilot", "px4"), default="ardupilot")
     p.add_argument(
         "--wind",
-        choices=("calm", "light", "moderate", "gusty"),
+        choices=("calm", "light", "moderate", "gusty", "strong"),
         default="moderate",
         help="wind preset (see sitl/vehicle/wind.py); changeable in flight via SIM_WIND_* params",
     )

@@ -112,6 +112,17 @@ WIND_PRESETS: dict[str, WindSettings] = {
         gust_duration_s=1.5,
         direction_sigma_deg=15.0,
     ),
+    # about 10 m/s with gusts: moderate's turbulence intensity per m/s of mean wind (σ ≈
+    # 0.085 V), gusts of up to 4 m/s every ~8 s
+    "strong": WindSettings(
+        speed_m_s=10.0,
+        direction_deg=270.0,
+        turbulence_m_s=0.85,
+        gust_m_s=4.0,
+        gust_rate_hz=0.12,
+        gust_duration_s=2.0,
+        direction_sigma_deg=12.0,
+    ),
 }
 
 

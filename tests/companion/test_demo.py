@@ -47,6 +47,15 @@ def test_demo_json_contract_and_hold_world(tmp_path):
     for c in ("off", "thesis", "ours"):
         assert len(hw[c]["rmse_m"]) == 3
         assert len(hw[c]["disturbance_rms_m"]) == 3
+        assert sorted(hw[c]["band_rmse_m"]) == ["0p5_5_hz", "gt_5_hz", "lt_0p5_hz"]
+        assert len(hw[c]["tilt_part_rmse_m"]) == 3 and len(hw[c]["window_5s_rmse_m"]) == 3
+        assert 0.0 <= hw[c]["rate_limited_fraction"] <= 1.0
+    # the thesis's way has no limiter (issue 14); ours' does not engage on noise in a hold
+    assert hw["thesis"]["rate_limited_fraction"] == 0.0
+    assert max(hw["thesis"]["limited_minus_wanted_rms_m"]) == 0.0
+    if _kept_pace(hw["ours"]):
+        assert hw["ours"]["rate_limited_fraction"] < 0.01
+        assert max(hw["ours"]["limited_minus_wanted_rms_m"]) <= 0.0001
     # the drone really moved, and compensation removed most of it (same load for all three)
     assert min(hw["off"]["disturbance_rms_m"][:2]) > 0.003
     for k in range(3):

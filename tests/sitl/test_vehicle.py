@@ -184,3 +184,12 @@ def test_external_body_load_accelerates_and_turns_the_body() -> None:
     # Yaw 90°: body forward is NED east.
     np.testing.assert_allclose(a1 - a0, [0.0, 0.2, 0.0], atol=1e-9)
     np.testing.assert_allclose(w1 - w0, [0.0, 0.002, 0.0], atol=1e-9)
+
+
+def test_strong_wind_is_about_10_m_s_with_gusts() -> None:
+    s = WIND_PRESETS["strong"]
+    wm = WindModel(s, np.random.default_rng(1), height_m=5.0)
+    w = np.array([wm.step(0.01).copy() for _ in range(30_000)])  # 5 min
+    speed = np.linalg.norm(w[:, :2], axis=1)
+    assert 9.0 < speed.mean() < 11.0
+    assert speed.max() > speed.mean() + 3.0  # gusts on top of the turbulence
