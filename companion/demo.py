@@ -799,6 +799,7 @@ def run_demo(
         sec = {c: score_hold(r) for c, r in runs.items()}
         sec["pose_source"] = "mocap"
         sec["gust_step_m_s"] = GUST_STEP_M_S
+        sec["thesis_table_6_3_rmse_m"] = list(THESIS_TABLES["hold_world"])
         sec["ratio_ours_to_thesis_way"] = _ratio(sec["ours"]["rmse_m"], sec["thesis"]["rmse_m"])
         sec["ratio_ours_to_off"] = _ratio(sec["ours"]["rmse_m"], sec["off"]["rmse_m"])
         sec["disturbance_rms_m"] = sec["off"]["disturbance_rms_m"]
