@@ -154,3 +154,17 @@ def test_disturbance_goal_flag():
     assert not disturbance_below_goal(moderate, {"disturbance_rms_m": [0.012, 0.011, 0.002]})
     assert disturbance_below_goal(moderate, {"disturbance_rms_m": [float("nan"), 0.02, 0.02]})
     assert not disturbance_below_goal({"wind": "calm"}, {"disturbance_rms_m": [0.0, 0.0, 0.0]})
+
+
+def test_limiter_figures_of_a_run_leave_the_workspace_clamp_out():
+    from companion import demo
+
+    def tick(goal, lim, flags):
+        return {"goal_b": goal, "lim_b": lim, "flags": flags}
+
+    ticks = [tick([0.0, 0.0, -0.24], [0.0, 0.0, -0.24], 0) for _ in range(6)]
+    ticks += [tick([0.0, 0.0, -0.24], [0.0, 0.002, -0.24], 2)]  # limited: 2 mm off in y
+    ticks += [tick([0.4, 0.0, -0.24], [0.2, 0.0, -0.24], 1)]  # clamped: not the limiter's
+    out = demo._limiter(ticks)
+    assert out["rate_limited_fraction"] == 1 / 8
+    assert out["limited_minus_wanted_rms_m"] == pytest.approx([0.0, 0.002 / 7**0.5, 0.0])
