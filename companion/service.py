@@ -36,6 +36,7 @@ import select
 import signal
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +61,7 @@ from kinematics import transforms as tf
 from kinematics.geometry import Geometry
 
 from . import kin
+from .capture import capture_world_point
 from .commands import (
     ArmFault,
     ArmMode,
@@ -155,6 +157,7 @@ class PoseKeeper:
         self.landed: bool | None = None
         self.n_samples = 0
         self._imu_has_q = False  # the IMU stream carries its own orientation
+        self.recent: deque[BodyPose] = deque(maxlen=64)  # fresh estimates, for a capture
 
     def feed(self, s: Any) -> None:
         if isinstance(s, HeartbeatSample):
@@ -235,12 +238,14 @@ class PoseKeeper:
         fresh = (not e.stale) and e.healthy  # IMU only: healthy once the high-pass settled
         if self.source != "imu" and e.position_kind == "none":
             fresh = False
-        return (
-            BodyPose(
-                t_s, e.position_ned_m, e.q_ned_from_frd, e.velocity_ned_m_s, e.rates_frd_rad_s
-            ),
-            fresh,
+        pose = BodyPose(
+            t_s, e.position_ned_m, e.q_ned_from_frd, e.velocity_ned_m_s, e.rates_frd_rad_s
         )
+        if fresh:
+            self.recent.append(pose)
+        else:
+            self.recent.clear()
+        return pose, fresh
 
 
 def make_estimator(cfg: Config) -> Any:
@@ -805,6 +810,10 @@ class CompanionService:
         if p is None:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "arm position unknown")
         goal = world_from_base(p, pose, self.ctl.base_position_frd_m, self.ctl.q_frd_from_base)
+        if self.controller_kind == "ours":  # a fixed-lag average, not one pose sample
+            mount_b, mount_q = self.ctl.base_position_frd_m, self.ctl.q_frd_from_base
+            avg = capture_world_point(p, self.pose.recent, pose.t_s, mount_b, mount_q)
+            goal = avg if avg is not None else goal
         self.modes.set_goal_world(goal)
         self._off_frozen = None
         return self.modes.request_mode(ArmMode.HOLD_WORLD, pose_fresh=True)
