@@ -38,6 +38,7 @@ import select
 import signal
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,6 +64,7 @@ from kinematics import transforms as tf
 from kinematics.geometry import Geometry
 
 from . import kin
+from .capture import capture_world_point
 from .commands import (
     ArmFault,
     ArmMode,
@@ -167,6 +169,8 @@ class PoseKeeper:
         self.armed: bool | None = None
         self.landed: bool | None = None
         self.n_samples = 0
+        self._imu_has_q = False  # the IMU stream carries its own orientation
+        self.recent: deque[BodyPose] = deque(maxlen=64)  # fresh estimates, for a capture
 
     def feed(self, s: Any) -> None:
         if isinstance(s, HeartbeatSample):
@@ -187,9 +191,12 @@ class PoseKeeper:
                 self.raw_q, self.raw_q_t, self.raw_q_rx = s.q_ned_from_frd, s.t_s, s.rx_t_s
                 self.raw_p, self.raw_p_t, self.raw_p_rx = s.position_ned_m, s.t_s, s.rx_t_s
         elif isinstance(s, AttitudeSample):
-            # autopilot: the attitude of the pose; imu: the raw attitude the thesis's way uses
-            # (the IMU's own orientation output), not fed to our IMU filter
-            self.raw_q, self.raw_q_t, self.raw_q_rx = s.q_ned_from_frd, s.t_s, s.rx_t_s
+            # only the configured source's attitude: autopilot, the attitude of the pose;
+            # imu, the autopilot's attitude is that of its own IMU, the raw attitude the
+            # thesis's way uses while the IMU stream carries no orientation of its own (not
+            # fed to our IMU filter); mocap, never (the mocap sample carries the attitude)
+            if src == "autopilot" or (src == "imu" and not self._imu_has_q):
+                self.raw_q, self.raw_q_t, self.raw_q_rx = s.q_ned_from_frd, s.t_s, s.rx_t_s
             use = src == "autopilot"
         elif isinstance(s, PositionSample):
             if src == "autopilot" and s.source == "autopilot":
@@ -201,6 +208,7 @@ class PoseKeeper:
             if src == "imu":
                 use = True
                 if s.q_orientation is not None and all(math.isfinite(c) for c in s.q_orientation):
+                    self._imu_has_q = True  # from now on the IMU's own attitude only
                     q = s.q_orientation
                     if s.frame == "imu":
                         q = tf.normalize(tf.multiply(q, self._q_imu_from_frd))
@@ -243,12 +251,14 @@ class PoseKeeper:
         fresh = (not e.stale) and e.healthy  # IMU only: healthy once the high-pass settled
         if self.source != "imu" and e.position_kind == "none":
             fresh = False
-        return (
-            BodyPose(
-                t_s, e.position_ned_m, e.q_ned_from_frd, e.velocity_ned_m_s, e.rates_frd_rad_s
-            ),
-            fresh,
+        pose = BodyPose(
+            t_s, e.position_ned_m, e.q_ned_from_frd, e.velocity_ned_m_s, e.rates_frd_rad_s
         )
+        if fresh:
+            self.recent.append(pose)
+        else:
+            self.recent.clear()
+        return pose, fresh
 
 
 def make_estimator(cfg: Config) -> Any:
@@ -348,6 +358,7 @@ class CompanionService:
             joint_min_rad=cfg.servos.joint_min_rad,
             joint_max_rad=cfg.servos.joint_max_rad,
             feedforward=c.feedforward and ours,
+            motion_limit=c.controller != "thesis",  # the thesis's way has no limiter
             **(_servo_model_ff(cfg) if ours else {}),
         )
         self.modes = ModeMachine(
@@ -837,6 +848,10 @@ class CompanionService:
         if p is None:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "arm position unknown")
         goal = world_from_base(p, pose, self.ctl.base_position_frd_m, self.ctl.q_frd_from_base)
+        if self.controller_kind == "ours":  # a fixed-lag average, not one pose sample
+            mount_b, mount_q = self.ctl.base_position_frd_m, self.ctl.q_frd_from_base
+            avg = capture_world_point(p, self.pose.recent, pose.t_s, mount_b, mount_q)
+            goal = avg if avg is not None else goal
         self.modes.set_goal_world(goal)
         self._off_frozen = None
         return self.modes.request_mode(ArmMode.HOLD_WORLD, pose_fresh=True)
