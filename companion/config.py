@@ -3,7 +3,8 @@
 ``load_config(path)`` reads it, ``parse_config(mapping)`` validates it. Validation collects
 *every* problem before failing: :class:`ConfigError` carries them in ``problems``, one
 clear line each, naming the field (``servos.baud``) and the allowed range. Nothing is
-opened or touched while a config is parsed, so an invalid file leaves the servos alone.
+opened or touched while a config is parsed (the signing key file is only read, to check
+it), so an invalid file leaves the servos and the network alone.
 
 Frames and units follow the project conventions (README "Conventions"): mount position
 in the drone's body frame FRD (metres), ``q_frd_from_base`` as (w, x, y, z); joint
@@ -20,7 +21,7 @@ Sections (all optional; defaults are the thesis robot on the simulated world)::
     [pose]       source = autopilot | mocap | imu, max_age_s
     [imu]        port, baud, q_base_from_imu, position_base_m (lever arm, optional)
     [mavlink]    system_id, component_id, signing_key_hex, signing_key_file,
-                 allowed_system_ids, state_rate_hz, tlog
+                 accept_unsigned_telemetry, allowed_system_ids, state_rate_hz
     [control]    rate_hz, lead_s, controller = ours | thesis | off, workspace_margin_m,
                  max_speed_m_s, max_accel_m_s2, stow_position_m, start_mode,
                  goal_world_ned_m, feedforward, servo_lag_s
@@ -139,7 +140,7 @@ class ServoConfig:
 class AutopilotConfig:
     """The link to the flight controller: pymavlink URL (or serial device + baud)."""
 
-    url: str = "udpin:0.0.0.0:14540"
+    url: str = "udpin:127.0.0.1:14540"  # loopback: behind a router on this computer
     baud: int = 921_600
     link_timeout_s: float = 2.0
     rates_hz: tuple[tuple[str, float], ...] = tuple(DEFAULT_RATES_HZ.items())
@@ -182,6 +183,9 @@ class MavlinkConfig:
     component_id: int = 25  # MAV_COMP_ID_USER1 (see companion.mavlink_component)
     signing_key_hex: str = ""
     signing_key_file: str = ""
+    # with a key: also take unsigned telemetry and heartbeats (an autopilot that does not
+    # sign); commands and parameter writes must be signed whatever this says
+    accept_unsigned_telemetry: bool = False
     allowed_system_ids: tuple[int, ...] = ()
     state_rate_hz: float = 10.0  # a whole number in [1, 100] (ARM_STATE_HZ shows it)
 
@@ -252,18 +256,34 @@ class Config:
         if m.signing_key_hex:
             return bytes.fromhex(m.signing_key_hex)
         if m.signing_key_file:
-            raw = Path(m.signing_key_file).expanduser().read_bytes()
-            text = raw.strip()
             try:
-                key = bytes.fromhex(text.decode("ascii"))
-            except (UnicodeDecodeError, ValueError):
-                key = raw
-            if len(key) != 32:
-                raise ConfigError(
-                    [f"mavlink.signing_key_file: key must be 32 bytes, got {len(key)}"]
-                )
-            return key
+                return read_key_file(m.signing_key_file)
+            except ValueError as e:
+                raise ConfigError([f"mavlink.signing_key_file: {e}"]) from e
         return None
+
+
+def read_key_file(path: str) -> bytes:
+    """The 32-byte signing key in a file: 32 raw bytes or 64 hex digits (whitespace around
+    them ignored). ValueError naming the file and what is wrong with it."""
+    p = Path(path).expanduser()
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise ValueError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise ValueError(f"{p}: is a directory, need a file holding the key") from None
+    except OSError as e:
+        raise ValueError(f"{p}: cannot read it ({e.strerror})") from None
+    if len(raw) == 32:
+        return raw
+    try:
+        key = bytes.fromhex(raw.decode("ascii").strip())
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) != 32:
+        raise ValueError(f"{p}: need 32 raw bytes or 64 hex digits, got {len(raw)} bytes")
+    return key
 
 
 # ---------------------------------------------------------------- validation helpers
@@ -553,18 +573,20 @@ def parse_config(
         if not isinstance(rt, dict):
             c.add("autopilot.rates_hz: must be a table MESSAGE_NAME = Hz")
         else:
+            from drivers.mavlink.link import RATE_MESSAGES
+
             for name, hz in rt.items():
-                if (
-                    not isinstance(name, str)
-                    or not name.isupper()
-                    or isinstance(hz, bool)
+                if name not in RATE_MESSAGES:
+                    c.add(
+                        f"autopilot.rates_hz.{name}: unknown message (allowed: "
+                        f"{', '.join(sorted(RATE_MESSAGES))})"
+                    )
+                elif (
+                    isinstance(hz, bool)
                     or not isinstance(hz, int | float)
                     or not 0.0 <= float(hz) <= 1000.0
                 ):
-                    c.add(
-                        f"autopilot.rates_hz.{name}: must be a MAVLink message name (upper "
-                        f"case) = Hz in [0, 1000], got {hz!r}"
-                    )
+                    c.add(f"autopilot.rates_hz.{name}: must be Hz in [0, 1000], got {hz!r}")
                 else:
                     rates[name] = float(hz)
     autopilot = AutopilotConfig(
@@ -611,6 +633,11 @@ def parse_config(
     key_file = c.string(t, "mavlink", "signing_key_file", d_v.signing_key_file)
     if key_hex and key_file:
         c.add("mavlink.signing_key_hex, mavlink.signing_key_file: set at most one of them")
+    elif key_file:
+        try:
+            read_key_file(key_file)
+        except ValueError as e:
+            c.add(f"mavlink.signing_key_file: {e}")
     allowed: tuple[int, ...] = ()
     if "allowed_system_ids" in t:
         v = t["allowed_system_ids"]
@@ -625,6 +652,9 @@ def parse_config(
         component_id=c.integer(t, "mavlink", "component_id", d_v.component_id, 1, 255),
         signing_key_hex=key_hex,
         signing_key_file=key_file,
+        accept_unsigned_telemetry=c.boolean(
+            t, "mavlink", "accept_unsigned_telemetry", d_v.accept_unsigned_telemetry
+        ),
         allowed_system_ids=allowed,
         state_rate_hz=c.whole(t, "mavlink", "state_rate_hz", d_v.state_rate_hz, 1, 100),
     )

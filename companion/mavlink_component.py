@@ -40,8 +40,9 @@ in either): PARAM_REQUEST_LIST / PARAM_REQUEST_READ (by name or index)
 / PARAM_SET → PARAM_VALUE, for requests to our component or to component 0. A refused set
 answers with the old value and a STATUSTEXT. PARAM_SET from systems outside the allow-list
 is ignored (and logged). With signing (``signing`` key or a connection opened with one),
-unsigned / wrongly signed COMMAND_* and PARAM_SET never reach this code (dropped by the
-connection and logged), and everything sent here is signed.
+unsigned or wrongly signed frames never reach this code (dropped by the connection and
+logged; with ``accept_unsigned_telemetry`` unsigned telemetry does, COMMAND_* and PARAM_SET
+never), and everything sent here is signed.
 """
 
 from __future__ import annotations

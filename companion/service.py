@@ -958,7 +958,10 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
     # MAVLink: one connection shared by the autopilot link and the arm component
     from drivers.mavlink.link import AutopilotLink, open_connection
 
-    key = cfg.signing_key()
+    try:
+        key = cfg.signing_key()
+    except ValueError as e:  # the key file changed since the config was checked
+        raise ServiceError(str(e)) from e
     url = cfg.autopilot.url
     if not url.startswith(("udp", "tcp")) and "," not in url:
         url = f"{url},{cfg.autopilot.baud}"
@@ -968,10 +971,14 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
             source_system=cfg.mavlink.system_id,
             source_component=cfg.mavlink.component_id,
             signing_key=key,
+            accept_unsigned_telemetry=cfg.mavlink.accept_unsigned_telemetry,
             baud=cfg.autopilot.baud,
         )
     except Exception as e:
         raise ServiceError(f"autopilot link: {e}") from e
+    from .link_policy import log_link_policy
+
+    log_link_policy(cfg)
     tlog = None
     if cfg.log.tlog:
         tlog = TlogWriter(folder / f"mav-{stamp}-{os.getpid()}.tlog")

@@ -77,6 +77,7 @@ __all__ = [
     "RateStatus",
     "Sample",
     "DEFAULT_RATES_HZ",
+    "RATE_MESSAGES",
     "MSG_IDS",
     "SIGNED_ONLY_IDS",
 ]
@@ -135,6 +136,8 @@ _STREAM_OF = {
     "RAW_IMU": 1,
     "EXTENDED_SYS_STATE": 2,  # EXTENDED_STATUS
 }
+# The messages whose rate the link can ask for ([autopilot.rates_hz] names).
+RATE_MESSAGES = frozenset(_STREAM_OF)
 
 _MAV_AUTOPILOT_INVALID = 8
 _MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -206,17 +209,17 @@ def open_connection(
     source_component: int,
     signing_key: bytes | str | None = None,
     signed_only_ids: Iterable[int] = SIGNED_ONLY_IDS,
-    accept_unsigned_telemetry: bool = True,
+    accept_unsigned_telemetry: bool = False,
     baud: int = 115200,
 ) -> Any:
     """A pymavlink connection (MAVLink 2) from a URL; with a key, signing on.
 
-    With ``signing_key``: every outgoing message is signed; incoming messages whose id is in
-    ``signed_only_ids`` (commands, PARAM_SET) are dropped unless correctly signed (pymavlink
-    also rejects replayed timestamps); other messages may be unsigned (telemetry from an
-    autopilot without signing) unless ``accept_unsigned_telemetry`` is False; a frame with a
-    signature that fails is always dropped. Rejections are logged and counted in
-    ``conn.mav.signing.reject_count``.
+    With ``signing_key``: every outgoing message is signed; every incoming frame, from anyone,
+    telemetry and heartbeats included, is dropped unless correctly signed (pymavlink also
+    rejects replayed timestamps). ``accept_unsigned_telemetry=True`` relaxes that for ids not
+    in ``signed_only_ids`` (commands, PARAM_SET stay signed-only): telemetry of an autopilot
+    that does not sign; a frame with a signature that fails is always dropped. Rejections
+    are logged and counted in ``conn.mav.signing.reject_count``.
     """
     if not (1 <= source_system <= 255 and 0 <= source_component <= 255):
         raise LinkError(f"source ids out of range: {source_system}/{source_component}")
@@ -256,17 +259,18 @@ def enable_signing(
     key: bytes | str,
     *,
     signed_only_ids: Iterable[int] = SIGNED_ONLY_IDS,
-    accept_unsigned_telemetry: bool = True,
+    accept_unsigned_telemetry: bool = False,
     log_every_s: float = 10.0,
 ) -> None:
-    """Sign everything ``conn`` sends; drop incoming ``signed_only_ids`` unless correctly signed.
+    """Sign everything ``conn`` sends; drop every incoming frame that is not correctly signed.
 
     A frame that carries a signature that does not verify (wrong key, replayed timestamp) is
-    always dropped. Unsigned frames of other ids (telemetry of an autopilot that does not
-    sign) are accepted while ``accept_unsigned_telemetry``; with False everything must be
-    signed. Rejections are logged (one WARNING per kind and message id every
-    ``log_every_s``, with the count of those not logged) and counted in
-    ``conn.mav.signing.reject_count``.
+    always dropped. With ``accept_unsigned_telemetry`` unsigned frames of ids not in
+    ``signed_only_ids`` (telemetry of an autopilot that does not sign) are accepted; by
+    default everything must be signed (the fast path's direct decoding of unsigned pose
+    frames is then off: :meth:`MessageReader.read_samples`). Rejections are logged (one
+    WARNING per kind and message id every ``log_every_s``, with the count of those not
+    logged) and counted in ``conn.mav.signing.reject_count``.
     """
     secret = load_signing_key(key)
     guarded = frozenset(signed_only_ids)
