@@ -14,8 +14,10 @@ Reading fast (:class:`MessageReader`)
     (CRC-16/MCRF4XX with the message's CRC_EXTRA via fastcrc, then one ``struct`` unpack into
     a :class:`FastMessage` with pymavlink's field names; ~4x cheaper than ``mav.decode``);
     everything else (commands, signed frames) goes to ``mav.decode`` (CRC, signature and
-    replay checks are pymavlink's). A datagram that does not split cleanly into frames goes
-    through pymavlink's stream parser whole. Streams (serial, TCP) always use
+    replay checks are pymavlink's). Bytes that are not a frame are skipped to the next magic
+    byte (``bytearray.find``, not a Python walk: a 64 KiB junk datagram costs microseconds),
+    MAVLink 1 frames by their length. Each read stops after ``budget_s`` (2 ms) of work, the
+    rest left queued, so no flood holds the caller longer. Streams (serial, TCP) always use
     ``mav.parse_buffer``. Each message gets ``rx_t_s``: the local clock when its datagram
     was read.
 
@@ -511,7 +513,14 @@ class MessageReader:
     """Non-blocking reader of one connection: ``read()`` → [(message, rx_t_s)].
 
     ``wanted_ids``: message ids to decode (None = all). Undecodable frames (bad CRC, bad
-    signature, truncated) are counted in ``bad_frames`` and skipped.
+    signature, truncated) are counted in ``bad_frames`` and skipped; bytes that are not a
+    frame are skipped to the next MAVLink 2 magic byte (``junk_runs`` counts such runs).
+
+    Bounded work: one read (:meth:`read`, :meth:`read_samples`) stops after ``budget_s`` of
+    work (checked per datagram and every 16 frames; the rest of a datagram cut short is
+    dropped and counted in ``budget_frames_dropped``), so a flood of junk or of
+    many-frame datagrams cannot hold the caller; what is left stays in the socket (its
+    fileno stays readable) for the next read. ``budget_stops`` counts the reads cut short.
     """
 
     def __init__(
@@ -522,11 +531,16 @@ class MessageReader:
         clock: Callable[[], float] = time.monotonic,
         max_datagrams: int = 512,
         fast_ids: Iterable[int] = (),
+        budget_s: float = 0.002,
     ) -> None:
         self.conn = conn
         self.clock = clock
         self.wanted: frozenset[int] | None = None if wanted_ids is None else frozenset(wanted_ids)
         self.max_datagrams = max_datagrams
+        self.budget_s = budget_s
+        self.budget_stops = 0
+        self.budget_frames_dropped = 0
+        self.junk_runs = 0
         self.frame_hooks: list[Callable[[bytes], None]] = []  # every UDP frame (e.g. a .tlog)
         self.bad_frames = 0
         self.skipped_frames = 0
@@ -603,7 +617,8 @@ class MessageReader:
         decoded as by :meth:`read` and given to ``handle(msg, rx)``, whose non-None result is
         appended. With ``until_sample``, returns True right after the first datagram that
         yielded a sample (the rest stays queued in the socket: call again while it is
-        readable), else False once the socket is empty (or ``max_datagrams`` were read).
+        readable), else False once the socket is empty (or ``max_datagrams`` were read, or
+        ``budget_s`` of work was done: the rest stays queued).
         Requires no ``conn.message_hooks`` (they need message objects: use :meth:`read`).
         """
         sock = self._sock
@@ -624,6 +639,8 @@ class MessageReader:
         src_sys, src_comp = direct_src if direct_src is not None else (-1, -1)
         server = self._udp_server
         append = out.append
+        stop_s = clock() + self.budget_s
+        left = 16  # frames before the next budget check within a datagram
         for _ in range(self.max_datagrams):
             try:
                 n, addr = recvfrom_into(data)
@@ -635,6 +652,8 @@ class MessageReader:
                     log.warning("UDP receive failed: %s", e)
                 return False
             rx = clock()
+            if rx > stop_s:  # this one is read: handle it, then leave the rest queued
+                stop_s = -math.inf
             if server:  # before the frames: a handler may answer this client at once
                 if addr != self._last_client or rx >= self._client_refresh_s:
                     self._client_seen(addr, rx)
@@ -643,14 +662,27 @@ class MessageReader:
             n_out = len(out)
             i = 0  # data[n:] is stale: every index below is checked against n
             while i < n:
-                if data[i] != 0xFD or n - i < 12:
-                    if data[i] == 0xFE:
+                left -= 1
+                if not left:
+                    left = 16
+                    if clock() > stop_s:  # a datagram of many frames: drop the rest
+                        self.budget_frames_dropped += 1
+                        stop_s = -math.inf
+                        break
+                if data[i] != 0xFD:
+                    if data[i] == 0xFE and n - i >= 8:  # MAVLink 1: skip the frame
                         self.v1_frames += 1
-                    else:
-                        for m, mrx in self._fallback_msgs(bytes(data[i:n]), rx):
-                            s = handle(m, mrx)
-                            if s is not None:
-                                append(s)
+                        i += 8 + data[i + 1]
+                        continue
+                    # not a frame: resync at the next magic byte (a search in C, where a
+                    # stream parser would walk 64 KiB of junk byte by byte in Python)
+                    self.junk_runs += 1
+                    i = data.find(b"\xfd", i + 1, n)
+                    if i < 0:
+                        break
+                    continue
+                if n - i < 12:
+                    self.bad_frames += 1  # truncated header
                     break
                 plen = data[i + 1]
                 iflags = data[i + 2]
@@ -709,6 +741,9 @@ class MessageReader:
                 i += flen
             if until_sample and len(out) > n_out:
                 return True
+            if stop_s == -math.inf:  # out of budget: the rest waits for the next read
+                self.budget_stops += 1
+                return False
         return False
 
     def _client_seen(self, addr: Any, rx: float) -> None:
@@ -736,31 +771,6 @@ class MessageReader:
         t = unpacker.unpack(payload)
         fields = {f: (t[a] if k == 1 else list(t[a : a + k])) for f, a, k in slices}
         return FastMessage(msg_id, name, data[i + 5], data[i + 6], fields, data[i : end + 2])
-
-    def _fallback_msgs(self, chunk: bytes, rx: float) -> list[tuple[Any, float]]:
-        out: list[tuple[Any, float]] = []
-        self._fallback(chunk, rx, out)
-        return out
-
-    def _fallback(self, chunk: bytes, rx: float, out: list[tuple[Any, float]]) -> None:
-        try:
-            msgs = self.conn.mav.parse_buffer(chunk) or []
-        except Exception:  # noqa: BLE001
-            self.bad_frames += 1
-            self.conn.mav.buf = bytearray()
-            self.conn.mav.buf_index = 0
-            return
-        for m in msgs:
-            t = m.get_type()
-            if t in ("BAD_DATA", "UNKNOWN") or t.startswith("UNKNOWN"):
-                self.bad_frames += 1
-            elif _is_v1(m):
-                self.v1_frames += 1
-            elif self.wanted is None or m.get_msgId() in self.wanted:
-                out.append((m, rx))
-        # a datagram is self-contained: never carry half a frame into the next one
-        self.conn.mav.buf = bytearray()
-        self.conn.mav.buf_index = 0
 
     def _read_stream(self) -> list[tuple[Any, float]]:
         out: list[tuple[Any, float]] = []

@@ -1,0 +1,78 @@
+"""Junk on the autopilot socket costs bounded work per poll, and the poses behind it still
+arrive (issue: ~1 MB of 60 kB random datagrams held one poll 358 ms)."""
+
+from __future__ import annotations
+
+import random
+import socket
+import time
+
+import pytest
+
+from companion.fuzz_junk import KINDS, junk_datagrams
+from drivers.mavlink.link import AutopilotLink, open_connection
+
+
+@pytest.fixture
+def link():
+    conn = open_connection("udpin:127.0.0.1:0", source_system=1, source_component=25)
+    from companion.mavlink_component import WANTED_IDS
+
+    lk = AutopilotLink(conn, announce=False, other_sink=lambda m, rx: None, other_ids=WANTED_IDS)
+    try:
+        yield lk
+    finally:
+        conn.close()
+
+
+def _autopilot():
+    from pymavlink.dialects.v20 import common as m
+
+    return m, m.MAVLink(None, srcSystem=1, srcComponent=1)
+
+
+def _poll(link, samples, worst):
+    """One poll; the larger of ``worst`` and its CPU time (this thread's: a shared machine's
+    preemption is not the poll's work)."""
+    t = time.thread_time()
+    samples += link.poll(0.0)
+    return max(worst, time.thread_time() - t)
+
+
+@pytest.mark.parametrize("kind", ["random_60k", *KINDS])
+def test_each_kind_of_junk_costs_bounded_work_per_poll_and_poses_get_through(link, kind):
+    m, ap = _autopilot()
+    dst = ("127.0.0.1", link.conn.port.getsockname()[1])
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+    s.sendto(m.MAVLink_heartbeat_message(2, 12, 128, 0, 4, 3).pack(ap), dst)
+    link.poll(0.2)
+    assert link.found and (link.system_id, link.component_id) == (1, 1)
+    rng = random.Random(7)
+    if kind == "random_60k":  # the issue's probe: ~1 MB of 60 kB random datagrams
+        junk = [rng.randbytes(60_000) for _ in range(16)]
+    else:
+        junk = [d for k, d in junk_datagrams(rng, 8 * 120) if k == kind]
+    sent, worst_s, samples = 0, 0.0, []
+    for i, d in enumerate(junk):
+        try:
+            s.sendto(d, dst)
+            sent += 1
+        except OSError:
+            pass
+        if i % 4 == 3:  # a genuine pose among the junk, then one poll of the loop
+            pose = m.MAVLink_attitude_quaternion_message(1000 + i, 1, 0, 0, 0, 0, 0, 0)
+            s.sendto(pose.pack(ap), dst)
+            worst_s = _poll(link, samples, worst_s)
+    for _ in range(10000):  # the rest, as the loop's next polls would take it
+        worst_s = _poll(link, samples, worst_s)
+        if not link.reader.wait(0.05):
+            break
+    s.close()
+    assert sent > 0
+    # the budget is 2 ms a poll; generous for a slow, shared machine (the old code: 0.36 s
+    # for the 60 kB datagrams, 3 s for the packed ones)
+    assert worst_s < 0.015, f"one poll worked {worst_s * 1e3:.1f} ms"
+    poses = [x for x in samples if type(x).__name__ == "AttitudeSample"]
+    assert len(poses) >= 0.9 * (len(junk) // 4)  # the genuine poses are all (but a few) used
+    assert all(x.q_ned_from_frd == pytest.approx((1.0, 0.0, 0.0, 0.0)) for x in poses)
