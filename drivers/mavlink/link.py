@@ -310,6 +310,36 @@ def enable_signing(
 
     conn.setup_signing(secret, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
     conn.mav.signing.delta_accept_unsigned = accept_unsigned_telemetry
+    mav = conn.mav
+    mav.check_signature = lambda buf, sys_id, comp_id: _check_signature(mav, buf, sys_id, comp_id)
+
+
+def _check_signature(mav: Any, msgbuf: bytes | bytearray, src_sys: int, src_comp: int) -> bool:
+    """pymavlink's ``MAVLink.check_signature`` with the signature checked *before* the
+    stream's timestamp is stored. pymavlink stores the timestamp of any frame first, so one
+    forged frame (no key) naming the autopilot's link and a timestamp near 2⁴⁸ made every
+    later genuine frame of that stream "old": a link loss anyone could cause. The rules are
+    otherwise the same: per (link id, system, component) the timestamp must grow; a new
+    stream may be at most one minute (6·10⁶ × 10 µs) behind our own timestamp."""
+    import hashlib
+
+    sg = mav.signing
+    timestamp = int.from_bytes(msgbuf[-12:-6], "little")
+    h = hashlib.sha256()
+    h.update(sg.secret_key)
+    h.update(msgbuf[:-6])
+    if h.digest()[:6] != msgbuf[-6:]:
+        return False
+    key = (msgbuf[-13], src_sys, src_comp)
+    last = sg.stream_timestamps.get(key)
+    if last is not None:
+        if timestamp <= last:
+            return False  # a replay
+    elif timestamp + 6000 * 1000 < sg.timestamp:
+        return False  # a new stream from more than a minute ago
+    sg.stream_timestamps[key] = timestamp
+    sg.timestamp = max(sg.timestamp, timestamp)
+    return True
 
 
 class FastMessage:

@@ -140,3 +140,36 @@ def test_service_warns_once_at_start_when_exposed(chain, tmp_path, caplog):
     finally:
         svc.close()
     assert caplog.text.count("beyond loopback without MAVLink signing") == 1
+
+
+def test_a_forged_frame_cannot_poison_the_autopilots_signing_stream():
+    """pymavlink stored a frame's timestamp before checking its signature: one forged frame
+    (no key) naming the autopilot's link with a timestamp near 2⁴⁸ made every later genuine
+    frame "old" — a link loss (and a stow) anyone could cause."""
+    from drivers.mavlink.link import AutopilotLink, open_connection
+
+    conn = open_connection("udpin:127.0.0.1:0", source_system=1, source_component=25,
+                           signing_key=KEY)  # fmt: skip
+    try:
+        dst = ("127.0.0.1", conn.port.getsockname()[1])
+        link = AutopilotLink(conn, rates_hz={"ATTITUDE_QUATERNION": 10}, announce=False)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        m, good = _peer(KEY)
+        _, forger = _peer(bytes(32))  # another key, the same link id and ids
+        forger.signing.timestamp = (1 << 48) - 10
+        s.sendto(m.MAVLink_heartbeat_message(2, 12, 128, 0, 4, 3).pack(good), dst)
+        link.poll(0.2)
+        assert link.found
+        s.sendto(m.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(forger), dst)
+        got = []
+        for k in range(5):
+            time.sleep(0.01)
+            msg = m.MAVLink_attitude_quaternion_message(100 + k, 1, 0, 0, 0, 0, 0, 0)
+            s.sendto(msg.pack(good), dst)
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end and len(got) < 5:
+            got += [x for x in link.poll(0.02) if type(x).__name__ == "AttitudeSample"]
+        s.close()
+        assert len(got) == 5  # the genuine frames after the forged one are all taken
+    finally:
+        conn.close()
