@@ -36,7 +36,8 @@ Autopilot (:class:`AutopilotLink`)
     ``reask_s`` for any stream arriving at less than half its rate. TIMESYNC maps the
     autopilot's boot-time stamps onto the local clock (``drivers.mavlink.timesync``); until
     the first exchange, and for sources with no usable stamp, ``t_s = rx_t_s``. Samples are
-    never dated after their arrival. No heartbeat for ``link_timeout_s`` → ``link_lost``.
+    never dated after their arrival. Nothing heard from the autopilot (no HEARTBEAT and no
+    frame of a requested stream) for ``link_timeout_s`` → ``link_lost``.
 """
 
 from __future__ import annotations
@@ -149,6 +150,10 @@ _MAV_MODE_FLAG_SAFETY_ARMED = 128
 _MAV_CMD_SET_MESSAGE_INTERVAL = 511
 _G_M_S2 = 9.80665
 _UDP_RCVBUF = 1 << 20
+# pymavlink decodes (~15 µs each) per datagram: a full 1500-byte bundle of small frames is
+# ~70 frames, mostly taken by the direct path; beyond this a datagram is junk (e.g. 64 KiB
+# packed with one small frame) and its rest is dropped
+_MAX_DECODES_PER_DATAGRAM = 64
 
 
 class LinkError(RuntimeError):
@@ -547,8 +552,9 @@ class MessageReader:
     frame are skipped to the next MAVLink 2 magic byte (``junk_runs`` counts such runs).
 
     Bounded work: one read (:meth:`read`, :meth:`read_samples`) stops after ``budget_s`` of
-    work (checked per datagram and every 16 frames; the rest of a datagram cut short is
-    dropped and counted in ``budget_frames_dropped``), so a flood of junk or of
+    work (checked per datagram and every 16 frames; the rest of a datagram cut short, or
+    of one that needs more than 64 pymavlink decodes, is dropped and counted in
+    ``budget_frames_dropped``), so a flood of junk or of
     many-frame datagrams cannot hold the caller; what is left stays in the socket (its
     fileno stays readable) for the next read. ``budget_stops`` counts the reads cut short.
     """
@@ -690,6 +696,7 @@ class MessageReader:
             elif self._udp_broadcast:
                 self.conn.last_address = addr
             n_out = len(out)
+            decodes = 0
             i = 0  # data[n:] is stale: every index below is checked against n
             while i < n:
                 left -= 1
@@ -716,6 +723,12 @@ class MessageReader:
                     break
                 plen = data[i + 1]
                 iflags = data[i + 2]
+                if iflags > 1:  # only the signed flag is defined: a false magic byte
+                    self.junk_runs += 1
+                    i = data.find(b"\xfd", i + 1, n)
+                    if i < 0:
+                        break
+                    continue
                 flen = 12 + plen + (13 if iflags & 1 else 0)
                 if i + flen > n:
                     self.bad_frames += 1  # truncated
@@ -757,6 +770,10 @@ class MessageReader:
                                 append(s)
                         i += flen
                         continue
+                decodes += 1
+                if decodes > _MAX_DECODES_PER_DATAGRAM:  # no sender packs so many: junk
+                    self.budget_frames_dropped += 1
+                    break
                 try:
                     m = mav.decode(data[i : i + flen])  # a bytearray copy
                 except Exception:  # noqa: BLE001 - MAVError, struct.error: a bad frame
@@ -1027,7 +1044,7 @@ class AutopilotLink:
             return
         self._next_service_s = now + 0.01
         if self._last_hb_s is not None:
-            lost = now - self._last_hb_s > self.link_timeout_s
+            lost = now - self._last_heard_s() > self.link_timeout_s
             if lost != self._lost:
                 self._lost = lost
                 log.warning("autopilot link %s", "lost" if lost else "regained")
@@ -1053,6 +1070,20 @@ class AutopilotLink:
             t0 = int(now * 1e9)
             self._ts_pending.append(t0)
             self._send("timesync_send", 0, t0)
+
+    def _last_heard_s(self) -> float:
+        """When the autopilot was last heard: its latest HEARTBEAT or the latest frame of a
+        requested stream from it (their arrival times are kept for the rate check anyway).
+        A 1 Hz heartbeat alone is fragile: when a flood fills the socket and the kernel
+        drops most datagrams, two lost heartbeats in a row would be a "link loss" while
+        the pose still arrives at 100 Hz."""
+        heard = self._last_hb_s
+        assert heard is not None
+        for r in self._rates.values():
+            a = r.arrivals
+            if a and a[-1] > heard:
+                heard = a[-1]
+        return heard
 
     def local_time_s(self, remote_us: float, rx_t_s: float) -> float:
         """Local monotonic time of an autopilot boot-time stamp (µs); rx_t_s if unknown."""

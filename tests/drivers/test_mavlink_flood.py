@@ -76,3 +76,33 @@ def test_each_kind_of_junk_costs_bounded_work_per_poll_and_poses_get_through(lin
     poses = [x for x in samples if type(x).__name__ == "AttitudeSample"]
     assert len(poses) >= 0.9 * (len(junk) // 4)  # the genuine poses are all (but a few) used
     assert all(x.q_ned_from_frd == pytest.approx((1.0, 0.0, 0.0, 0.0)) for x in poses)
+
+
+def test_the_autopilot_is_heard_by_its_streams_when_heartbeats_are_dropped():
+    """A flood that fills the socket makes the kernel drop most datagrams: losing two 1 Hz
+    heartbeats in a row must not be a link loss (a stow) while the pose still arrives."""
+    conn = open_connection("udpin:127.0.0.1:0", source_system=1, source_component=25)
+    try:
+        link = AutopilotLink(
+            conn, rates_hz={"ATTITUDE_QUATERNION": 50}, link_timeout_s=0.3, announce=False
+        )
+        m, ap = _autopilot()
+        dst = ("127.0.0.1", conn.port.getsockname()[1])
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.sendto(m.MAVLink_heartbeat_message(2, 12, 128, 0, 4, 3).pack(ap), dst)
+        link.poll(0.2)
+        assert link.found
+        end = time.monotonic() + 0.9  # three link timeouts of pose only, no heartbeat
+        k = 0
+        while time.monotonic() < end:
+            k += 1
+            s.sendto(m.MAVLink_attitude_quaternion_message(k, 1, 0, 0, 0, 0, 0, 0).pack(ap), dst)
+            link.poll(0.02)
+            assert not link.link_lost
+        end = time.monotonic() + 0.6  # then silence: lost
+        while time.monotonic() < end and not link.link_lost:
+            link.poll(0.02)
+        assert link.link_lost
+        s.close()
+    finally:
+        conn.close()

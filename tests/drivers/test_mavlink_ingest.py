@@ -307,9 +307,9 @@ def test_housekeeping_runs_when_every_call_returns_early(rig):
     link.clock = lambda: now[0]
     link.reader.clock = link.clock
     peer.setblocking(False)
-    for k in range(60):  # 3 s of poses, no heartbeat after the first
+    for k in range(60):  # 3 s of poses (a stream not asked for), no heartbeat after the first
         now[0] += 0.05
-        peer.sendto(m.MAVLink_attitude_quaternion_message(k, 1, 0, 0, 0, 0, 0, 0).pack(mav), dst)
+        peer.sendto(m.MAVLink_attitude_message(k, 0, 0, 0, 0, 0, 0).pack(mav), dst)
         select.select([link.reader.fileno()], [], [], 1.0)
         assert len(link.poll(0.0, until_sample=True)) == 1
     assert link.link_lost

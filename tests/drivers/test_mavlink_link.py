@@ -48,6 +48,7 @@ class FakeAutopilot(threading.Thread):
         self.autopilot = autopilot
         self.boot_offset_s = 1234.5
         self.heartbeats = True
+        self.streams = True
         self.stop_evt = threading.Event()
         self.rates: dict[int, float] = {}
         self.interval_requests: list[tuple[int, float]] = []
@@ -72,7 +73,7 @@ class FakeAutopilot(threading.Thread):
                 next_hb = now + 0.2
                 self.send(m.MAVLink_heartbeat_message(2, self.autopilot, 129, 4, 4, 3))
             self._receive(now)
-            for mid, hz in list(self.rates.items()):
+            for mid, hz in list(self.rates.items()) if self.streams else ():
                 if now >= due.get(mid, 0.0):
                     due[mid] = now + 1.0 / hz
                     self._stream(mid, now)
@@ -225,10 +226,10 @@ def test_link_loss_and_regain(link_and_ap):
     link, ap, events = link_and_ap
     _run(link, 2.0, until=lambda s: link.found)
     assert not link.link_lost
-    ap.heartbeats = False
+    ap.heartbeats = ap.streams = False  # silent: no heartbeat and none of the streams
     _run(link, 2.0, until=lambda s: link.link_lost)
     assert link.link_lost and events == [True]
-    ap.heartbeats = True
+    ap.heartbeats = ap.streams = True
     _run(link, 2.0, until=lambda s: not link.link_lost)
     assert not link.link_lost and events == [True, False]
 
