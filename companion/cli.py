@@ -28,6 +28,7 @@ COMMAND_MODULES: tuple[tuple[str | None, str], ...] = (
     ("bench", "drivers.mavlink.bench"),  # bench mavlink
     ("bench", "estimators.bench"),  # bench estimators
     ("bench", "companion.bench"),  # bench loop
+    ("bench", "companion.bench_fuzz"),  # bench fuzz
 )
 
 GROUP_HELP = {

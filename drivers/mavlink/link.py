@@ -557,6 +557,12 @@ class MessageReader:
     ``budget_frames_dropped``), so a flood of junk or of
     many-frame datagrams cannot hold the caller; what is left stays in the socket (its
     fileno stays readable) for the next read. ``budget_stops`` counts the reads cut short.
+    After such a read, while the backlog lasts (until a read finds the socket empty),
+    :meth:`read_samples` decodes only the autopilot's datagrams (the ``direct_src`` of the
+    first frame; two header bytes decide) and drops the others unread
+    (``shed_datagrams``): a flood fills the socket's FIFO, and the pose behind it would
+    otherwise wait for every junk datagram before it to be decoded. Others (a ground
+    station's commands) are dropped during a backlog: the command protocol retries.
     """
 
     def __init__(
@@ -576,6 +582,8 @@ class MessageReader:
         self.budget_s = budget_s
         self.budget_stops = 0
         self.budget_frames_dropped = 0
+        self.shed_datagrams = 0
+        self._shed = False
         self.junk_runs = 0
         self.frame_hooks: list[Callable[[bytes], None]] = []  # every UDP frame (e.g. a .tlog)
         self.bad_frames = 0
@@ -673,6 +681,8 @@ class MessageReader:
             fast_tbl = {}  # everything must be signed: let pymavlink check every frame
             direct = {}
         src_sys, src_comp = direct_src if direct_src is not None else (-1, -1)
+        shed = self._shed and direct_src is not None
+        shed_next = direct_src is not None  # shed after this read if it runs out of budget
         server = self._udp_server
         append = out.append
         stop_s = clock() + self.budget_s
@@ -681,6 +691,7 @@ class MessageReader:
             try:
                 n, addr = recvfrom_into(data)
             except BlockingIOError:
+                self._shed = False  # the socket is empty: no backlog
                 return False
             except OSError as e:
                 if e.errno not in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
@@ -690,6 +701,14 @@ class MessageReader:
             rx = clock()
             if rx > stop_s:  # this one is read: handle it, then leave the rest queued
                 stop_s = -math.inf
+            if shed and (n < 12 or data[5] != src_sys or data[6] != src_comp or data[0] != 0xFD):
+                # a backlog (the last read ran out of budget): only the autopilot's datagrams
+                # are worth their decoding until the socket is empty again
+                self.shed_datagrams += 1
+                if stop_s == -math.inf:
+                    self.budget_stops += 1
+                    return False
+                continue
             if server:  # before the frames: a handler may answer this client at once
                 if addr != self._last_client or rx >= self._client_refresh_s:
                     self._client_seen(addr, rx)
@@ -790,6 +809,7 @@ class MessageReader:
                 return True
             if stop_s == -math.inf:  # out of budget: the rest waits for the next read
                 self.budget_stops += 1
+                self._shed = shed_next
                 return False
         return False
 
