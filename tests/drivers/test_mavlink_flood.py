@@ -106,3 +106,30 @@ def test_the_autopilot_is_heard_by_its_streams_when_heartbeats_are_dropped():
         s.close()
     finally:
         conn.close()
+
+
+def test_during_a_backlog_only_the_autopilots_datagrams_are_decoded(link):
+    """A socket full of junk is a FIFO: the pose behind it waits for every datagram before
+    it. Once a read runs out of budget, the next ones drop other senders' datagrams unread
+    (two header bytes) until the socket is empty, and the pose comes through."""
+    m, ap = _autopilot()
+    dst = ("127.0.0.1", link.conn.port.getsockname()[1])
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+    s.sendto(m.MAVLink_heartbeat_message(2, 12, 128, 0, 4, 3).pack(ap), dst)
+    link.poll(0.2)
+    assert link.found
+    other = m.MAVLink(None, srcSystem=6, srcComponent=8)  # a well-formed, busy stranger
+    junk = [m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(other) for _ in range(600)]
+    for d in junk:
+        s.sendto(d, dst)
+    s.sendto(m.MAVLink_attitude_quaternion_message(42, 1, 0, 0, 0, 0, 0, 0).pack(ap), dst)
+    link.reader.budget_s = 0.0005
+    got = []
+    for _ in range(200):
+        got += [x for x in link.poll(0.0) if type(x).__name__ == "AttitudeSample"]
+        if got or not link.reader.wait(0.05):
+            break
+    s.close()
+    assert got and got[0].rx_t_s > 0
+    assert link.reader.shed_datagrams >= 300  # dropped unread, not decoded one by one
