@@ -552,9 +552,9 @@ class MessageReader:
     frame are skipped to the next MAVLink 2 magic byte (``junk_runs`` counts such runs).
 
     Bounded work: one read (:meth:`read`, :meth:`read_samples`) stops after ``budget_s`` of
-    work (checked per datagram and every 16 frames; the rest of a datagram cut short, or
-    of one that needs more than 64 pymavlink decodes, is dropped and counted in
-    ``budget_frames_dropped``), so a flood of junk or of
+    work (checked per datagram, every 16 decodes and every 64 junk resyncs; the rest of a
+    datagram cut short, or of one that needs more than 64 decodes, is dropped and counted
+    in ``budget_frames_dropped``), so a flood of junk or of
     many-frame datagrams cannot hold the caller; what is left stays in the socket (its
     fileno stays readable) for the next read. ``budget_stops`` counts the reads cut short.
     After such a read, while the backlog lasts (until a read finds the socket empty),
@@ -686,7 +686,8 @@ class MessageReader:
         server = self._udp_server
         append = out.append
         stop_s = clock() + self.budget_s
-        left = 16  # frames before the next budget check within a datagram
+        over = False  # out of budget: finish this datagram, leave the rest queued
+        left = 64  # junk resyncs before the next clock check within a datagram
         for _ in range(self.max_datagrams):
             try:
                 n, addr = recvfrom_into(data)
@@ -700,12 +701,12 @@ class MessageReader:
                 return False
             rx = clock()
             if rx > stop_s:  # this one is read: handle it, then leave the rest queued
-                stop_s = -math.inf
+                over = True
             if shed and (n < 12 or data[5] != src_sys or data[6] != src_comp or data[0] != 0xFD):
                 # a backlog (the last read ran out of budget): only the autopilot's datagrams
                 # are worth their decoding until the socket is empty again
                 self.shed_datagrams += 1
-                if stop_s == -math.inf:
+                if over:
                     self.budget_stops += 1
                     return False
                 continue
@@ -718,21 +719,22 @@ class MessageReader:
             decodes = 0
             i = 0  # data[n:] is stale: every index below is checked against n
             while i < n:
-                left -= 1
-                if not left:
-                    left = 16
-                    if clock() > stop_s:  # a datagram of many frames: drop the rest
-                        self.budget_frames_dropped += 1
-                        stop_s = -math.inf
-                        break
-                if data[i] != 0xFD:
+                if data[i] != 0xFD or (n - i >= 12 and data[i + 2] > 1):
                     if data[i] == 0xFE and n - i >= 8:  # MAVLink 1: skip the frame
                         self.v1_frames += 1
                         i += 8 + data[i + 1]
                         continue
-                    # not a frame: resync at the next magic byte (a search in C, where a
-                    # stream parser would walk 64 KiB of junk byte by byte in Python)
+                    # not a frame (or a false magic byte: only the signed incompat flag is
+                    # defined): resync at the next magic byte (a search in C, where a stream
+                    # parser would walk 64 KiB of junk byte by byte in Python)
                     self.junk_runs += 1
+                    left -= 1
+                    if not left:  # e.g. 64 KiB of 0xFD bytes: each one a false start
+                        left = 64
+                        if clock() > stop_s:
+                            self.budget_frames_dropped += 1
+                            over = True
+                            break
                     i = data.find(b"\xfd", i + 1, n)
                     if i < 0:
                         break
@@ -742,12 +744,6 @@ class MessageReader:
                     break
                 plen = data[i + 1]
                 iflags = data[i + 2]
-                if iflags > 1:  # only the signed flag is defined: a false magic byte
-                    self.junk_runs += 1
-                    i = data.find(b"\xfd", i + 1, n)
-                    if i < 0:
-                        break
-                    continue
                 flen = 12 + plen + (13 if iflags & 1 else 0)
                 if i + flen > n:
                     self.bad_frames += 1  # truncated
@@ -780,6 +776,7 @@ class MessageReader:
                         continue
                     fast = fast_tbl.get(msg_id)
                     if fast is not None:
+                        decodes += 1
                         m = self._fast_decode(fast, bytes(data[i : i + flen]), 0, plen, msg_id)
                         if m is None:
                             self.bad_frames += 1
@@ -790,8 +787,11 @@ class MessageReader:
                         i += flen
                         continue
                 decodes += 1
-                if decodes > _MAX_DECODES_PER_DATAGRAM:  # no sender packs so many: junk
+                if decodes > _MAX_DECODES_PER_DATAGRAM or (
+                    not decodes & 15 and clock() > stop_s
+                ):  # no sender packs so many (junk), or out of budget: drop the rest
                     self.budget_frames_dropped += 1
+                    over = True
                     break
                 try:
                     m = mav.decode(data[i : i + flen])  # a bytearray copy
@@ -807,7 +807,7 @@ class MessageReader:
                 i += flen
             if until_sample and len(out) > n_out:
                 return True
-            if stop_s == -math.inf:  # out of budget: the rest waits for the next read
+            if over:  # out of budget: the rest waits for the next read
                 self.budget_stops += 1
                 self._shed = shed_next
                 return False
