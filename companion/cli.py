@@ -31,6 +31,7 @@ COMMAND_MODULES: tuple[tuple[str | None, str], ...] = (
     ("bench", "estimators.bench"),  # bench estimators
     ("bench", "companion.bench"),  # bench loop
     ("bench", "companion.soak"),  # bench soak
+    ("bench", "companion.bench_fuzz"),  # bench fuzz
 )
 
 GROUP_HELP = {

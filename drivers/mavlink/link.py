@@ -14,8 +14,10 @@ Reading fast (:class:`MessageReader`)
     (CRC-16/MCRF4XX with the message's CRC_EXTRA via fastcrc, then one ``struct`` unpack into
     a :class:`FastMessage` with pymavlink's field names; ~4x cheaper than ``mav.decode``);
     everything else (commands, signed frames) goes to ``mav.decode`` (CRC, signature and
-    replay checks are pymavlink's). A datagram that does not split cleanly into frames goes
-    through pymavlink's stream parser whole. Streams (serial, TCP) always use
+    replay checks are pymavlink's). Bytes that are not a frame are skipped to the next magic
+    byte (``bytearray.find``, not a Python walk: a 64 KiB junk datagram costs microseconds),
+    MAVLink 1 frames by their length. Each read stops after ``budget_s`` (2 ms) of work, the
+    rest left queued, so no flood holds the caller longer. Streams (serial, TCP) always use
     ``mav.parse_buffer``. Each message gets ``rx_t_s``: the local clock when its datagram
     was read.
 
@@ -34,7 +36,8 @@ Autopilot (:class:`AutopilotLink`)
     ``reask_s`` for any stream arriving at less than half its rate. TIMESYNC maps the
     autopilot's boot-time stamps onto the local clock (``drivers.mavlink.timesync``); until
     the first exchange, and for sources with no usable stamp, ``t_s = rx_t_s``. Samples are
-    never dated after their arrival. No heartbeat for ``link_timeout_s`` → ``link_lost``.
+    never dated after their arrival. Nothing heard from the autopilot (no HEARTBEAT and no
+    frame of a requested stream) for ``link_timeout_s`` → ``link_lost``.
 """
 
 from __future__ import annotations
@@ -77,6 +80,7 @@ __all__ = [
     "RateStatus",
     "Sample",
     "DEFAULT_RATES_HZ",
+    "RATE_MESSAGES",
     "MSG_IDS",
     "SIGNED_ONLY_IDS",
 ]
@@ -135,6 +139,8 @@ _STREAM_OF = {
     "RAW_IMU": 1,
     "EXTENDED_SYS_STATE": 2,  # EXTENDED_STATUS
 }
+# The messages whose rate the link can ask for ([autopilot.rates_hz] names).
+RATE_MESSAGES = frozenset(_STREAM_OF)
 
 _MAV_AUTOPILOT_INVALID = 8
 _MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -144,6 +150,10 @@ _MAV_MODE_FLAG_SAFETY_ARMED = 128
 _MAV_CMD_SET_MESSAGE_INTERVAL = 511
 _G_M_S2 = 9.80665
 _UDP_RCVBUF = 1 << 20
+# pymavlink decodes (~15 µs each) per datagram: a full 1500-byte bundle of small frames is
+# ~70 frames, mostly taken by the direct path; beyond this a datagram is junk (e.g. 64 KiB
+# packed with one small frame) and its rest is dropped
+_MAX_DECODES_PER_DATAGRAM = 64
 
 
 class LinkError(RuntimeError):
@@ -206,17 +216,17 @@ def open_connection(
     source_component: int,
     signing_key: bytes | str | None = None,
     signed_only_ids: Iterable[int] = SIGNED_ONLY_IDS,
-    accept_unsigned_telemetry: bool = True,
+    accept_unsigned_telemetry: bool = False,
     baud: int = 115200,
 ) -> Any:
     """A pymavlink connection (MAVLink 2) from a URL; with a key, signing on.
 
-    With ``signing_key``: every outgoing message is signed; incoming messages whose id is in
-    ``signed_only_ids`` (commands, PARAM_SET) are dropped unless correctly signed (pymavlink
-    also rejects replayed timestamps); other messages may be unsigned (telemetry from an
-    autopilot without signing) unless ``accept_unsigned_telemetry`` is False; a frame with a
-    signature that fails is always dropped. Rejections are logged and counted in
-    ``conn.mav.signing.reject_count``.
+    With ``signing_key``: every outgoing message is signed; every incoming frame, from anyone,
+    telemetry and heartbeats included, is dropped unless correctly signed (pymavlink also
+    rejects replayed timestamps). ``accept_unsigned_telemetry=True`` relaxes that for ids not
+    in ``signed_only_ids`` (commands, PARAM_SET stay signed-only): telemetry of an autopilot
+    that does not sign; a frame with a signature that fails is always dropped. Rejections
+    are logged and counted in ``conn.mav.signing.reject_count``.
     """
     if not (1 <= source_system <= 255 and 0 <= source_component <= 255):
         raise LinkError(f"source ids out of range: {source_system}/{source_component}")
@@ -256,17 +266,18 @@ def enable_signing(
     key: bytes | str,
     *,
     signed_only_ids: Iterable[int] = SIGNED_ONLY_IDS,
-    accept_unsigned_telemetry: bool = True,
+    accept_unsigned_telemetry: bool = False,
     log_every_s: float = 10.0,
 ) -> None:
-    """Sign everything ``conn`` sends; drop incoming ``signed_only_ids`` unless correctly signed.
+    """Sign everything ``conn`` sends; drop every incoming frame that is not correctly signed.
 
     A frame that carries a signature that does not verify (wrong key, replayed timestamp) is
-    always dropped. Unsigned frames of other ids (telemetry of an autopilot that does not
-    sign) are accepted while ``accept_unsigned_telemetry``; with False everything must be
-    signed. Rejections are logged (one WARNING per kind and message id every
-    ``log_every_s``, with the count of those not logged) and counted in
-    ``conn.mav.signing.reject_count``.
+    always dropped. With ``accept_unsigned_telemetry`` unsigned frames of ids not in
+    ``signed_only_ids`` (telemetry of an autopilot that does not sign) are accepted; by
+    default everything must be signed (the fast path's direct decoding of unsigned pose
+    frames is then off: :meth:`MessageReader.read_samples`). Rejections are logged (one
+    WARNING per kind and message id every ``log_every_s``, with the count of those not
+    logged) and counted in ``conn.mav.signing.reject_count``.
     """
     secret = load_signing_key(key)
     guarded = frozenset(signed_only_ids)
@@ -304,6 +315,36 @@ def enable_signing(
 
     conn.setup_signing(secret, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
     conn.mav.signing.delta_accept_unsigned = accept_unsigned_telemetry
+    mav = conn.mav
+    mav.check_signature = lambda buf, sys_id, comp_id: _check_signature(mav, buf, sys_id, comp_id)
+
+
+def _check_signature(mav: Any, msgbuf: bytes | bytearray, src_sys: int, src_comp: int) -> bool:
+    """pymavlink's ``MAVLink.check_signature`` with the signature checked *before* the
+    stream's timestamp is stored. pymavlink stores the timestamp of any frame first, so one
+    forged frame (no key) naming the autopilot's link and a timestamp near 2⁴⁸ made every
+    later genuine frame of that stream "old": a link loss anyone could cause. The rules are
+    otherwise the same: per (link id, system, component) the timestamp must grow; a new
+    stream may be at most one minute (6·10⁶ × 10 µs) behind our own timestamp."""
+    import hashlib
+
+    sg = mav.signing
+    timestamp = int.from_bytes(msgbuf[-12:-6], "little")
+    h = hashlib.sha256()
+    h.update(sg.secret_key)
+    h.update(msgbuf[:-6])
+    if h.digest()[:6] != msgbuf[-6:]:
+        return False
+    key = (msgbuf[-13], src_sys, src_comp)
+    last = sg.stream_timestamps.get(key)
+    if last is not None:
+        if timestamp <= last:
+            return False  # a replay
+    elif timestamp + 6000 * 1000 < sg.timestamp:
+        return False  # a new stream from more than a minute ago
+    sg.stream_timestamps[key] = timestamp
+    sg.timestamp = max(sg.timestamp, timestamp)
+    return True
 
 
 class FastMessage:
@@ -507,7 +548,21 @@ class MessageReader:
     """Non-blocking reader of one connection: ``read()`` → [(message, rx_t_s)].
 
     ``wanted_ids``: message ids to decode (None = all). Undecodable frames (bad CRC, bad
-    signature, truncated) are counted in ``bad_frames`` and skipped.
+    signature, truncated) are counted in ``bad_frames`` and skipped; bytes that are not a
+    frame are skipped to the next MAVLink 2 magic byte (``junk_runs`` counts such runs).
+
+    Bounded work: one read (:meth:`read`, :meth:`read_samples`) stops after ``budget_s`` of
+    work (checked per datagram, every 16 decodes and every 64 junk resyncs; the rest of a
+    datagram cut short, or of one that needs more than 64 decodes, is dropped and counted
+    in ``budget_frames_dropped``), so a flood of junk or of
+    many-frame datagrams cannot hold the caller; what is left stays in the socket (its
+    fileno stays readable) for the next read. ``budget_stops`` counts the reads cut short.
+    After such a read, while the backlog lasts (until a read finds the socket empty),
+    :meth:`read_samples` decodes only the autopilot's datagrams (the ``direct_src`` of the
+    first frame; two header bytes decide) and drops the others unread
+    (``shed_datagrams``): a flood fills the socket's FIFO, and the pose behind it would
+    otherwise wait for every junk datagram before it to be decoded. Others (a ground
+    station's commands) are dropped during a backlog: the command protocol retries.
     """
 
     def __init__(
@@ -518,11 +573,18 @@ class MessageReader:
         clock: Callable[[], float] = time.monotonic,
         max_datagrams: int = 512,
         fast_ids: Iterable[int] = (),
+        budget_s: float = 0.002,
     ) -> None:
         self.conn = conn
         self.clock = clock
         self.wanted: frozenset[int] | None = None if wanted_ids is None else frozenset(wanted_ids)
         self.max_datagrams = max_datagrams
+        self.budget_s = budget_s
+        self.budget_stops = 0
+        self.budget_frames_dropped = 0
+        self.shed_datagrams = 0
+        self._shed = False
+        self.junk_runs = 0
         self.frame_hooks: list[Callable[[bytes], None]] = []  # every UDP frame (e.g. a .tlog)
         self.bad_frames = 0
         self.skipped_frames = 0
@@ -599,7 +661,8 @@ class MessageReader:
         decoded as by :meth:`read` and given to ``handle(msg, rx)``, whose non-None result is
         appended. With ``until_sample``, returns True right after the first datagram that
         yielded a sample (the rest stays queued in the socket: call again while it is
-        readable), else False once the socket is empty (or ``max_datagrams`` were read).
+        readable), else False once the socket is empty (or ``max_datagrams`` were read, or
+        ``budget_s`` of work was done: the rest stays queued).
         Requires no ``conn.message_hooks`` (they need message objects: use :meth:`read`).
         """
         sock = self._sock
@@ -618,12 +681,18 @@ class MessageReader:
             fast_tbl = {}  # everything must be signed: let pymavlink check every frame
             direct = {}
         src_sys, src_comp = direct_src if direct_src is not None else (-1, -1)
+        shed = self._shed and direct_src is not None
+        shed_next = direct_src is not None  # shed after this read if it runs out of budget
         server = self._udp_server
         append = out.append
+        stop_s = clock() + self.budget_s
+        over = False  # out of budget: finish this datagram, leave the rest queued
+        left = 64  # junk resyncs before the next clock check within a datagram
         for _ in range(self.max_datagrams):
             try:
                 n, addr = recvfrom_into(data)
             except BlockingIOError:
+                self._shed = False  # the socket is empty: no backlog
                 return False
             except OSError as e:
                 if e.errno not in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
@@ -631,22 +700,47 @@ class MessageReader:
                     log.warning("UDP receive failed: %s", e)
                 return False
             rx = clock()
+            if rx > stop_s:  # this one is read: handle it, then leave the rest queued
+                over = True
+            if shed and (n < 12 or data[5] != src_sys or data[6] != src_comp or data[0] != 0xFD):
+                # a backlog (the last read ran out of budget): only the autopilot's datagrams
+                # are worth their decoding until the socket is empty again
+                self.shed_datagrams += 1
+                if over:
+                    self.budget_stops += 1
+                    return False
+                continue
             if server:  # before the frames: a handler may answer this client at once
                 if addr != self._last_client or rx >= self._client_refresh_s:
                     self._client_seen(addr, rx)
             elif self._udp_broadcast:
                 self.conn.last_address = addr
             n_out = len(out)
+            decodes = 0
             i = 0  # data[n:] is stale: every index below is checked against n
             while i < n:
-                if data[i] != 0xFD or n - i < 12:
-                    if data[i] == 0xFE:
+                if data[i] != 0xFD or (n - i >= 12 and data[i + 2] > 1):
+                    if data[i] == 0xFE and n - i >= 8:  # MAVLink 1: skip the frame
                         self.v1_frames += 1
-                    else:
-                        for m, mrx in self._fallback_msgs(bytes(data[i:n]), rx):
-                            s = handle(m, mrx)
-                            if s is not None:
-                                append(s)
+                        i += 8 + data[i + 1]
+                        continue
+                    # not a frame (or a false magic byte: only the signed incompat flag is
+                    # defined): resync at the next magic byte (a search in C, where a stream
+                    # parser would walk 64 KiB of junk byte by byte in Python)
+                    self.junk_runs += 1
+                    left -= 1
+                    if not left:  # e.g. 64 KiB of 0xFD bytes: each one a false start
+                        left = 64
+                        if clock() > stop_s:
+                            self.budget_frames_dropped += 1
+                            over = True
+                            break
+                    i = data.find(b"\xfd", i + 1, n)
+                    if i < 0:
+                        break
+                    continue
+                if n - i < 12:
+                    self.bad_frames += 1  # truncated header
                     break
                 plen = data[i + 1]
                 iflags = data[i + 2]
@@ -682,6 +776,7 @@ class MessageReader:
                         continue
                     fast = fast_tbl.get(msg_id)
                     if fast is not None:
+                        decodes += 1
                         m = self._fast_decode(fast, bytes(data[i : i + flen]), 0, plen, msg_id)
                         if m is None:
                             self.bad_frames += 1
@@ -691,6 +786,13 @@ class MessageReader:
                                 append(s)
                         i += flen
                         continue
+                decodes += 1
+                if decodes > _MAX_DECODES_PER_DATAGRAM or (
+                    not decodes & 15 and clock() > stop_s
+                ):  # no sender packs so many (junk), or out of budget: drop the rest
+                    self.budget_frames_dropped += 1
+                    over = True
+                    break
                 try:
                     m = mav.decode(data[i : i + flen])  # a bytearray copy
                 except Exception:  # noqa: BLE001 - MAVError, struct.error: a bad frame
@@ -705,6 +807,10 @@ class MessageReader:
                 i += flen
             if until_sample and len(out) > n_out:
                 return True
+            if over:  # out of budget: the rest waits for the next read
+                self.budget_stops += 1
+                self._shed = shed_next
+                return False
         return False
 
     def _client_seen(self, addr: Any, rx: float) -> None:
@@ -732,31 +838,6 @@ class MessageReader:
         t = unpacker.unpack(payload)
         fields = {f: (t[a] if k == 1 else list(t[a : a + k])) for f, a, k in slices}
         return FastMessage(msg_id, name, data[i + 5], data[i + 6], fields, data[i : end + 2])
-
-    def _fallback_msgs(self, chunk: bytes, rx: float) -> list[tuple[Any, float]]:
-        out: list[tuple[Any, float]] = []
-        self._fallback(chunk, rx, out)
-        return out
-
-    def _fallback(self, chunk: bytes, rx: float, out: list[tuple[Any, float]]) -> None:
-        try:
-            msgs = self.conn.mav.parse_buffer(chunk) or []
-        except Exception:  # noqa: BLE001
-            self.bad_frames += 1
-            self.conn.mav.buf = bytearray()
-            self.conn.mav.buf_index = 0
-            return
-        for m in msgs:
-            t = m.get_type()
-            if t in ("BAD_DATA", "UNKNOWN") or t.startswith("UNKNOWN"):
-                self.bad_frames += 1
-            elif _is_v1(m):
-                self.v1_frames += 1
-            elif self.wanted is None or m.get_msgId() in self.wanted:
-                out.append((m, rx))
-        # a datagram is self-contained: never carry half a frame into the next one
-        self.conn.mav.buf = bytearray()
-        self.conn.mav.buf_index = 0
 
     def _read_stream(self) -> list[tuple[Any, float]]:
         out: list[tuple[Any, float]] = []
@@ -983,7 +1064,7 @@ class AutopilotLink:
             return
         self._next_service_s = now + 0.01
         if self._last_hb_s is not None:
-            lost = now - self._last_hb_s > self.link_timeout_s
+            lost = now - self._last_heard_s() > self.link_timeout_s
             if lost != self._lost:
                 self._lost = lost
                 log.warning("autopilot link %s", "lost" if lost else "regained")
@@ -1009,6 +1090,20 @@ class AutopilotLink:
             t0 = int(now * 1e9)
             self._ts_pending.append(t0)
             self._send("timesync_send", 0, t0)
+
+    def _last_heard_s(self) -> float:
+        """When the autopilot was last heard: its latest HEARTBEAT or the latest frame of a
+        requested stream from it (their arrival times are kept for the rate check anyway).
+        A 1 Hz heartbeat alone is fragile: when a flood fills the socket and the kernel
+        drops most datagrams, two lost heartbeats in a row would be a "link loss" while
+        the pose still arrives at 100 Hz."""
+        heard = self._last_hb_s
+        assert heard is not None
+        for r in self._rates.values():
+            a = r.arrivals
+            if a and a[-1] > heard:
+                heard = a[-1]
+        return heard
 
     def local_time_s(self, remote_us: float, rx_t_s: float) -> float:
         """Local monotonic time of an autopilot boot-time stamp (µs); rx_t_s if unknown."""
