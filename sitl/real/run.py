@@ -1,0 +1,415 @@
+"""One flight against a real SITL: ``python -m sitl.real --autopilot ardupilot-sitl|px4-sitl``.
+
+Inside a private network namespace (it re-executes itself under ``unshare -n`` when not in
+one): start the SITL in a scratch folder, the simulated XM430 chain (loaded by the arm) on a
+pty in this process, the companion (``delta-companion run``) on the SITL's companion link
+with the autopilot's estimate as its pose; then, as a ground station on the SITL's GCS link:
+arm and take off to 5 m (ArduPilot: in 5 ± 1 m/s wind re-drawn every 1–2 s), the arm to its
+work point (HOLD_BODY), HOLD_CURRENT (hold-world) for ``--hold`` s, stow, land. Then the
+hold is scored against the SITL's own truth (``sitl.real.score``), the FC clock mapped on the
+host's through this ground station's TIMESYNC exchanges. One JSON line on stdout; bad
+options: one line on stderr, exit 2; a failed flight: exit 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import autopilots as ap
+from .netns import NetnsError, in_private_netns, netns_argv
+
+__all__ = ["main", "fly", "build_parser"]
+
+MOUNT_FRD_M = (0.0, 0.0, 0.12)
+Q_FRD_FROM_BASE = (0.0, 1.0, 0.0, 0.0)
+WORK_POINT_BASE_M = (0.0, 0.0, -0.24)
+ARM_COMPID = 25
+TAKEOFF_ALT_M = 5.0
+POSE_STALE_FLAG = 32
+
+
+class RunError(RuntimeError):
+    pass
+
+
+def _companion_config(url: str, folder: Path, servo_port: str, controller: str) -> str:
+    return f"""# by python -m sitl.real
+[mount]
+base_position_frd_m = [{MOUNT_FRD_M[0]}, {MOUNT_FRD_M[1]}, {MOUNT_FRD_M[2]}]
+q_frd_from_base = [{", ".join(str(c) for c in Q_FRD_FROM_BASE)}]
+
+[servos]
+port = "{servo_port}"
+baud = 4000000
+
+[autopilot]
+url = "{url}"
+link_timeout_s = 3.0
+
+[autopilot.rates_hz]
+ATTITUDE_QUATERNION = 100
+LOCAL_POSITION_NED = 50
+HIGHRES_IMU = 100
+EXTENDED_SYS_STATE = 2
+
+[pose]
+source = "autopilot"
+
+[control]
+rate_hz = 200
+controller = "{controller}"
+start_mode = "stowed"
+
+[safety]
+auto_stow_on_landed = true
+auto_stow_on_disarmed = false
+stow_after_stale_s = 5.0
+
+[log]
+folder = "{folder}"
+tlog = true
+"""
+
+
+class ThetaLogger:
+    """Samples the servo chain's true (unquantised) joint angles at ``rate_hz`` in a thread:
+    host monotonic s and thesis θ (rad; servo angle − π, the driver's default zero)."""
+
+    def __init__(self, chain: Any, rate_hz: float = 200.0) -> None:
+        self.chain = chain
+        self.period_s = 1.0 / rate_hz
+        self.t: list[float] = []
+        self.theta: list[tuple[float, ...]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="theta-log", daemon=True)
+
+    def start(self) -> ThetaLogger:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        nxt = time.monotonic()
+        while not self._stop.is_set():
+            pos = self.chain.true_positions_rad()
+            self.t.append(time.monotonic())
+            self.theta.append(tuple(a - math.pi for a in pos))
+            nxt += self.period_s
+            self._stop.wait(max(0.0, nxt - time.monotonic()))
+
+    def stop(self) -> tuple[np.ndarray, np.ndarray]:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        return np.array(self.t), np.array(self.theta, dtype=float).reshape(-1, 3)
+
+
+def read_estimate_tlog(path: Path, sysid: int) -> dict[str, Any]:
+    """The autopilot's LOCAL_POSITION_NED and ATTITUDE_QUATERNION as the companion received
+    them (its .tlog): FC times (s) and values, plus each message's achieved rate (Hz)."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path), notimestamps=False)
+    tp: list[float] = []
+    pos: list[tuple[float, float, float]] = []
+    ta: list[float] = []
+    att: list[tuple[float, float, float, float]] = []
+    while True:
+        m = log.recv_match(type=["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"])
+        if m is None:
+            break
+        if m.get_srcSystem() != sysid or m.get_srcComponent() != 1:
+            continue
+        if m.get_type() == "LOCAL_POSITION_NED":
+            tp.append(m.time_boot_ms * 1e-3)
+            pos.append((m.x, m.y, m.z))
+        else:
+            ta.append(m.time_boot_ms * 1e-3)
+            att.append((m.q1, m.q2, m.q3, m.q4))
+
+    def uniq(t: list[float], v: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+        ta_, va = np.array(t), np.array(v, dtype=float)
+        order = np.argsort(ta_, kind="stable")
+        ta_, va = ta_[order], va[order]
+        keep = np.concatenate([[True], np.diff(ta_) > 0]) if len(ta_) else np.zeros(0, bool)
+        return ta_[keep], va[keep]
+
+    p = uniq(tp, pos)
+    a = uniq(ta, att)
+    if len(p[0]) < 2 or len(a[0]) < 2:
+        raise RunError(f"{path}: the companion received no LOCAL_POSITION_NED/ATTITUDE_QUATERNION")
+
+    def rate(t: np.ndarray) -> float:
+        return float((len(t) - 1) / (t[-1] - t[0])) if len(t) > 1 and t[-1] > t[0] else 0.0
+
+    return {"pos": p, "att": a, "rates_hz": {"LOCAL_POSITION_NED": rate(p[0]),
+                                             "ATTITUDE_QUATERNION": rate(a[0])}}  # fmt: skip
+
+
+def _stop_proc(proc: subprocess.Popen[str] | None, timeout_s: float = 15.0) -> None:
+    if proc is None or proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=5)
+
+
+def _wait_arm(gcs: Any, timeout_s: float) -> None:
+    gcs.wait("the arm's heartbeat (component 25) through the autopilot",
+             lambda: gcs.state.arm_heard_s > 0, timeout_s)  # fmt: skip
+
+
+def fly(
+    autopilot: str,
+    out: Path,
+    *,
+    hold_s: float,
+    seed: int,
+    wind: bool,
+    controller: str = "ours",
+    progress: Any = None,
+) -> dict[str, Any]:
+    """One flight (see the module docstring); the summary dict."""
+    from sitl.servos.arm_load import make_arm_load
+    from sitl.servos.chain import SimulatedServoChain
+
+    from .clock import fit_clock
+    from .flight import Gcs, WindSchedule
+    from .score import score_hold, tick_stats
+    from .truth import read_truth
+
+    def say(msg: str) -> None:
+        if progress:
+            progress(msg)
+
+    spec = ap.spec_from_env(autopilot)
+    if spec is None:
+        var = "DELTA_ARDUPILOT_BIN" if autopilot == "ardupilot-sitl" else "DELTA_PX4_DIR"
+        raise RunError(f"{var} must name a {autopilot} build")
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("ticks-*.jsonl"):
+        old.unlink()
+    for old in out.glob("mav-*.tlog"):
+        old.unlink()
+    summary: dict[str, Any] = {"autopilot": autopilot, "hold_s": hold_s, "seed": seed,
+                               "controller": controller, "wind": wind}  # fmt: skip
+    t_start = time.monotonic()
+    sitl = ap.SitlProcess(spec, out / "sitl")
+    chain = SimulatedServoChain((1, 2, 3), baudrate=4_000_000, load_torque_fn=make_arm_load())
+    theta_log: ThetaLogger | None = None
+    comp: subprocess.Popen[str] | None = None
+    gcs: Gcs | None = None
+    comp_summary: dict[str, Any] = {}
+    try:
+        say(f"starting {autopilot} …")
+        sitl.start()
+        chain.start()
+        theta_log = ThetaLogger(chain).start()
+        gcs = Gcs(sitl.gcs_url)
+        gcs.wait("the autopilot's heartbeat", lambda: gcs.state.heard_s > 0, 60.0)
+        assert chain.port is not None
+        cfg = out / "companion.toml"
+        cfg.write_text(_companion_config(sitl.companion_url, out, chain.port, controller))
+        env = dict(os.environ, MAVLINK20="1")
+        comp = subprocess.Popen(
+            [sys.executable, "-m", "companion", "run", "--config", str(cfg)],
+            stdout=subprocess.PIPE, stderr=(out / "companion.err").open("w"), text=True,
+            env=env, start_new_session=True,
+        )  # fmt: skip
+        _wait_arm(gcs, 60.0)
+        say("arming and taking off (ArduPilot: ~40 s until its EKF lets it arm) …")
+        summary["takeoff_s"] = gcs.arm_and_take_off(autopilot, TAKEOFF_ALT_M)
+        if wind and autopilot == "ardupilot-sitl":
+            gcs.wind = WindSchedule(seed)
+        gcs.pump(8.0)  # the hover settles, the wind starts
+        from companion.commands import ArmCommand, ArmMode, GoalFrame
+
+        say("arm: work point, HOLD_BODY, HOLD_CURRENT …")
+        gcs.command(ARM_COMPID, ArmCommand.SET_GOAL, [float(GoalFrame.BASE), 0, 0, 0,
+                                                      *WORK_POINT_BASE_M])  # fmt: skip
+        gcs.command(ARM_COMPID, ArmCommand.SET_MODE, [float(ArmMode.HOLD_BODY)])
+        gcs.pump(3.0)
+        end = time.monotonic() + 20.0
+        while True:  # TEMPORARILY_REJECTED while the pose is stale
+            r = gcs.command(ARM_COMPID, ArmCommand.HOLD_CURRENT, [])
+            if r.result != 1 or time.monotonic() > end:
+                break
+            gcs.pump(0.5)
+        summary["hold_current_result"] = r.result
+        summary["hold_current_tries"] = sum(
+            1 for c in gcs.commands if c.command == ArmCommand.HOLD_CURRENT
+        )
+        if r.result != 0:
+            raise RunError(f"HOLD_CURRENT was not accepted (MAV_RESULT {r.result})")
+        t_hold = time.monotonic()
+        say(f"holding the world point for {hold_s:.0f} s …")
+        gcs.pump(hold_s + 1.0)
+        t_end = time.monotonic()
+        gcs.wind = None
+        gcs.command(ARM_COMPID, ArmCommand.SET_MODE, [float(ArmMode.STOWED)])
+        gcs.pump(2.0)
+        say("landing …")
+        gcs.land()
+        gcs.pump(1.0)
+    finally:
+        if gcs is not None:
+            summary["commands"] = [
+                {"comp": c.target_component, "cmd": int(c.command), "result": c.result,
+                 "latency_ms": c.latency_s * 1e3, "sends": c.sends}
+                for c in gcs.commands
+            ]  # fmt: skip
+            summary["statustext"] = [t for _, _, t in gcs.state.statustext[-20:]]
+            summary["wind_changes"] = len(gcs.wind.changes) if gcs.wind else None
+        _stop_proc(comp)
+        if comp is not None and comp.stdout is not None:
+            lines = [ln for ln in comp.stdout.read().splitlines() if ln.startswith("{")]
+            if lines:
+                comp_summary = json.loads(lines[-1])
+        if gcs is not None:
+            gcs.close()
+        sitl.stop()
+        theta = theta_log.stop() if theta_log is not None else None
+        chain.close()
+    assert gcs is not None and theta is not None
+    summary["companion"] = {k: comp_summary.get(k) for k in ("overruns", "servo_errors")}
+    clock = fit_clock(*(np.array(c) for c in zip(*gcs.timesync, strict=True)))
+    summary["clock"] = clock.to_dict()
+    truth_file = sitl.truth_path()
+    if truth_file is None:
+        raise RunError(f"{autopilot} wrote no truth log in {sitl.folder}")
+    truth = read_truth(autopilot, truth_file)
+    from companion.ticklog import read_ticks
+
+    tick_files = sorted(out.glob("ticks-*.jsonl"))
+    tlogs = sorted(out.glob("mav-*.tlog"))
+    if not tick_files or not tlogs:
+        raise RunError(f"the companion wrote no tick log / tlog in {out} (see companion.err)")
+    ticks = list(read_ticks(tick_files[-1]))
+    t_capture = next(
+        (float(k["t"]) for k in ticks if k.get("mode") == "HOLD_WORLD" and k["t"] >= t_hold - 1.0),
+        None,
+    )
+    if t_capture is None:
+        raise RunError("no HOLD_WORLD tick after HOLD_CURRENT")
+    est = read_estimate_tlog(tlogs[-1], gcs.target_system)
+    window = (t_hold + 1.0, t_end)  # after the blend into the compensated target
+    summary["estimate_rates_hz"] = est["rates_hz"]
+    summary["hold"] = score_hold(
+        truth=truth, clock=clock, theta_t_s=theta[0], theta_rad=theta[1],
+        est_pos=est["pos"], est_att=est["att"], t_capture_s=t_capture, window_s=window,
+        mount_frd_m=MOUNT_FRD_M, q_frd_from_base=Q_FRD_FROM_BASE,
+    )  # fmt: skip
+    summary["ticks"] = tick_stats(ticks, window)
+    arm_cmds = [c for c in summary["commands"] if c["comp"] == ARM_COMPID]
+    lat = [c["latency_ms"] for c in arm_cmds]
+    summary["arm_commands"] = {
+        "n": len(arm_cmds),
+        "acked": sum(1 for c in arm_cmds if c["result"] >= 0),
+        "latency_max_ms": max(lat) if lat else None,
+        "latency_median_ms": float(np.median(lat)) if lat else None,
+        "within_50ms": all(v <= 50.0 for v in lat),
+    }
+    summary["truth"] = {"file": str(truth_file), "source": truth.source}
+    summary["elapsed_s"] = time.monotonic() - t_start
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sitl.real",
+        description="fly a real autopilot SITL with the simulated arm and the companion; "
+        "score the hold against the SITL's ground truth",
+    )
+    p.add_argument("--autopilot", required=True, choices=ap.AUTOPILOTS)
+    p.add_argument("--hold", type=float, default=30.0, help="seconds of hold-world (5–900)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the wind schedule")
+    p.add_argument("--no-wind", action="store_true", help="ArduPilot: no 5 ± 1 m/s wind")
+    p.add_argument("--controller", default="ours", choices=("ours", "thesis", "off"))
+    p.add_argument("--out", default="realsitl-out", help="folder for the logs and summary.json")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--json", action="store_true", help="print the JSON summary only")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    if not 5.0 <= args.hold <= 900.0:
+        print("sitl.real: --hold must be in [5, 900] s", file=sys.stderr)
+        return 2
+    spec = ap.spec_from_env(args.autopilot)
+    var = "DELTA_ARDUPILOT_BIN" if args.autopilot == "ardupilot-sitl" else "DELTA_PX4_DIR"
+    if spec is None:
+        print(f"sitl.real: set {var} to a {args.autopilot} build", file=sys.stderr)
+        return 2
+    why = ap.check(spec)
+    if why:
+        print(f"sitl.real: {why}", file=sys.stderr)
+        return 2
+    if not in_private_netns():
+        try:
+            cmd = netns_argv([sys.executable, "-m", "sitl.real", *argv])
+        except NetnsError as e:
+            print(f"sitl.real: {e}", file=sys.stderr)
+            return 2
+        return subprocess.call(cmd)
+
+    def progress(msg: str) -> None:
+        if not args.quiet:
+            print(msg, file=sys.stderr, flush=True)
+
+    try:
+        s = fly(
+            args.autopilot, Path(args.out).resolve(), hold_s=args.hold, seed=args.seed,
+            wind=not args.no_wind, controller=args.controller, progress=progress,
+        )  # fmt: skip
+    except Exception as e:  # noqa: BLE001 - one line, the logs say the rest
+        print(f"sitl.real: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(s))
+    else:
+        print_table(s)
+        print(f"\nlogs and summary.json in {args.out}/")
+    return 0
+
+
+def _mm(v: list[float]) -> str:
+    return " ".join(f"{x * 1e3:8.2f}" for x in v)
+
+
+def _x(v: list[float]) -> str:
+    return " ".join(f"{x:8.2f}" for x in v)
+
+
+def print_table(s: dict[str, Any]) -> None:
+    h, t, c, a = s["hold"], s["ticks"], s["clock"], s["arm_commands"]
+    print(
+        f"delta-companion on {s['autopilot']}: hold-world {h['window_s']:.0f} s scored, "
+        f"controller {s['controller']}, wind {'5 ± 1 m/s' if s['wind_changes'] else 'none'}"
+    )
+    print("RMSE per axis in mm (N E D) of the true plate about where it was at the capture")
+    print(f"   ours                 {_mm(h['ours_rmse_m'])}")
+    print(
+        f"   estimate at plate    {_mm(h['estimate_carried_rmse_m'])}  (the autopilot's "
+        "estimate error carried to the plate: a perfect hold on it)"
+    )
+    print(f"   off                  {_mm(h['off_rmse_m'])}  (joints frozen at the capture)")
+    print(f"   ours / estimate      {_x(h['ratio_ours_to_estimate'])}")
+    print(f"   ours / off           {_x(h['ratio_ours_to_off'])}")
+    print(f"ticks {t['ticks']}, stale {t['stale_ticks']}, clamped {t['clamped_fraction']:.1%}; "
+          f"arm commands {a['acked']}/{a['n']} acked, max {a['latency_max_ms']:.1f} ms; "
+          f"FC clock {c['rate_error_ppm']:+.0f} ppm vs host")  # fmt: skip
