@@ -23,6 +23,14 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
+    if args.autopilot != "sim":  # a real SITL: the harness in sitl/real, as its own process
+        import subprocess
+        import sys
+
+        real = ["--autopilot", args.autopilot, "--hold", str(args.duration),
+                "--seed", str(args.seed), "--out", args.out]  # fmt: skip
+        real += ["--json", "--quiet"] if args.json else []
+        return subprocess.call([sys.executable, "-m", "sitl.real", *real])
     from .demo import run_demo_cli
 
     return run_demo_cli(args)
@@ -63,6 +71,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "windows for ≥ 1 cm RMS per horizontal axis)",
     )
     d.add_argument("--flavor", default="ardupilot", choices=("ardupilot", "px4"))
+    d.add_argument(
+        "--autopilot",
+        default="sim",
+        choices=("sim", "ardupilot-sitl", "px4-sitl"),
+        help="sim: the simulated world (default); ardupilot-sitl / px4-sitl: one flight against "
+        "that real SITL (DELTA_ARDUPILOT_BIN / DELTA_PX4_DIR), the hold-world for --duration s "
+        "scored against its own ground truth (docs/sitl.md)",
+    )
     d.add_argument("--out", default="demo-out", help="folder for logs, plots and summary")
     d.add_argument(
         "--scenarios",

@@ -10,8 +10,10 @@ to the ACK).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -84,9 +86,11 @@ class Gcs:
         end = time.monotonic() + connect_timeout_s
         while True:
             try:
-                self.conn = mavutil.mavlink_connection(
-                    url, source_system=255, source_component=190, autoreconnect=True
-                )
+                # pymavlink prints its tcp retries on stdout: keep stdout for the summary
+                with contextlib.redirect_stdout(sys.stderr):
+                    self.conn = mavutil.mavlink_connection(
+                        url, source_system=255, source_component=190, autoreconnect=True
+                    )
                 break
             except OSError as e:  # tcp: the SITL is not listening yet
                 if time.monotonic() > end:
@@ -224,7 +228,7 @@ class Gcs:
             self.pump(2.0)
         r = self.command(
             1, MAV_CMD_NAV_TAKEOFF, [0, 0, 0, math.nan, math.nan, math.nan, alt_m]
-            if autopilot == "ardupilot-sitl" else [-1, 0, 0, math.nan, math.nan, math.nan, math.nan]
+            if autopilot == "ardupilot-sitl" else [0, 0, 0, math.nan, math.nan, math.nan, math.nan]
         )  # fmt: skip
         if r.result != 0:
             raise FlightError(f"takeoff refused (MAV_RESULT {r.result}; {self._last_text()})")
