@@ -211,6 +211,7 @@ def fly(
     theta_log: ThetaLogger | None = None
     comp: subprocess.Popen[str] | None = None
     gcs: Gcs | None = None
+    wind_schedule: WindSchedule | None = None
     comp_summary: dict[str, Any] = {}
     try:
         say(f"starting {autopilot} …")
@@ -232,7 +233,7 @@ def fly(
         say("arming and taking off (ArduPilot: ~40 s until its EKF lets it arm) …")
         summary["takeoff_s"] = gcs.arm_and_take_off(autopilot, TAKEOFF_ALT_M)
         if wind and autopilot == "ardupilot-sitl":
-            gcs.wind = WindSchedule(seed)
+            wind_schedule = gcs.wind = WindSchedule(seed)
         gcs.pump(8.0)  # the hover settles, the wind starts
         from companion.commands import ArmCommand, ArmMode, GoalFrame
 
@@ -271,7 +272,7 @@ def fly(
                 for c in gcs.commands
             ]  # fmt: skip
             summary["statustext"] = [t for _, _, t in gcs.state.statustext[-20:]]
-            summary["wind_changes"] = len(gcs.wind.changes) if gcs.wind else None
+            summary["wind_changes"] = len(wind_schedule.changes) if wind_schedule else 0
         _stop_proc(comp)
         if comp is not None and comp.stdout is not None:
             lines = [ln for ln in comp.stdout.read().splitlines() if ln.startswith("{")]
