@@ -2,24 +2,23 @@
 
 Inside a private network namespace (it re-executes itself under ``unshare -n`` when not in
 one): start the SITL in a scratch folder, the simulated XM430 chain (loaded by the arm) on a
-pty in this process, the companion (``delta-companion run``) on the SITL's companion link
-with the autopilot's estimate as its pose; then, as a ground station on the SITL's GCS link:
-arm and take off to 5 m (ArduPilot: in 5 ± 1 m/s wind re-drawn every 1–2 s), the arm to its
-work point (HOLD_BODY), HOLD_CURRENT (hold-world) for ``--hold`` s, stow, land. Then the
-hold is scored against the SITL's own truth (``sitl.real.score``), the FC clock mapped on the
-host's through this ground station's TIMESYNC exchanges. One JSON line on stdout; bad
-options: one line on stderr, exit 2; a failed flight: exit 1.
+pty in its own process (``sitl.real.servos``), the companion (``delta-companion run``) on the
+SITL's companion link with the autopilot's estimate as its pose; then, as a ground station
+on the SITL's GCS link: arm and take off to 5 m (ArduPilot: in 5 ± 1 m/s wind re-drawn
+every 1–2 s), the arm to its work point (HOLD_BODY), HOLD_CURRENT (hold-world) for
+``--hold`` s, stow, land. Then the hold is scored against the SITL's own truth
+(``sitl.real.score``), the FC clock mapped on the host's through this ground station's
+TIMESYNC exchanges. A table (or with ``--json`` one JSON line) on stdout; bad options: one
+line on stderr, exit 2; a failed flight: exit 1.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -80,37 +79,6 @@ stow_after_stale_s = 5.0
 folder = "{folder}"
 tlog = true
 """
-
-
-class ThetaLogger:
-    """Samples the servo chain's true (unquantised) joint angles at ``rate_hz`` in a thread:
-    host monotonic s and thesis θ (rad; servo angle − π, the driver's default zero)."""
-
-    def __init__(self, chain: Any, rate_hz: float = 200.0) -> None:
-        self.chain = chain
-        self.period_s = 1.0 / rate_hz
-        self.t: list[float] = []
-        self.theta: list[tuple[float, ...]] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="theta-log", daemon=True)
-
-    def start(self) -> ThetaLogger:
-        self._thread.start()
-        return self
-
-    def _run(self) -> None:
-        nxt = time.monotonic()
-        while not self._stop.is_set():
-            pos = self.chain.true_positions_rad()
-            self.t.append(time.monotonic())
-            self.theta.append(tuple(a - math.pi for a in pos))
-            nxt += self.period_s
-            self._stop.wait(max(0.0, nxt - time.monotonic()))
-
-    def stop(self) -> tuple[np.ndarray, np.ndarray]:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        return np.array(self.t), np.array(self.theta, dtype=float).reshape(-1, 3)
 
 
 def read_estimate_tlog(path: Path, sysid: int) -> dict[str, Any]:
@@ -182,9 +150,6 @@ def fly(
     progress: Any = None,
 ) -> dict[str, Any]:
     """One flight (see the module docstring); the summary dict."""
-    from sitl.servos.arm_load import make_arm_load
-    from sitl.servos.chain import SimulatedServoChain
-
     from .clock import fit_clock
     from .flight import Gcs, WindSchedule
     from .score import score_hold, tick_stats
@@ -207,8 +172,8 @@ def fly(
                                "controller": controller, "wind": wind}  # fmt: skip
     t_start = time.monotonic()
     sitl = ap.SitlProcess(spec, out / "sitl")
-    chain = SimulatedServoChain((1, 2, 3), baudrate=4_000_000, load_torque_fn=make_arm_load())
-    theta_log: ThetaLogger | None = None
+    servos: subprocess.Popen[str] | None = None
+    theta_csv = out / "theta.csv"
     comp: subprocess.Popen[str] | None = None
     gcs: Gcs | None = None
     wind_schedule: WindSchedule | None = None
@@ -216,14 +181,19 @@ def fly(
     try:
         say(f"starting {autopilot} …")
         sitl.start()
-        chain.start()
-        theta_log = ThetaLogger(chain).start()
+        env = dict(os.environ, MAVLINK20="1")
+        servos = subprocess.Popen(
+            [sys.executable, "-m", "sitl.real.servos", str(theta_csv)], stdout=subprocess.PIPE,
+            stderr=(out / "servos.err").open("w"), text=True, env=env, start_new_session=True,
+        )  # fmt: skip
+        assert servos.stdout is not None
+        servo_port = json.loads(servos.stdout.readline() or "{}").get("port")
+        if not servo_port:
+            raise RunError(f"the servo chain did not start (see {out / 'servos.err'})")
         gcs = Gcs(sitl.gcs_url)
         gcs.wait("the autopilot's heartbeat", lambda: gcs.state.heard_s > 0, 60.0)
-        assert chain.port is not None
         cfg = out / "companion.toml"
-        cfg.write_text(_companion_config(sitl.companion_url, out, chain.port, controller))
-        env = dict(os.environ, MAVLINK20="1")
+        cfg.write_text(_companion_config(sitl.companion_url, out, servo_port, controller))
         comp = subprocess.Popen(
             [sys.executable, "-m", "companion", "run", "--config", str(cfg)],
             stdout=subprocess.PIPE, stderr=(out / "companion.err").open("w"), text=True,
@@ -281,11 +251,15 @@ def fly(
         if gcs is not None:
             gcs.close()
         sitl.stop()
-        theta = theta_log.stop() if theta_log is not None else None
-        chain.close()
-    assert gcs is not None and theta is not None
+        _stop_proc(servos)
+    assert gcs is not None
+    from .servos import read_theta
+
+    theta = read_theta(theta_csv)
     summary["companion"] = {k: comp_summary.get(k) for k in ("overruns", "servo_errors")}
-    clock = fit_clock(*(np.array(c) for c in zip(*gcs.timesync, strict=True)))
+    ts = np.array(gcs.timesync, dtype=float).reshape(-1, 3)
+    np.savetxt(out / "timesync.csv", ts, delimiter=",", header="send_s,recv_s,fc_s", fmt="%.9f")
+    clock = fit_clock(ts[:, 0], ts[:, 1], ts[:, 2], knot_s=2.0)
     summary["clock"] = clock.to_dict()
     truth_file = sitl.truth_path()
     if truth_file is None:

@@ -44,3 +44,22 @@ def test_fit_needs_eight_answers() -> None:
     send, recv, fc, _ = _exchanges(1.0, 7, seed=1)
     with pytest.raises(ClockFitError, match="at least 8"):
         fit_clock(send, recv, fc)
+
+
+def test_knots_follow_a_lockstep_rate_change_that_a_line_cannot() -> None:
+    """A lockstep FC clock whose pace drops from 0.99 to 0.975 of the host's a minute into
+    the run (its simulator loaded), and late answers while it boots: the piecewise map
+    stays within a millisecond but near the knee."""
+    send, recv, _, t_read = _exchanges(0.99, 600, seed=5)
+    k = 160.0
+    fc = 7.0 + np.where(t_read < k, 0.99 * (t_read - 100.0), 0.99 * 60.0 + 0.975 * (t_read - k))
+    recv[:10] += 0.5  # boot: answers held back
+    line = fit_clock(send, recv, fc)
+    m = fit_clock(send, recv, fc, knot_s=2.0)
+    err_line = np.abs(line.to_host(fc[10:]) - t_read[10:])
+    err = np.abs(m.to_host(fc[10:]) - t_read[10:])
+    assert err_line.max() > 0.1
+    assert np.median(err) < 0.5e-3
+    assert err.max() < 10e-3
+    assert m.knot_dev_max_ms > 100.0
+    np.testing.assert_allclose(m.to_fc(m.to_host(fc)), fc, atol=1e-6)
