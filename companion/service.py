@@ -795,7 +795,9 @@ class CompanionService:
         pose = self.body_pose
         if pose is None or not self.pose_fresh:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "pose is stale")
-        p = self.fk_base or self.modes.last_target_m()
+        # what was commanded, not the measured plate: under load the plate sags below its
+        # command, and holding the sagged point would command a sag on top of it (issue 13)
+        p = (self.modes.last_target_m() if self._torque_on else None) or self.fk_base
         if p is None:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "arm position unknown")
         goal = world_from_base(p, pose, self.ctl.base_position_frd_m, self.ctl.q_frd_from_base)

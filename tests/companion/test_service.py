@@ -266,3 +266,29 @@ def test_invalid_config_exits_2_one_line_per_problem_servos_untouched(chain, tmp
         assert sum(word in ln for ln in problems) >= 1, (word, proc.stderr)
     assert "Traceback" not in proc.stderr
     assert chain.packets_served == 0  # not one byte to the servos
+
+
+def test_hold_current_holds_what_was_commanded_not_the_sagged_plate(chain, tmp_path):
+    """`off` (and every controller): HOLD_CURRENT takes the commanded plate, so the plate does
+    not drop by its sag under load once more (issue 13: 1.1 mm in z)."""
+    from companion.service import world_from_base
+    from drivers.samples import AttitudeSample, PositionSample
+
+    svc, _ = _service(chain, tmp_path, controller="off")
+    goal_b = (0.02, 0.0, -0.2)
+    q = (1.0, 0.0, 0.0, 0.0)
+    assert svc.set_goal(GoalFrame.BASE, goal_b).ok and svc.set_mode(ArmMode.HOLD_BODY).ok
+    t_end = time.monotonic() + 1.5
+    while time.monotonic() < t_end:
+        now = time.monotonic()
+        svc.pose.feed(AttitudeSample(now, now, q, (0.0, 0.0, 0.0), "autopilot"))
+        svc.pose.feed(PositionSample(now, now, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), "autopilot"))
+        svc.tick(now)
+        time.sleep(0.004)
+    sag = math.dist(svc.fk_base, goal_b)
+    assert sag > 2e-4, sag  # the load pulls the plate off its command: the case that matters
+    assert svc.hold_current().ok
+    pose = svc.body_pose
+    want = world_from_base(goal_b, pose, svc.ctl.base_position_frd_m, svc.ctl.q_frd_from_base)
+    assert math.dist(svc.modes.goal_world_ned_m, want) < 2e-5
+    svc.close()
