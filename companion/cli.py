@@ -26,6 +26,7 @@ COMMAND_MODULES: tuple[tuple[str | None, str], ...] = (
     ("bench", "kinematics.bench"),  # bench kinematics
     ("bench", "drivers.dynamixel.bench"),  # bench servos
     ("bench", "drivers.mavlink.bench"),  # bench mavlink
+    ("bench", "drivers.mavlink.timesync_bench"),  # bench timesync
     ("bench", "estimators.bench"),  # bench estimators
     ("bench", "companion.bench"),  # bench loop
 )

@@ -53,6 +53,22 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--sysid", type=int, default=1)
     p.add_argument(
+        "--clock-ppm",
+        type=float,
+        default=0.0,
+        metavar="PPM",
+        help="the FC's clock runs this many ppm fast (negative: slow) against the host's, as a "
+        "real crystal (tens of ppm) or ArduPilot SITL (~-130 ppm)",
+    )
+    p.add_argument(
+        "--lockstep",
+        type=float,
+        default=1.0,
+        metavar="FRACTION",
+        help="the FC's clock runs at FRACTION x the host's (PX4 SITL lockstep: ~0.99); "
+        "multiplies with --clock-ppm",
+    )
+    p.add_argument(
         "--gcs-out",
         default=None,
         metavar="HOST:PORT",
@@ -129,9 +145,14 @@ def _make_fc(args: argparse.Namespace) -> tuple[Any, Any, list[Any]]:
         raise SystemExit("delta-companion: --mocap-hz must be in [0, 250]")
     if not 1 <= args.sysid <= 254:
         raise SystemExit("delta-companion: --sysid must be in [1, 254]")
+    if not -10_000.0 <= args.clock_ppm <= 10_000.0:
+        raise SystemExit("delta-companion: --clock-ppm must be in [-10000, 10000]")
+    if not 0.5 <= args.lockstep <= 1.0:
+        raise SystemExit("delta-companion: --lockstep must be in [0.5, 1]")
     fc = FlightController(
         sim, [gcs, comp], flavor, clock=time.monotonic, boot_t_s=time.monotonic(),
         sysid=args.sysid, mocap_hz=args.mocap_hz, mocap_msg=MOCAP_MESSAGES[args.mocap_msg],
+        clock_rate=(1.0 + args.clock_ppm * 1e-6) * args.lockstep,
     )  # fmt: skip
     if args.airborne is not None:
         fc.mode = "GUIDED" if flavor.name == "ardupilot" else "AUTO.LOITER"
@@ -166,7 +187,8 @@ def _autopilot(args: argparse.Namespace) -> int:
     sim, fc, links = _make_fc(args)
     world = World(sim, fc, has_arm=False)
     print(json.dumps({"gcs": links[0].url, "companion": links[1].url, "flavor": args.flavor,
-                      "boot_monotonic_s": fc.boot_t_s}), flush=True)  # fmt: skip
+                      "boot_monotonic_s": fc.boot_t_s,
+                      "clock_rate": fc.clock_rate}), flush=True)  # fmt: skip
     try:
         stats = run_realtime(world, links, duration_s=args.duration)
     finally:
@@ -233,6 +255,7 @@ def _world(args: argparse.Namespace) -> int:
         "truth_log": args.truth_log,
         "flavor": args.flavor,
         "boot_monotonic_s": fc.boot_t_s,
+        "clock_rate": fc.clock_rate,
     }
     if notes:
         ready["notes"] = notes

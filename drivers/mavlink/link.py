@@ -424,7 +424,7 @@ def _direct_decoders(
         est = ts._best
         if est is None:
             return rx
-        t: float = (remote_us * 1000.0 - est.offset_ns) * 1e-9
+        t: float = (remote_us * 1000.0 * est.k + est.b_ns) * 1e-9
         return t if t <= rx else rx
 
     def attitude_q(f: tuple[Any, ...], rx: float) -> AttitudeSample | None:
@@ -873,7 +873,7 @@ class AutopilotLink:
         link_timeout_s: float = 2.0,
         autopilot_system_id: int | None = None,
         reask_s: float = 1.0,
-        timesync_period_s: float = 1.0,
+        timesync_period_s: float = 0.5,
         other_sink: Callable[[Any, float], None] | None = None,
         other_ids: Iterable[int] | None = None,
         on_link_change: Callable[[bool], None] | None = None,
@@ -1008,7 +1008,7 @@ class AutopilotLink:
             self._last_ts_sent_s = now
             t0 = int(now * 1e9)
             self._ts_pending.append(t0)
-            self._send("timesync_send", 0, t0)
+            self._send_timesync(0, t0, self.system_id, self.component_id)
 
     def local_time_s(self, remote_us: float, rx_t_s: float) -> float:
         """Local monotonic time of an autopilot boot-time stamp (µs); rx_t_s if unknown."""
@@ -1186,8 +1186,8 @@ class AutopilotLink:
         tgt_sys = getattr(m, "target_system", 0)
         if tgt_sys not in (0, self.conn.mav.srcSystem):
             return
-        if m.tc1 == 0:  # a request: answer with our clock
-            self._send("timesync_send", int(rx * 1e9), m.ts1)
+        if m.tc1 == 0:  # a request: answer with our clock, to whoever asked
+            self._send_timesync(int(rx * 1e9), m.ts1, m.get_srcSystem(), m.get_srcComponent())
             return
         if from_ap and m.ts1 in self._ts_pending:
             self._ts_pending.remove(m.ts1)
@@ -1243,6 +1243,15 @@ class AutopilotLink:
                     1,
                 )
 
+    def _send_timesync(self, tc1: int, ts1: int, target_system: int, target_component: int) -> None:
+        """TIMESYNC addressed to one component (the MAVLink 2 extension fields
+        target_system/target_component), so an autopilot does not forward it to its other
+        links (PX4 forwards an untargeted one to the GCS)."""
+        try:
+            self.conn.mav.send(_timesync_msg(tc1, ts1, target_system, target_component))
+        except OSError as e:
+            log.debug("send TIMESYNC failed: %s", e)
+
     def _send(self, fn: str, *args: Any, **kw: Any) -> None:
         try:
             getattr(self.conn.mav, fn)(*args, **kw)
@@ -1251,6 +1260,25 @@ class AutopilotLink:
 
 
 _G_M_S2e3 = _G_M_S2 * 1e-3
+
+
+def _timesync_msg(tc1: int, ts1: int, target_system: int, target_component: int) -> Any:
+    """A TIMESYNC message with the target extension fields of current common.xml, which
+    the dialect of pymavlink 2.4.50 lacks: the payload is packed with them appended
+    (extensions do not enter CRC_EXTRA; receivers without them ignore the two bytes)."""
+    mavlink = mavlink_module().mavlink
+    cls = mavlink.MAVLink_timesync_message
+    if "target_system" in cls.fieldnames:
+        return cls(tc1, ts1, target_system, target_component)
+    msg = cls(tc1, ts1)
+    ext = bytes((target_system & 0xFF, target_component & 0xFF))
+
+    def pack(mav: Any, force_mavlink1: bool = False) -> bytes:
+        payload = msg.unpacker.pack(msg.tc1, msg.ts1) + ext
+        return msg._pack(mav, msg.crc_extra, payload, force_mavlink1=force_mavlink1)  # type: ignore[no-any-return]
+
+    msg.pack = pack
+    return msg
 
 
 def _epoch_to_local(stamp_us: float, rx: float) -> float:

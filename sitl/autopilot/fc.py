@@ -19,7 +19,9 @@ Routing (the MAVLink routing rules, as ArduPilot's MAVLink_routing)
     socket is bounded by MAX_DRAIN_S, so a flood of junk cannot stall the physics.
 
 Time
-    ``clock()`` is the monotonic clock (s); time_boot_ms/time_usec count from the FC's boot;
+    ``clock()`` is the monotonic clock (s); time_boot_ms/time_usec count from the FC's boot
+    on the FC's own clock, which runs at ``clock_rate`` × the monotonic clock (``--clock-ppm``,
+    ``--lockstep``: a real FC's crystal error, PX4 SITL lockstep's 0.99 × wall clock);
     TIMESYNC answers a request (tc1 = 0) with tc1 = own boot time in ns and ts1 echoed; the FC
     also sends requests (the TIMESYNC stream: PX4 10 Hz on the onboard link, ArduPilot every
     10 s on each link) and keeps the round trips of the answers (``timesync_rtts_s``).
@@ -189,7 +191,11 @@ class FlightController:
         mocap_hz: float = 0.0,
         mocap_msg: int = 0,
         truth_fn: Callable[[], dict[str, Any]] | None = None,
+        clock_rate: float = 1.0,
     ) -> None:
+        if not 0.5 <= clock_rate <= 2.0:
+            raise AutopilotError(f"clock_rate must be in [0.5, 2], got {clock_rate}")
+        self.clock_rate = clock_rate
         self.sim = sim
         self.links = links
         self.flavor = flavor
@@ -509,6 +515,8 @@ class FlightController:
         link.seen.add(src)
         tsys = getattr(msg, "target_system", 0) if "target_system" in msg.fieldnames else 0
         tcomp = getattr(msg, "target_component", 0) if "target_component" in msg.fieldnames else 0
+        if mtype == "TIMESYNC" and "target_system" not in msg.fieldnames:
+            tsys, tcomp = _timesync_target(msg.get_msgbuf())
         for_us = tsys == 0 or (tsys == self.sysid and tcomp in (0, self.compid))
         # Forward to the other links: broadcasts everywhere, targeted messages where the
         # target was seen (component 0: any component of that system). We never appear in
@@ -530,7 +538,7 @@ class FlightController:
         elif mtype == "TIMESYNC":
             now_s = self.clock()
             if msg.tc1 == 0:  # a request: answer with our boot time (ns), ts1 echoed
-                now_ns = int((now_s - self.boot_t_s) * 1e9)
+                now_ns = int(self.fc_time_s(now_s) * 1e9)
                 # No target fields: pymavlink 2.4.50's common.xml has none (as ArduPilot's
                 # GCS_MAVLINK::handle_timesync answers); it goes back on the asking link.
                 self._send_msg(link, mavlink.MAVLink_timesync_message(now_ns, msg.ts1))
@@ -746,11 +754,20 @@ class FlightController:
         return np.array([n, e, d])
 
     # ------------------------------------------------------------------ builders
+    def fc_time_s(self, t_s: float) -> float:
+        """The FC's own clock (s since boot) at monotonic time t_s: it runs at ``clock_rate``
+        × the monotonic clock (a crystal's ppm error, or PX4 lockstep's ~0.99)."""
+        return (t_s - self.boot_t_s) * self.clock_rate
+
+    def monotonic_of_fc_s(self, fc_s: float) -> float:
+        """The truth: the monotonic time at which the FC's clock read fc_s."""
+        return self.boot_t_s + fc_s / self.clock_rate
+
     def _boot_ms(self) -> int:
-        return int((self._now - self.boot_t_s) * 1e3) & 0xFFFFFFFF
+        return int(self.fc_time_s(self._now) * 1e3) & 0xFFFFFFFF
 
     def _boot_us(self) -> int:
-        return int((self._now - self.boot_t_s) * 1e6)
+        return int(self.fc_time_s(self._now) * 1e6)
 
     def _heartbeat(self) -> Any:
         sim = self.sim
@@ -966,7 +983,7 @@ class FlightController:
         """TIMESYNC request (tc1 = 0, ts1 = our boot time in ns), as both autopilots send:
         PX4 streams it at 10 Hz on an onboard link, ArduPilot every 10 s on every link
         (its ts1 carries the sysid in the last digits). Answers give ``timesync_rtts_s``."""
-        ts1 = int((self._now - self.boot_t_s) * 1e9) // 1000 * 1000
+        ts1 = int(self.fc_time_s(self._now) * 1e9) // 1000 * 1000
         if self.flavor.name == "ardupilot":
             ts1 += self.sysid
         self._ts_sent[ts1] = self.clock()
@@ -1085,6 +1102,17 @@ def _odometry_msg(
         estimator_type,
         100,
     )
+
+
+def _timesync_target(frame: bytes) -> tuple[int, int]:
+    """target_system/component of a MAVLink 2 TIMESYNC frame: the extension bytes 16, 17 of
+    the payload (current common.xml; pymavlink 2.4.50's dialect lacks them), 0 when absent
+    (trimmed zeros, an old sender)."""
+    if len(frame) < 12 or frame[0] != 0xFD:
+        return 0, 0
+    plen = frame[1]
+    p = frame[10 : 10 + plen]
+    return (p[16] if plen > 16 else 0), (p[17] if plen > 17 else 0)
 
 
 def _param_name(raw: Any) -> str:

@@ -62,3 +62,49 @@ def test_link_on_simulated_autopilot(flavor):
     finally:
         conn.close()
         stop_process(p)
+
+
+@pytest.mark.slow
+def test_timesync_targets_the_autopilot_and_tracks_a_lockstep_clock():
+    """PX4 SITL in lockstep runs at 0.99 × wall clock: the mapped time of the FC's clock is
+    within 2 ms of the truth (the minimum-RTT estimator was off by tens of ms within
+    seconds), and the link's TIMESYNC requests carry the autopilot as target, so the FC
+    does not forward them to the GCS link (PX4 forwarded ~11/s there)."""
+    from drivers.mavlink.timesync_bench import MinRttEstimator
+
+    p, urls = _start_sitl("px4", "--lockstep", "0.99", "--wind", "calm")
+    conn = open_connection(urls["companion"], source_system=1, source_component=25)
+    gcs = open_connection(urls["gcs"], source_system=255, source_component=190)
+    boot_s, rate = urls["boot_monotonic_s"], urls["clock_rate"]
+    assert rate == pytest.approx(0.99)
+    try:
+        gcs.mav.heartbeat_send(6, 8, 0, 0, 4, 3)  # the GCS link learns its peer
+        link = AutopilotLink(conn, rates_hz={"HIGHRES_IMU": 50})
+        base = MinRttEstimator()
+        add = link.timesync.add_exchange
+        link.timesync.add_exchange = lambda *a: base.add_exchange(*a) or add(*a)
+        ts_at_gcs = 0
+        errs, base_errs = [], []
+        t_end = time.monotonic() + 7.0
+        while time.monotonic() < t_end:
+            link.poll(0.01)
+            while (m := gcs.recv_msg()) is not None:
+                if m.get_type() == "TIMESYNC" and m.get_srcComponent() == 25:
+                    ts_at_gcs += 1
+            est = link.timesync.estimate
+            if est is not None and est.n_samples >= 8:
+                t = time.monotonic()
+                remote_ns = (t - boot_s) * rate * 1e9
+                errs.append(abs(link.timesync.remote_to_local_ns(remote_ns) * 1e-9 - t))
+                base_errs.append(abs(base.remote_to_local_ns(remote_ns) * 1e-9 - t))
+        assert link.found and len(errs) > 100
+        assert ts_at_gcs == 0
+        # the goal, or the estimator's own bound when the machine is loaded (long trips)
+        bound = max(2e-3, 1.5e-9 * link.timesync.estimate.uncertainty_ns)
+        assert max(errs) <= bound, (max(errs), bound)
+        assert max(base_errs) > 5 * max(errs)
+        assert link.timesync.estimate.skew == pytest.approx(-0.01, abs=1e-3)
+    finally:
+        conn.close()
+        gcs.close()
+        stop_process(p)

@@ -74,3 +74,50 @@ def test_remote_reboot_resets_window():
 def test_window_must_be_positive():
     with pytest.raises(ValueError):
         TimesyncEstimator(window=0)
+
+
+def _drifting(est, t0, rate, up_ns, down_ns, offset_ns=OFFSET_NS):
+    """A round trip to a remote clock running at ``rate`` × ours; stamps on arrival."""
+    t_rx = t0 + up_ns
+    tc1 = int(offset_ns + t_rx * rate)
+    return est.add_exchange(t0, tc1, t_rx + down_ns)
+
+
+@pytest.mark.parametrize("rate", [1 - 200e-6, 1 + 200e-6, 0.99, 1.01])
+def test_rate_error_is_estimated_and_outliers_ignored(rate):
+    """Offset AND skew: a remote clock off by ±200 ppm or 1 % (PX4 lockstep at 0.99 ×),
+    loopback-like round trips (100–300 µs) with one in four delayed by up to 30 ms. The
+    mapped time of a stamp taken 1 s after the last exchange is within 50 µs of the truth;
+    the old minimum-RTT filter is off by several ms at 200 ppm."""
+    rng = random.Random(int(rate * 1e6))
+    est = TimesyncEstimator()
+    t0 = 10**15  # a monotonic clock days after boot
+    for k in range(60):
+        t0 += 1_000_000_000 if k >= 5 else 100_000_000
+        slow = rng.random() < 0.25
+        up = 50_000 + rng.randrange(100_000) + (rng.randrange(30_000_000) if slow else 0)
+        _drifting(est, t0, rate, up, 50_000 + rng.randrange(100_000))
+    t_true = t0 + 1_000_000_000
+    remote = OFFSET_NS + t_true * rate
+    assert abs(est.remote_to_local_ns(remote) - t_true) < 50_000
+    assert est.estimate.skew == pytest.approx(rate - 1, abs=2e-6)
+    # the mapping's inverse agrees with offset_at_ns
+    e = est.estimate
+    assert abs(e.offset_at_ns(t_true) - (remote - t_true)) < 50_000 * rate
+
+
+def test_skew_survives_a_window_of_only_slow_exchanges():
+    """Too few short round trips for a new slope: keep the slope, re-anchor the offset."""
+    est = TimesyncEstimator(window=8)
+    rate = 1.001
+    t0 = 10**12
+    for _ in range(10):
+        t0 += 10**9
+        _drifting(est, t0, rate, 100_000, 100_000)
+    for k in range(8):  # one short trip, the rest queued by 10–20 ms
+        t0 += 10**9
+        extra = 0 if k == 7 else 10_000_000 + 1_000_000 * k
+        _drifting(est, t0, rate, 100_000 + extra, 100_000)
+    assert est.estimate.skew == pytest.approx(rate - 1, rel=1e-3)
+    t_true = t0 + 2 * 10**9
+    assert abs(est.remote_to_local_ns(OFFSET_NS + t_true * rate) - t_true) < 10_000
