@@ -977,7 +977,6 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
     tlog = None
     if cfg.log.tlog:
         tlog = TlogWriter(folder / f"mav-{stamp}-{os.getpid()}.tlog")
-        tlog.attach(conn)
 
     rates = {k: v for k, v in cfg.autopilot.rates.items() if v > 0}
     holder: dict[str, Any] = {}
@@ -996,6 +995,8 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
         other_sink=sink,
         other_ids=WANTED_IDS,
     )
+    if tlog is not None:  # every frame in and out, also those the fast path skips
+        link.record_frames(tlog.record)
     imu_reader = None
     if cfg.pose.source == "imu" and cfg.imu.port:
         try:

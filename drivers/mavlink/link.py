@@ -523,7 +523,8 @@ class MessageReader:
         self.clock = clock
         self.wanted: frozenset[int] | None = None if wanted_ids is None else frozenset(wanted_ids)
         self.max_datagrams = max_datagrams
-        self.frame_hooks: list[Callable[[bytes], None]] = []  # every UDP frame (e.g. a .tlog)
+        # every frame received, before the id filter (a .tlog: AutopilotLink.record_frames)
+        self.frame_hooks: list[Callable[[bytes], None]] = []
         self.bad_frames = 0
         self.skipped_frames = 0
         self.v1_frames = 0
@@ -748,6 +749,10 @@ class MessageReader:
             return
         for m in msgs:
             t = m.get_type()
+            if self.frame_hooks and t != "BAD_DATA":
+                frame = bytes(m.get_msgbuf())
+                for fh in self.frame_hooks:
+                    fh(frame)
             if t in ("BAD_DATA", "UNKNOWN") or t.startswith("UNKNOWN"):
                 self.bad_frames += 1
             elif _is_v1(m):
@@ -760,6 +765,7 @@ class MessageReader:
 
     def _read_stream(self) -> list[tuple[Any, float]]:
         out: list[tuple[Any, float]] = []
+        hooks = self.frame_hooks
         for _ in range(self.max_datagrams):
             try:
                 data = self.conn.recv(4096)
@@ -777,6 +783,10 @@ class MessageReader:
                 continue
             for m in msgs:
                 t = m.get_type()
+                if hooks and t != "BAD_DATA":
+                    frame = bytes(m.get_msgbuf())
+                    for fh in hooks:
+                        fh(frame)
                 if t == "BAD_DATA" or t.startswith("UNKNOWN"):
                     self.bad_frames += 1
                 elif _is_v1(m):  # MAVLink 2 only, on streams too
@@ -932,6 +942,20 @@ class AutopilotLink:
     @property
     def found(self) -> bool:
         return self.system_id is not None and self.component_id is not None
+
+    def record_frames(self, record: Callable[[bytes], None]) -> None:
+        """Give ``record(frame)`` every frame this connection receives (before the id
+        filter, so the frames nobody here decodes too) and every frame it sends (the arm
+        component's as well, when it shares the connection): a complete .tlog
+        (``TlogWriter.record``) that keeps the fast receive path."""
+        self.reader.frame_hooks.append(record)
+        orig_write = self.conn.write
+
+        def write(buf: bytes) -> Any:
+            record(bytes(buf))
+            return orig_write(buf)
+
+        self.conn.write = write
 
     def rate_status(self) -> list[RateStatus]:
         now = self.clock()

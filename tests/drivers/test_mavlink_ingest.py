@@ -402,3 +402,30 @@ def test_core_formats_match_pymavlink():
         full = struct.Struct(cls.unpacker.format)
         probe = bytes(range(7, 7 + full.size))
         assert full.unpack(probe)[: len(names)] == struct.unpack_from(fmt, probe)
+
+
+def test_tlog_gets_every_frame_in_and_out_on_the_fast_path(rig, tmp_path):
+    """record_frames: frames the id filter skips (GLOBAL_POSITION_INT), frames decoded
+    straight to samples, and what the link sends all reach the .tlog; poll keeps its fast
+    path (the sample is handed over early)."""
+    from pymavlink import mavutil
+
+    from companion.ticklog import TlogWriter
+
+    link, peer, dst, mav, m, _ = rig
+    tlog = TlogWriter(tmp_path / "x.tlog")
+    link.record_frames(tlog.record)
+    gpi = m.MAVLink_global_position_int_message(5, 1, 2, 3, 4, 0, 0, 0, 0)
+    att = m.MAVLink_attitude_quaternion_message(6, 1, 0, 0, 0, 0, 0, 0)
+    peer.sendto(gpi.pack(mav) + att.pack(mav), dst)
+    out = [s for c in _drain(link, until_sample=True) for s in c]
+    assert [type(s) for s in out] == [AttitudeSample]
+    assert link.reader.skipped_frames >= 1  # GLOBAL_POSITION_INT was not decoded here
+    link.conn.mav.heartbeat_send(18, 8, 0, 0, 4, 3)  # something sent
+    tlog.close()
+    rd = mavutil.mavlink_connection(str(tmp_path / "x.tlog"))
+    seen = []
+    while (msg := rd.recv_msg()) is not None:
+        seen.append((msg.get_type(), msg.get_srcComponent()))
+    assert ("GLOBAL_POSITION_INT", 1) in seen and ("ATTITUDE_QUATERNION", 1) in seen
+    assert ("HEARTBEAT", 25) in seen
