@@ -10,13 +10,16 @@ the reply was stamped half-way through the round trip, one exchange gives
 The autopilot's clock does not run at our rate: a crystal is tens of ppm off, ArduPilot SITL
 drifts ~−130 ppm against the host, PX4 SITL in lockstep runs at ~0.99 × wall clock. So the
 offset is a line in local time, ``offset(t) = offset_ns + skew · (t − ref_local_ns)``, fitted
-by least squares to the exchanges of a window (the last ``window``) whose round trip is
-within ``2 × shortest + select_margin_ns``: queueing only ever adds delay, so the short round
-trips carry the tight bounds and slow ones (a busy loop, a queue) are left out. The line is
-referred to the selected exchanges' centroid, where it is tightest; ``uncertainty_ns`` is
-half the longest selected round trip (the fitted offset there is the mean of offsets each
-within half its round trip). With fewer than 3 selected exchanges, or a span shorter than
-``min_span_ns``, the offset is the shortest round trip's and the skew the previous one.
+by weighted least squares (weight 1 / rtt²) to the exchanges of a window (the last
+``window``): in each quarter of the window's time span, those whose round trip is within
+``2 × that quarter's shortest + select_margin_ns``. Queueing only ever adds delay, so the
+short round trips carry the tight bounds and slow ones (a busy loop, a queue) are left out;
+per quarter, so that the slope rests on the whole window and not on a burst of short trips
+long ago. The line is referred to the selection's weighted centroid, where it is tightest;
+``uncertainty_ns`` is half the longest selected round trip (the fitted offset there is a
+weighted mean of offsets each within half its round trip). With fewer than 3 selected
+exchanges, or a span shorter than ``min_span_ns``, the offset is the shortest round trip's
+and the skew the previous one.
 
 Mapping: ``local_ns = remote_ns · k + b_ns`` with ``k = 1 / (1 + skew)`` and
 ``b_ns = (skew · ref_local_ns − offset_ns) · k`` (held in the estimate; one multiply-add).
@@ -28,7 +31,9 @@ reads; the caller passes times.
 
 from __future__ import annotations
 
+import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 __all__ = ["TimesyncEstimator", "TimesyncEstimate"]
@@ -56,26 +61,30 @@ class TimesyncEstimate:
 
 def _estimate(
     sel: list[tuple[int, float, float]],
+    best: tuple[int, float, float],
     n_total: int,
     prev_skew: float,
     min_span_ns: float,
     max_skew: float,
 ) -> TimesyncEstimate:
-    """Least-squares line offset(t_mid) through the selected (rtt, t_mid, offset) exchanges,
-    referred to their centroid (where the line is tightest: the mean of the offsets). Too
-    few exchanges, or too short a span for a slope: the shortest round trip's offset with
-    the previous skew."""
-    rtt0, t_best, off_best = sel[0]
+    """Weighted least-squares line offset(t_mid) through the selected (rtt, t_mid, offset)
+    exchanges (weight 1 / rtt²: an exchange's error is bounded by half its round trip),
+    referred to their weighted centroid (where the line is tightest). Too few exchanges,
+    or too short a span for a slope: the shortest round trip's offset, the previous skew."""
+    rtt0, t_best, off_best = best
     skew, t_ref, off = prev_skew, t_best, off_best
     half = rtt0 / 2.0
     if len(sel) >= 3:
         ts = [t - t_best for _, t, _ in sel]
         if max(ts) - min(ts) >= min_span_ns:
             os_ = [o - off_best for _, _, o in sel]
-            n = len(sel)
-            mt, mo = sum(ts) / n, sum(os_) / n
-            stt = sum((t - mt) ** 2 for t in ts)
-            b = sum((t - mt) * (o - mo) for t, o in zip(ts, os_, strict=True)) / stt
+            ws = [1.0 / max(r, 50_000) ** 2 for r, _, _ in sel]
+            sw = sum(ws)
+            mt = sum(w * t for w, t in zip(ws, ts, strict=True)) / sw
+            mo = sum(w * o for w, o in zip(ws, os_, strict=True)) / sw
+            stt = sum(w * (t - mt) ** 2 for w, t in zip(ws, ts, strict=True))
+            sto = sum(w * (t - mt) * (o - mo) for w, t, o in zip(ws, ts, os_, strict=True))
+            b = sto / stt if stt > 0.0 else math.inf
             if abs(b) <= max_skew:
                 skew, t_ref, off = b, t_best + mt, off_best + mo
                 half = max(r for r, _, _ in sel) / 2.0
@@ -90,6 +99,22 @@ def _estimate(
         k=k,
         b_ns=(skew * t_ref - off) * k,
     )
+
+
+def _select(window: Sequence[tuple[int, float, float]], margin_ns: int, bins: int) -> list:
+    """The low-round-trip exchanges of each of ``bins`` equal spans of the window's time:
+    within 2 × that span's shortest round trip + margin_ns. Per span, so that the slope
+    always rests on the whole window, not on a burst of short trips long ago."""
+    t_first, t_last = window[0][1], window[-1][1]
+    width = (t_last - t_first) / bins or 1.0
+    groups: dict[int, list[tuple[int, float, float]]] = {}
+    for e in window:
+        groups.setdefault(min(bins - 1, int((e[1] - t_first) / width)), []).append(e)
+    sel = []
+    for g in groups.values():
+        limit = 2 * min(g)[0] + margin_ns
+        sel += [e for e in g if e[0] <= limit]
+    return sel
 
 
 class TimesyncEstimator:
@@ -132,10 +157,10 @@ class TimesyncEstimator:
             self._window.clear()  # the remote clock jumped (reboot): start again
             prev_skew = 0.0
         self._window.append((rtt, t_mid, offset))
-        ranked = sorted(self._window)
-        limit = 2 * ranked[0][0] + self.select_margin_ns
-        sel = [e for e in ranked if e[0] <= limit]
-        self._best = _estimate(sel, len(self._window), prev_skew, self.min_span_ns, self.max_skew)
+        sel = _select(self._window, self.select_margin_ns, 4)
+        self._best = _estimate(
+            sel, min(self._window), len(self._window), prev_skew, self.min_span_ns, self.max_skew
+        )
         return True
 
     def remote_to_local_ns(self, remote_ns: int | float) -> float | None:

@@ -27,7 +27,8 @@ def test_symmetric_delay_gives_exact_offset():
     assert est.remote_to_local_ns(OFFSET_NS + 5_000) == pytest.approx(5_000)
 
 
-def test_queueing_jitter_is_filtered_by_minimum_rtt():
+def test_queueing_jitter_is_filtered_by_round_trip():
+    """One clean exchange among queued ones (up to 20 ms on either leg) decides the offset."""
     rng = random.Random(1)
     est = TimesyncEstimator(window=32)
     t0 = 0
@@ -37,8 +38,8 @@ def test_queueing_jitter_is_filtered_by_minimum_rtt():
         _exchange(est, t0, 100_000 + rng.randrange(20_000_000), 100_000 + rng.randrange(20_000_000))
     _exchange(est, t0 + 100_000_000, 100_000, 100_000)  # one clean exchange
     e = est.estimate
-    assert abs(e.offset_ns - OFFSET_NS) < 1_000
-    assert e.uncertainty_ns == pytest.approx(100_000)
+    assert abs(est.remote_to_local_ns(OFFSET_NS + t0) - t0) < 20_000
+    assert e.rtt_ns == 200_000 and abs(e.offset_at_ns(t0) - OFFSET_NS) <= e.uncertainty_ns
 
 
 def test_error_stays_within_reported_uncertainty():
@@ -106,18 +107,21 @@ def test_rate_error_is_estimated_and_outliers_ignored(rate):
     assert abs(e.offset_at_ns(t_true) - (remote - t_true)) < 50_000 * rate
 
 
-def test_skew_survives_a_window_of_only_slow_exchanges():
-    """Too few short round trips for a new slope: keep the slope, re-anchor the offset."""
-    est = TimesyncEstimator(window=8)
-    rate = 1.001
+def test_slope_rests_on_the_whole_window_not_an_early_burst():
+    """The first exchanges (10 Hz, while the loop is quiet) have the shortest round trips of
+    all but span 0.4 s; the later ones (a loaded machine: 3–5 ms) span 20 s. The slope from
+    the early burst alone would be ~100 ppm off; taken per quarter of the window it is not."""
+    rng = random.Random(7)
+    est = TimesyncEstimator()
+    rate = 1.005
     t0 = 10**12
-    for _ in range(10):
-        t0 += 10**9
-        _drifting(est, t0, rate, 100_000, 100_000)
-    for k in range(8):  # one short trip, the rest queued by 10–20 ms
-        t0 += 10**9
-        extra = 0 if k == 7 else 10_000_000 + 1_000_000 * k
-        _drifting(est, t0, rate, 100_000 + extra, 100_000)
-    assert est.estimate.skew == pytest.approx(rate - 1, rel=1e-3)
-    t_true = t0 + 2 * 10**9
-    assert abs(est.remote_to_local_ns(OFFSET_NS + t_true * rate) - t_true) < 10_000
+    for k in range(5):  # ±50 µs of asymmetry in the burst
+        t0 += 100_000_000
+        _drifting(est, t0, rate, 50_000 + (50_000 if k == 4 else 0), 50_000)
+    for _ in range(40):
+        t0 += 500_000_000
+        rtt = 3_000_000 + rng.randrange(2_000_000)
+        up = rng.randrange(rtt // 3, 2 * rtt // 3)
+        _drifting(est, t0, rate, up, rtt - up)
+    t_true = t0 + 1_000_000_000
+    assert abs(est.remote_to_local_ns(OFFSET_NS + t_true * rate) - t_true) < 500_000
