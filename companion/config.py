@@ -549,6 +549,9 @@ def parse_config(
     c.unknown(t, "autopilot", {"url", "baud", "link_timeout_s", "rates_hz"})
     rates = dict(d_a.rates_hz)
     if "rates_hz" in t:
+        # the table as written replaces the defaults: only what is configured is asked for
+        # (merged, ODOMETRY was always asked, and ArduPilot answers it DENIED)
+        rates = {}
         rt = t["rates_hz"]
         if not isinstance(rt, dict):
             c.add("autopilot.rates_hz: must be a table MESSAGE_NAME = Hz")

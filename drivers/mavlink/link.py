@@ -136,6 +136,14 @@ _STREAM_OF = {
     "EXTENDED_SYS_STATE": 2,  # EXTENDED_STATUS
 }
 
+# A message's own alternative, asked when the autopilot answers DENIED for it (ArduPilot
+# has no ODOMETRY stream; ATTITUDE is ArduPilot's default attitude; SCALED_IMU its IMU).
+_ALTERNATIVE = {
+    "ODOMETRY": "LOCAL_POSITION_NED",
+    "ATTITUDE_QUATERNION": "ATTITUDE",
+    "HIGHRES_IMU": "SCALED_IMU",
+}
+
 _MAV_AUTOPILOT_INVALID = 8
 _MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 _MAV_AUTOPILOT_PX4 = 12
@@ -798,22 +806,37 @@ class MessageReader:
 
 @dataclass(frozen=True, slots=True)
 class RateStatus:
+    """One configured stream: ``name``/``requested_hz`` as configured; ``message``/``asked_hz``
+    what is asked for now (another message or a lower rate after a DENIED); ``measured_hz``
+    what arrives (the achieved rate, over the last 2 s); ``state``: "asking", "ok" (at least
+    half the asked rate arrives), "denied" (the autopilot refused it and its alternative, or
+    the alternative is configured already), "gave_up" (asked ``max_requests`` times, never
+    arrived at half the rate)."""
+
     name: str
     requested_hz: float
     measured_hz: float
     requests_sent: int
     method: str  # "interval", "data_stream"
+    message: str = ""
+    asked_hz: float = 0.0
+    state: str = "asking"
 
 
 class _RateTracker:
     def __init__(self, name: str, hz: float) -> None:
         self.name = name
         self.hz = hz
+        self.msg = name  # the message asked for now (an alternative after a DENIED)
+        self.ask_hz = hz
         self.arrivals: deque[float] = deque(maxlen=max(8, int(hz * 2) + 2))
         self.requests = 0
+        self.total_requests = 0
         self.last_request_s = -math.inf
         self.method = "interval"
         self.acked = False
+        self.state = "asking"
+        self.reported = False  # the achieved rate was logged once
 
     def measured_hz(self, now: float, window_s: float = 2.0) -> float:
         # arrivals are rx stamps of one monotonic clock, hence sorted: a bisection, not a scan
@@ -920,6 +943,8 @@ class AutopilotLink:
         self._lost = False
         self._rates = {n: _RateTracker(n, hz) for n, hz in self.rates_hz.items()}
         self._id_to_rate = {MSG_IDS[n]: r for n, r in self._rates.items()}
+        self.max_requests = 5
+        self._asked: deque[tuple[_RateTracker, float]] = deque()  # SET_MESSAGE_INTERVAL sent
         self._ts_pending: deque[int] = deque(maxlen=16)
         self._last_ts_sent_s = -math.inf
         self.dropped_samples = 0
@@ -959,10 +984,16 @@ class AutopilotLink:
 
     def rate_status(self) -> list[RateStatus]:
         now = self.clock()
-        return [
-            RateStatus(r.name, r.hz, r.measured_hz(now), r.requests, r.method)
-            for r in self._rates.values()
-        ]
+        out = []
+        for r in self._rates.values():
+            hz = r.measured_hz(now)
+            state = "ok" if r.state == "asking" and hz >= 0.5 * r.ask_hz else r.state
+            out.append(
+                RateStatus(
+                    r.name, r.hz, hz, r.total_requests, r.method, r.msg, r.ask_hz, state
+                )  # fmt: skip
+            )
+        return out
 
     def poll(self, timeout_s: float = 0.0, *, until_sample: bool = False) -> list[Sample]:
         """Wait up to ``timeout_s`` for data, read what is waiting, return its samples.
@@ -1014,6 +1045,9 @@ class AutopilotLink:
                 if not lost:
                     for r in self._rates.values():
                         r.last_request_s = -math.inf  # it may have rebooted: ask again
+                        r.requests = 0
+                        if r.state == "gave_up":
+                            r.state = "asking"
                 if self.on_link_change is not None:
                     self.on_link_change(lost)
         if not self.found and self.announce and now >= self._next_announce_s:
@@ -1222,35 +1256,93 @@ class AutopilotLink:
             return False
         if m.get_srcSystem() != self.system_id:
             return False
-        for r in self._rates.values():
-            if r.method == "interval" and r.requests > 0 and not r.acked:
-                if m.result == 0:
-                    r.acked = True
-                elif m.result in (2, 3):  # DENIED / UNSUPPORTED → old protocol
-                    r.method = "data_stream"
-                    r.last_request_s = -math.inf
-                break
+        # COMMAND_ACK does not say which message: the oldest request still unanswered (the
+        # autopilot answers in order; a request older than 1 s counts as lost)
+        now = self.clock()
+        while self._asked and now - self._asked[0][1] > 1.0:
+            self._asked.popleft()
+        if not self._asked:
+            return True
+        r = self._asked.popleft()[0]
+        if m.result == 0:
+            if not r.acked and (r.msg, r.ask_hz) != (r.name, r.hz):
+                self._notice(f"{r.name} {r.hz:g} Hz denied; {r.msg} {r.ask_hz:g} Hz")
+            r.acked = True
+        elif m.result == 2:  # DENIED: a lower rate, then the message's alternative
+            self._denied(r)
+        elif m.result == 3:  # UNSUPPORTED (the command): the old protocol
+            r.method = "data_stream"
+            r.last_request_s = -math.inf
         return True
+
+    def _denied(self, r: _RateTracker) -> None:
+        """The autopilot refused (r.msg, r.ask_hz): ask half the rate (down to 50 Hz), then
+        the message's alternative at the configured rate, then stop with one STATUSTEXT.
+        Never a whole REQUEST_DATA_STREAM group at another rate."""
+        r.requests = 0
+        r.last_request_s = -math.inf
+        r.acked = False
+        if r.ask_hz > 50.0:
+            r.ask_hz = max(50.0, r.ask_hz / 2.0)
+            return
+        alt = _ALTERNATIVE.get(r.msg)
+        if alt is not None and r.msg == r.name:
+            if alt in self._rates or any(x.msg == alt for x in self._rates.values()):
+                r.state = "denied"
+                self._notice(f"{r.name} denied by the autopilot; {alt} is used")
+                return
+            r.msg, r.ask_hz = alt, r.hz
+            self._id_to_rate = {MSG_IDS[x.msg]: x for x in self._rates.values()}
+            r.arrivals.clear()
+            if self._direct:  # the direct decoders count arrivals per message id
+                self._direct = _direct_table(mavlink_module().mavlink, _direct_decoders(self))
+            return
+        r.state = "denied"
+        what = r.name if r.msg == r.name else f"{r.name} and {r.msg}"
+        self._notice(f"{what} denied by the autopilot")
+
+    def _notice(self, text: str) -> None:
+        """A WARNING in the log and one STATUSTEXT (severity WARNING) to the GCS."""
+        log.warning("autopilot streams: %s", text)
+        self._send("statustext_send", 4, text.encode("ascii", "replace")[:50])
 
     def _request_rates(self, now: float) -> None:
         for r in self._rates.values():
-            if r.measured_hz(now) >= 0.5 * r.hz and r.requests > 0:
+            if r.state != "asking":
+                continue
+            # over the time since the last request when shorter than 2 s: a stream that
+            # started 1 s ago is not at half its rate
+            achieved = r.measured_hz(now, min(2.0, max(0.25, now - r.last_request_s)))
+            if achieved >= 0.5 * r.ask_hz and r.requests > 0:
+                if not r.reported and now - r.last_request_s >= 3.0:
+                    # the achieved rate, once (PX4 SIH gives 200 Hz asked as ~123 Hz)
+                    r.reported = True
+                    log.info(
+                        "autopilot stream %s: asked %g Hz, arrives at %.1f Hz",
+                        r.msg, r.ask_hz, achieved,
+                    )  # fmt: skip
                 continue
             if now - r.last_request_s < self.reask_s:
+                continue
+            if r.requests >= self.max_requests:
+                r.state = "gave_up"
+                self._notice(f"{r.msg} asked {r.ask_hz:g} Hz, gets {achieved:.0f} Hz")
                 continue
             if r.method == "interval" and r.requests >= 3 and not r.acked:
                 r.method = "data_stream"  # never acknowledged: try the old protocol
             r.last_request_s = now
             r.requests += 1
+            r.total_requests += 1
             if r.method == "interval":
+                self._asked.append((r, now))
                 self._send(
                     "command_long_send",
                     self.system_id,
                     self.component_id,
                     _MAV_CMD_SET_MESSAGE_INTERVAL,
                     0,
-                    float(MSG_IDS[r.name]),
-                    1e6 / r.hz,
+                    float(MSG_IDS[r.msg]),
+                    1e6 / r.ask_hz,
                     0,
                     0,
                     0,
@@ -1262,8 +1354,8 @@ class AutopilotLink:
                     "request_data_stream_send",
                     self.system_id,
                     self.component_id,
-                    _STREAM_OF.get(r.name, 0),
-                    max(1, int(round(r.hz))),
+                    _STREAM_OF.get(r.msg, 0),
+                    max(1, int(round(r.ask_hz))),
                     1,
                 )
 

@@ -255,6 +255,8 @@ class FlightController:
             "TIMESYNC": self._timesync_request,
         }
         self._streamable = {_MSG_IDS[n]: n for n in self._builders if n != "AUTOPILOT_VERSION"}
+        for name in flavor.unstreamable:  # SET_MESSAGE_INTERVAL answers DENIED for these
+            self._streamable.pop(_MSG_IDS[name], None)
         if flavor.name != "ardupilot":
             self._streamable.pop(_MSG_IDS["SIM_STATE"], None)
         self._now = boot_t_s
@@ -382,8 +384,15 @@ class FlightController:
             return ACCEPTED
         if interval_us < 0 or interval_us > _MAX_INTERVAL_US:
             return DENIED  # MESSAGE_INTERVAL.interval_us is an int32
+        if self.flavor.max_interval_hz and interval_us < 1e6 / self.flavor.max_interval_hz:
+            return DENIED  # ArduCopter 4.6.3 SITL refused 400 Hz (accepted 200 Hz)
         # Capped at the loop rate (the physics step), as ArduPilot caps at its loop rate.
         interval_s = max(interval_us * 1e-6, self.sim.dt_s)
+        q = self.flavor.stream_quantum_s
+        if q > 0:
+            # PX4 sends a stream at the first sample update (SIH: every 4 ms) at which its
+            # interval has passed (within 0.3 ms): 200 Hz asked gives 8 ms, 125 Hz
+            interval_s = max(1, math.ceil((interval_s - 3e-4) / q - 1e-9)) * q
         self._set_stream(link, msg_id, _Stream(interval_s, self._now))
         return ACCEPTED
 

@@ -20,6 +20,12 @@ Default streams (Hz), per link
     HIGHRES_IMU 50, GLOBAL_POSITION_INT 50, LOCAL_POSITION_NED 30, ODOMETRY 30, TIMESYNC 10 …).
     TIMESYNC requests (tc1 = 0): PX4 streams them at 10 Hz on an onboard link; ArduPilot sends
     one every 10 s on every link (GCS_MAVLINK::update_send).
+
+SET_MESSAGE_INTERVAL
+    ArduPilot (ArduCopter 4.6.3 SITL as measured): DENIED for ODOMETRY (no such stream) and
+    for fast rates (400 Hz refused, 200 Hz accepted; here: above 250 Hz). PX4 (SIH): accepted, but a
+    stream goes out at the first 250 Hz sample update after its interval has passed, so the
+    interval is rounded up to a multiple of 4 ms (200 Hz → 125 Hz; measured 123 Hz).
 """
 
 from __future__ import annotations
@@ -57,6 +63,11 @@ class Flavor:
     data_stream_groups: dict[int, tuple[str, ...]] = field(default_factory=dict)
     flight_sw_version: int = 0
     imu_messages: tuple[str, ...] = ()
+    # SET_MESSAGE_INTERVAL: messages refused (DENIED) and the fastest rate accepted (0: any)
+    unstreamable: tuple[str, ...] = ()
+    max_interval_hz: float = 0.0
+    # a requested stream goes out on this grid (PX4 SIH: its 250 Hz sample updates; 0: none)
+    stream_quantum_s: float = 0.0
 
     def mode_name(self, custom_mode: int) -> str | None:
         for name, value in self.modes.items():
@@ -105,6 +116,8 @@ ARDUPILOT = Flavor(
     data_stream_groups=_AP_GROUPS,
     flight_sw_version=(4 << 24) | (5 << 16) | (7 << 8) | 255,  # 4.5.7 official
     imu_messages=("RAW_IMU", "SCALED_IMU"),
+    unstreamable=("ODOMETRY",),  # ArduCopter 4.6.3 answers DENIED for ODOMETRY
+    max_interval_hz=250.0,  # the limit between the two measured rates: an assumption
 )
 
 PX4 = Flavor(
@@ -162,6 +175,7 @@ PX4 = Flavor(
     },
     flight_sw_version=(1 << 24) | (15 << 16) | (0 << 8) | 255,  # v1.15.0 official
     imu_messages=("HIGHRES_IMU",),
+    stream_quantum_s=0.004,  # SIH publishes at 250 Hz: 200 Hz asked arrives at ~123 Hz
 )
 
 FLAVORS: dict[str, Flavor] = {"ardupilot": ARDUPILOT, "px4": PX4}

@@ -155,3 +155,13 @@ def test_whole_rates_round_trip_as_the_params_show_them(tmp_path):
     vals = _param_values(again)
     assert vals["ARM_STATE_HZ"] == again.mavlink.state_rate_hz == 7
     assert vals["ARM_LOOP_HZ"] == again.control.rate_hz == 250
+
+
+def test_rates_table_replaces_the_defaults():
+    """Only what [autopilot.rates_hz] names is asked for (it used to be merged into the
+    defaults, so ODOMETRY was always requested and ArduPilot answered DENIED)."""
+    from companion.config import DEFAULT_RATES_HZ, parse_config
+
+    cfg = parse_config({"autopilot": {"rates_hz": {"ATTITUDE_QUATERNION": 50, "HIGHRES_IMU": 0}}})
+    assert cfg.autopilot.rates == {"ATTITUDE_QUATERNION": 50.0, "HIGHRES_IMU": 0.0}
+    assert parse_config({}).autopilot.rates == DEFAULT_RATES_HZ  # no table: the defaults

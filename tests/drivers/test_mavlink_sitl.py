@@ -108,3 +108,56 @@ def test_timesync_targets_the_autopilot_and_tracks_a_lockstep_clock():
         conn.close()
         gcs.close()
         stop_process(p)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flavor", ["ardupilot", "px4"])
+def test_rates_denied_and_quantised_like_the_real_autopilots(flavor):
+    """ArduPilot: ODOMETRY DENIED (its alternative LOCAL_POSITION_NED is configured: stop,
+    one STATUSTEXT, no REQUEST_DATA_STREAM group fallback), 400 Hz DENIED → 200 Hz. PX4 SIH:
+    200 Hz asked arrives at ~125 Hz (its 250 Hz sampling): reported as the achieved rate."""
+    p, urls = _start_sitl(flavor, "--wind", "calm")
+    conn = open_connection(urls["companion"], source_system=1, source_component=25)
+    sent: list = []
+    orig_write = conn.write
+
+    def write(buf):
+        sent.append(bytes(buf))
+        return orig_write(buf)
+
+    conn.write = write
+    try:
+        imu_hz = 400 if flavor == "ardupilot" else 200
+        link = AutopilotLink(
+            conn,
+            rates_hz={"ATTITUDE_QUATERNION": 100, "LOCAL_POSITION_NED": 50, "ODOMETRY": 100,
+                      "HIGHRES_IMU": imu_hz},
+        )  # fmt: skip
+        samples = []
+        t_end = time.monotonic() + 4.5
+        while time.monotonic() < t_end:
+            samples += link.poll(0.01)
+        st = {r.name: r for r in link.rate_status()}
+        # the rate on the FC's own stamps (a loaded machine slows the simulated FC's pace,
+        # not its stamps); ArduPilot's 4 Hz RAW_IMU/SCALED_IMU add 8 Hz
+        t_imu = [s.t_s for s in samples if type(s) is ImuSample][-150:]
+        stamp_hz = (len(t_imu) - 1) / (t_imu[-1] - t_imu[0])
+        from pymavlink.dialects.v20 import common as mavlink
+
+        parser = mavlink.MAVLink(None)
+        msgs = [parser.decode(bytearray(f)) for f in sent]
+        assert not [m for m in msgs if m.get_type() == "REQUEST_DATA_STREAM"]
+        odo_asks = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.param1 == 331]
+        texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
+        imu = st["HIGHRES_IMU"]
+        if flavor == "ardupilot":
+            assert st["ODOMETRY"].state == "denied" and 1 <= len(odo_asks) <= 3
+            assert [t for t in texts if "ODOMETRY" in t] == [texts[0]] and len(texts) == 2
+            assert imu.asked_hz == 200 and 195 < stamp_hz < 215, (imu, stamp_hz)
+        else:
+            assert st["ODOMETRY"].state != "denied" and not [t for t in texts if "denied" in t]
+            assert imu.asked_hz == 200 and 120 < stamp_hz < 130, (imu, stamp_hz)
+            assert imu.measured_hz < 140  # reported as it arrives, not as asked
+    finally:
+        conn.close()
+        stop_process(p)
