@@ -971,6 +971,7 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
             source_component=cfg.mavlink.component_id,
             signing_key=key,
             baud=cfg.autopilot.baud,
+            connect_wait_s=None,  # tcp: wait for an autopilot that boots after us
         )
     except Exception as e:
         raise ServiceError(f"autopilot link: {e}") from e

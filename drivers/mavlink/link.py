@@ -216,6 +216,9 @@ def open_connection(
     signed_only_ids: Iterable[int] = SIGNED_ONLY_IDS,
     accept_unsigned_telemetry: bool = True,
     baud: int = 115200,
+    connect_wait_s: float | None = 10.0,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
 ) -> Any:
     """A pymavlink connection (MAVLink 2) from a URL; with a key, signing on.
 
@@ -225,6 +228,10 @@ def open_connection(
     autopilot without signing) unless ``accept_unsigned_telemetry`` is False; a frame with a
     signature that fails is always dropped. Rejections are logged and counted in
     ``conn.mav.signing.reject_count``.
+
+    ``tcp:H:P`` to a peer not listening yet (a companion often boots before the autopilot):
+    retried with back-off (0.25 s doubling to 5 s), each refusal logged, for up to
+    ``connect_wait_s`` (None: until it listens), then :class:`LinkError`.
     """
     if not (1 <= source_system <= 255 and 0 <= source_component <= 255):
         raise LinkError(f"source ids out of range: {source_system}/{source_component}")
@@ -233,16 +240,34 @@ def open_connection(
     if not url.startswith(("udp", "tcp")) and "," in url:
         device, b = url.rsplit(",", 1)
         baud = int(b)
-    try:
-        conn = mavutil.mavlink_connection(
-            device,
-            baud=baud,
-            source_system=source_system,
-            source_component=source_component,
-            autoreconnect=url.startswith("tcp:"),
-        )
-    except Exception as e:  # noqa: BLE001 - socket/serial errors of many kinds
-        raise LinkError(f"cannot open {url!r}: {e}") from e
+    t_give_up = math.inf if connect_wait_s is None else clock() + connect_wait_s
+    delay_s = 0.25
+    attempt = 0
+    while True:
+        attempt += 1
+        try:
+            conn = mavutil.mavlink_connection(
+                device,
+                baud=baud,
+                source_system=source_system,
+                source_component=source_component,
+                autoreconnect=url.startswith("tcp:"),
+                **({"retries": 0} if url.startswith("tcp:") else {}),  # ours: back-off, logged
+            )
+            break
+        except OSError as e:
+            if not url.startswith("tcp:") or clock() + delay_s > t_give_up:
+                raise LinkError(f"cannot open {url!r}: {e}") from e
+            log.warning(
+                "%s: %s (attempt %d); the autopilot may not be up yet: retrying in %.2g s",
+                url, e.strerror or e, attempt, delay_s,
+            )  # fmt: skip
+            sleep(delay_s)
+            delay_s = min(5.0, 2.0 * delay_s)
+        except Exception as e:  # noqa: BLE001 - socket/serial errors of many kinds
+            raise LinkError(f"cannot open {url!r}: {e}") from e
+    if attempt > 1:
+        log.warning("%s: connected after %d attempts", url, attempt)
     port = getattr(conn, "port", None)
     if isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM:
         try:

@@ -440,3 +440,55 @@ def test_serial_stream_drops_mavlink1_frames():
         conn.close()
         os.close(master)
         os.close(slave)
+
+
+def test_tcp_waits_for_an_autopilot_that_listens_later(caplog):
+    """`tcp:` to an autopilot not listening yet: retried with back-off and logged, not given
+    up after two refusals (a companion often boots before the autopilot). The listener
+    comes up 2.3 s later; the link then finds the autopilot on that connection."""
+    import logging
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    probe = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()  # a free port nobody listens on (yet)
+    served = threading.Event()
+
+    def autopilot_later():
+        time.sleep(2.3)
+        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind(("127.0.0.1", port))
+        srv.listen(1)
+        srv.settimeout(10)
+        try:
+            c, _ = srv.accept()
+        except OSError:
+            srv.close()
+            return
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        for _ in range(30):
+            c.sendall(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav))
+            if served.wait(0.1):
+                break
+        c.close()
+        srv.close()
+
+    th = threading.Thread(target=autopilot_later, daemon=True)
+    th.start()
+    caplog.set_level(logging.WARNING, logger="drivers.mavlink.link")
+    t0 = time.monotonic()
+    conn = open_connection(f"tcp:127.0.0.1:{port}", source_system=1, source_component=25)
+    try:
+        assert time.monotonic() - t0 >= 2.0
+        refusals = [r for r in caplog.records if "retrying" in r.getMessage()]
+        assert len(refusals) >= 3 and "attempt" in refusals[0].getMessage()
+        link = AutopilotLink(conn, rates_hz={"ATTITUDE_QUATERNION": 10})
+        _run(link, 2.0, until=lambda _s: link.found)
+        assert link.found and link.autopilot == "px4"
+    finally:
+        served.set()
+        conn.close()
+        th.join(5)
