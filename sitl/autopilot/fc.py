@@ -7,7 +7,9 @@ Links
     8), so a client must send first (MAVSDK and MAVProxy send HEARTBEATs by themselves; a
     bare pymavlink script sends one HEARTBEAT before waiting for the vehicle's).
 
-Routing (the MAVLink routing rules, as ArduPilot's MAVLink_routing)
+Routing (the MAVLink routing rules, as ArduPilot's MAVLink_routing; PX4 flavour: only
+between links whose MAV_n_FORWARD is 1, n the link's index: 0 GCS, 1 companion, as PX4
+forwards only from and to instances with forwarding on; both default to 1 as in SITL)
     Every (sysid, compid) heard on a link is remembered for that link. A message with
     target_system 0 or no target is a broadcast: handled here and forwarded to all other
     links. A message targeted at another system/component goes only to the links where that
@@ -166,6 +168,7 @@ class _Param:
 
 
 _MSG_IDS: dict[str, int] = {cls.msgname: mid for mid, cls in mavlink.mavlink_map.items()}
+_ON = _Param(1.0, 0.0, 1.0)
 
 
 class FlightController:
@@ -290,6 +293,10 @@ class FlightController:
         p["SIM_MOC_LAT"] = _Param(e.mocap_latency_s * 1e3, 0.0, 500.0)
         if self.flavor.name == "px4":
             p["MIS_TAKEOFF_ALT"] = _Param(self.sim.takeoff_alt_m, 0.3, 100.0)
+            # MAVLink instance n = link n (0 GCS, 1 companion): PX4 forwards a message only
+            # from an instance with forwarding on to another with forwarding on
+            for i in range(len(self.links)):
+                p[f"MAV_{i}_FORWARD"] = _Param(1.0, 0.0, 1.0)
             p["MAV_SYS_ID"] = _Param(float(self.sysid), float(self.sysid), float(self.sysid))
         else:
             p["PILOT_TKOFF_ALT"] = _Param(self.sim.takeoff_alt_m * 100.0, 30.0, 10000.0)
@@ -531,8 +538,9 @@ class FlightController:
         # target was seen (component 0: any component of that system). We never appear in
         # `seen` (our own echoes are ignored), so messages for us alone stay here.
         raw = msg.get_msgbuf()
-        for other in self.links:
-            if other is link or not other.peers:
+        fwd = self._forwarding
+        for k, other in enumerate(self.links):
+            if other is link or not other.peers or not (fwd[k] and fwd[self.links.index(link)]):
                 continue
             if tsys == 0 or any(s == tsys and (tcomp == 0 or c == tcomp) for s, c in other.seen):
                 other.send(raw)
@@ -771,6 +779,12 @@ class FlightController:
     def monotonic_of_fc_s(self, fc_s: float) -> float:
         """The truth: the monotonic time at which the FC's clock read fc_s."""
         return self.boot_t_s + fc_s / self.clock_rate
+
+    @property
+    def _forwarding(self) -> list[bool]:
+        """Per link: does it take part in forwarding (PX4 MAV_n_FORWARD; ArduPilot: all)."""
+        p = self.params
+        return [p.get(f"MAV_{i}_FORWARD", _ON).value != 0 for i in range(len(self.links))]
 
     def _boot_ms(self) -> int:
         return int(self.fc_time_s(self._now) * 1e3) & 0xFFFFFFFF

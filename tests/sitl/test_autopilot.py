@@ -288,6 +288,20 @@ def test_routing_between_companion_and_gcs(autopilot: dict[str, str]) -> None:
     sock.sendto(frame, ("127.0.0.1", port))
     sock.close()
     assert _wait_for(gcs, lambda m: m.get_msgId() == 42000, timeout=0.5) is None
+    # PX4 forwards only between instances that both have MAV_n_FORWARD on (0 GCS link,
+    # 1 companion link): off on either side, a command for the companion stays put
+    for off in ("MAV_1_FORWARD", "MAV_0_FORWARD"):
+        gcs.mav.param_set_send(1, 1, off.encode(), 0.0, 9)
+        pv = _wait_for(gcs, lambda m, n=off: m.get_type() == "PARAM_VALUE" and m.param_id == n)
+        assert pv is not None and pv.param_value == 0.0
+        gcs.mav.command_long_send(1, 191, 31014, 0, 1, 0, 0, 0, 0, 0, 0)
+        got = _wait_for(comp, lambda m: m.get_type() == "COMMAND_LONG", timeout=0.5)
+        assert got is None, off
+        gcs.mav.param_set_send(1, 1, off.encode(), 1.0, 9)
+        assert _wait_for(gcs, lambda m, n=off: m.get_type() == "PARAM_VALUE" and m.param_id == n)
+    gcs.mav.command_long_send(1, 191, 31014, 0, 2, 0, 0, 0, 0, 0, 0)
+    got = _wait_for(comp, lambda m: m.get_type() == "COMMAND_LONG" and m.command == 31014)
+    assert got is not None and got.param1 == 2  # both on again: forwarded
 
 
 def _mavsdk_session(url: str, takeoff_alt_m: float) -> dict[str, float]:
