@@ -35,3 +35,16 @@ def test_qgc_actions_file_format_and_every_button_is_accepted():
     assert modes == {0, 1, 2, 3, 4}  # a button per settable mode
     c.close()
     a.conn.close()
+
+
+def test_qgc_4_file_has_the_same_buttons_in_the_4_3_format():
+    """QGC 4.3/4.4 read only fileType "CustomActions" (label, mavCmd, compId, param1..7);
+    5.0+ the "MavlinkActions" file above. Both must carry the same buttons."""
+    new = json.loads(QGC_FILE.read_text())
+    old = json.loads(QGC_FILE.with_name("delta_arm_actions_qgc4.json").read_text())
+    assert old["version"] == 1 and old["fileType"] == "CustomActions"
+    keys = {"label", "mavCmd", "compId"} | {f"param{i}" for i in range(1, 8)}
+    for a in old["actions"]:
+        assert {"label", "mavCmd"} <= set(a) <= keys, a
+    strip = [{k: v for k, v in a.items() if k in keys} for a in new["actions"]]
+    assert old["actions"] == strip
