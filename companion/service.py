@@ -795,7 +795,9 @@ class CompanionService:
         pose = self.body_pose
         if pose is None or not self.pose_fresh:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "pose is stale")
-        p = self.fk_base or self.modes.last_target_m()
+        # what was commanded, not the measured plate: under load the plate sags below its
+        # command, and holding the sagged point would command a sag on top of it (issue 13)
+        p = (self.modes.last_target_m() if self._torque_on else None) or self.fk_base
         if p is None:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "arm position unknown")
         goal = world_from_base(p, pose, self.ctl.base_position_frd_m, self.ctl.q_frd_from_base)
@@ -969,13 +971,13 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
             source_component=cfg.mavlink.component_id,
             signing_key=key,
             baud=cfg.autopilot.baud,
+            connect_wait_s=None,  # tcp: wait for an autopilot that boots after us
         )
     except Exception as e:
         raise ServiceError(f"autopilot link: {e}") from e
     tlog = None
     if cfg.log.tlog:
         tlog = TlogWriter(folder / f"mav-{stamp}-{os.getpid()}.tlog")
-        tlog.attach(conn)
 
     rates = {k: v for k, v in cfg.autopilot.rates.items() if v > 0}
     holder: dict[str, Any] = {}
@@ -994,6 +996,8 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> CompanionServic
         other_sink=sink,
         other_ids=WANTED_IDS,
     )
+    if tlog is not None:  # every frame in and out, also those the fast path skips
+        link.record_frames(tlog.record)
     imu_reader = None
     if cfg.pose.source == "imu" and cfg.imu.port:
         try:

@@ -7,7 +7,9 @@ Links
     8), so a client must send first (MAVSDK and MAVProxy send HEARTBEATs by themselves; a
     bare pymavlink script sends one HEARTBEAT before waiting for the vehicle's).
 
-Routing (the MAVLink routing rules, as ArduPilot's MAVLink_routing)
+Routing (the MAVLink routing rules, as ArduPilot's MAVLink_routing; PX4 flavour: only
+between links whose MAV_n_FORWARD is 1, n the link's index: 0 GCS, 1 companion, as PX4
+forwards only from and to instances with forwarding on; both default to 1 as in SITL)
     Every (sysid, compid) heard on a link is remembered for that link. A message with
     target_system 0 or no target is a broadcast: handled here and forwarded to all other
     links. A message targeted at another system/component goes only to the links where that
@@ -19,7 +21,9 @@ Routing (the MAVLink routing rules, as ArduPilot's MAVLink_routing)
     socket is bounded by MAX_DRAIN_S, so a flood of junk cannot stall the physics.
 
 Time
-    ``clock()`` is the monotonic clock (s); time_boot_ms/time_usec count from the FC's boot;
+    ``clock()`` is the monotonic clock (s); time_boot_ms/time_usec count from the FC's boot
+    on the FC's own clock, which runs at ``clock_rate`` × the monotonic clock (``--clock-ppm``,
+    ``--lockstep``: a real FC's crystal error, PX4 SITL lockstep's 0.99 × wall clock);
     TIMESYNC answers a request (tc1 = 0) with tc1 = own boot time in ns and ts1 echoed; the FC
     also sends requests (the TIMESYNC stream: PX4 10 Hz on the onboard link, ArduPilot every
     10 s on each link) and keeps the round trips of the answers (``timesync_rtts_s``).
@@ -164,6 +168,7 @@ class _Param:
 
 
 _MSG_IDS: dict[str, int] = {cls.msgname: mid for mid, cls in mavlink.mavlink_map.items()}
+_ON = _Param(1.0, 0.0, 1.0)
 
 
 class FlightController:
@@ -189,7 +194,11 @@ class FlightController:
         mocap_hz: float = 0.0,
         mocap_msg: int = 0,
         truth_fn: Callable[[], dict[str, Any]] | None = None,
+        clock_rate: float = 1.0,
     ) -> None:
+        if not 0.5 <= clock_rate <= 2.0:
+            raise AutopilotError(f"clock_rate must be in [0.5, 2], got {clock_rate}")
+        self.clock_rate = clock_rate
         self.sim = sim
         self.links = links
         self.flavor = flavor
@@ -249,6 +258,8 @@ class FlightController:
             "TIMESYNC": self._timesync_request,
         }
         self._streamable = {_MSG_IDS[n]: n for n in self._builders if n != "AUTOPILOT_VERSION"}
+        for name in flavor.unstreamable:  # SET_MESSAGE_INTERVAL answers DENIED for these
+            self._streamable.pop(_MSG_IDS[name], None)
         if flavor.name != "ardupilot":
             self._streamable.pop(_MSG_IDS["SIM_STATE"], None)
         self._now = boot_t_s
@@ -282,6 +293,10 @@ class FlightController:
         p["SIM_MOC_LAT"] = _Param(e.mocap_latency_s * 1e3, 0.0, 500.0)
         if self.flavor.name == "px4":
             p["MIS_TAKEOFF_ALT"] = _Param(self.sim.takeoff_alt_m, 0.3, 100.0)
+            # MAVLink instance n = link n (0 GCS, 1 companion): PX4 forwards a message only
+            # from an instance with forwarding on to another with forwarding on
+            for i in range(len(self.links)):
+                p[f"MAV_{i}_FORWARD"] = _Param(1.0, 0.0, 1.0)
             p["MAV_SYS_ID"] = _Param(float(self.sysid), float(self.sysid), float(self.sysid))
         else:
             p["PILOT_TKOFF_ALT"] = _Param(self.sim.takeoff_alt_m * 100.0, 30.0, 10000.0)
@@ -376,8 +391,15 @@ class FlightController:
             return ACCEPTED
         if interval_us < 0 or interval_us > _MAX_INTERVAL_US:
             return DENIED  # MESSAGE_INTERVAL.interval_us is an int32
+        if self.flavor.max_interval_hz and interval_us < 1e6 / self.flavor.max_interval_hz:
+            return DENIED  # ArduCopter 4.6.3 SITL refused 400 Hz (accepted 200 Hz)
         # Capped at the loop rate (the physics step), as ArduPilot caps at its loop rate.
         interval_s = max(interval_us * 1e-6, self.sim.dt_s)
+        q = self.flavor.stream_quantum_s
+        if q > 0:
+            # PX4 sends a stream at the first sample update (SIH: every 4 ms) at which its
+            # interval has passed (within 0.3 ms): 200 Hz asked gives 8 ms, 125 Hz
+            interval_s = max(1, math.ceil((interval_s - 3e-4) / q - 1e-9)) * q
         self._set_stream(link, msg_id, _Stream(interval_s, self._now))
         return ACCEPTED
 
@@ -509,13 +531,16 @@ class FlightController:
         link.seen.add(src)
         tsys = getattr(msg, "target_system", 0) if "target_system" in msg.fieldnames else 0
         tcomp = getattr(msg, "target_component", 0) if "target_component" in msg.fieldnames else 0
+        if mtype == "TIMESYNC" and "target_system" not in msg.fieldnames:
+            tsys, tcomp = _timesync_target(msg.get_msgbuf())
         for_us = tsys == 0 or (tsys == self.sysid and tcomp in (0, self.compid))
         # Forward to the other links: broadcasts everywhere, targeted messages where the
         # target was seen (component 0: any component of that system). We never appear in
         # `seen` (our own echoes are ignored), so messages for us alone stay here.
         raw = msg.get_msgbuf()
-        for other in self.links:
-            if other is link or not other.peers:
+        fwd = self._forwarding
+        for k, other in enumerate(self.links):
+            if other is link or not other.peers or not (fwd[k] and fwd[self.links.index(link)]):
                 continue
             if tsys == 0 or any(s == tsys and (tcomp == 0 or c == tcomp) for s, c in other.seen):
                 other.send(raw)
@@ -530,7 +555,7 @@ class FlightController:
         elif mtype == "TIMESYNC":
             now_s = self.clock()
             if msg.tc1 == 0:  # a request: answer with our boot time (ns), ts1 echoed
-                now_ns = int((now_s - self.boot_t_s) * 1e9)
+                now_ns = int(self.fc_time_s(now_s) * 1e9)
                 # No target fields: pymavlink 2.4.50's common.xml has none (as ArduPilot's
                 # GCS_MAVLINK::handle_timesync answers); it goes back on the asking link.
                 self._send_msg(link, mavlink.MAVLink_timesync_message(now_ns, msg.ts1))
@@ -746,11 +771,26 @@ class FlightController:
         return np.array([n, e, d])
 
     # ------------------------------------------------------------------ builders
+    def fc_time_s(self, t_s: float) -> float:
+        """The FC's own clock (s since boot) at monotonic time t_s: it runs at ``clock_rate``
+        × the monotonic clock (a crystal's ppm error, or PX4 lockstep's ~0.99)."""
+        return (t_s - self.boot_t_s) * self.clock_rate
+
+    def monotonic_of_fc_s(self, fc_s: float) -> float:
+        """The truth: the monotonic time at which the FC's clock read fc_s."""
+        return self.boot_t_s + fc_s / self.clock_rate
+
+    @property
+    def _forwarding(self) -> list[bool]:
+        """Per link: does it take part in forwarding (PX4 MAV_n_FORWARD; ArduPilot: all)."""
+        p = self.params
+        return [p.get(f"MAV_{i}_FORWARD", _ON).value != 0 for i in range(len(self.links))]
+
     def _boot_ms(self) -> int:
-        return int((self._now - self.boot_t_s) * 1e3) & 0xFFFFFFFF
+        return int(self.fc_time_s(self._now) * 1e3) & 0xFFFFFFFF
 
     def _boot_us(self) -> int:
-        return int((self._now - self.boot_t_s) * 1e6)
+        return int(self.fc_time_s(self._now) * 1e6)
 
     def _heartbeat(self) -> Any:
         sim = self.sim
@@ -966,7 +1006,7 @@ class FlightController:
         """TIMESYNC request (tc1 = 0, ts1 = our boot time in ns), as both autopilots send:
         PX4 streams it at 10 Hz on an onboard link, ArduPilot every 10 s on every link
         (its ts1 carries the sysid in the last digits). Answers give ``timesync_rtts_s``."""
-        ts1 = int((self._now - self.boot_t_s) * 1e9) // 1000 * 1000
+        ts1 = int(self.fc_time_s(self._now) * 1e9) // 1000 * 1000
         if self.flavor.name == "ardupilot":
             ts1 += self.sysid
         self._ts_sent[ts1] = self.clock()
@@ -1085,6 +1125,17 @@ def _odometry_msg(
         estimator_type,
         100,
     )
+
+
+def _timesync_target(frame: bytes) -> tuple[int, int]:
+    """target_system/component of a MAVLink 2 TIMESYNC frame: the extension bytes 16, 17 of
+    the payload (current common.xml; pymavlink 2.4.50's dialect lacks them), 0 when absent
+    (trimmed zeros, an old sender)."""
+    if len(frame) < 12 or frame[0] != 0xFD:
+        return 0, 0
+    plen = frame[1]
+    p = frame[10 : 10 + plen]
+    return (p[16] if plen > 16 else 0), (p[17] if plen > 17 else 0)
 
 
 def _param_name(raw: Any) -> str:
