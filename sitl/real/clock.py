@@ -47,14 +47,16 @@ class ClockMap:
         if self.knots_fc_s is None or self.knots_host_s is None or len(self.knots_fc_s) < 2:
             return self._line(fc)
         dev = self.knots_host_s - self._line(self.knots_fc_s)
-        return self._line(fc) + np.interp(fc, self.knots_fc_s, dev)
+        out: np.ndarray = self._line(fc) + np.interp(fc, self.knots_fc_s, dev)
+        return out
 
     def to_fc(self, host_s: np.ndarray | float) -> np.ndarray:
         h = np.asarray(host_s, dtype=float)
         if self.knots_fc_s is None or self.knots_host_s is None or len(self.knots_fc_s) < 2:
             return (h - self.offset_s) / self.rate
         dev = self.knots_host_s - self._line(self.knots_fc_s)
-        return (h - self.offset_s - np.interp(h, self.knots_host_s, dev)) / self.rate
+        fc: np.ndarray = (h - self.offset_s - np.interp(h, self.knots_host_s, dev)) / self.rate
+        return fc
 
     def to_dict(self) -> dict[str, float | int]:
         return {

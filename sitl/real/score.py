@@ -54,11 +54,13 @@ def arm_point_frd(
 
     plate_b = fk_batch(THESIS_GEOMETRY, theta_rad, raise_infeasible=False)
     r_fb = rotmats(np.asarray([q_frd_from_base], dtype=float))[0]
-    return np.asarray(mount_frd_m, dtype=float) + plate_b @ r_fb.T
+    out: np.ndarray = np.asarray(mount_frd_m, dtype=float) + plate_b @ r_fb.T
+    return out
 
 
 def plate_ned(p: np.ndarray, q: np.ndarray, r_frd: np.ndarray) -> np.ndarray:
-    return p + np.einsum("nij,nj->ni", rotmats(q), r_frd)
+    out: np.ndarray = p + np.einsum("nij,nj->ni", rotmats(q), r_frd)
+    return out
 
 
 def rmse(err: np.ndarray) -> list[float]:

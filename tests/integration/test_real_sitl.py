@@ -52,7 +52,10 @@ def _common_checks(s: dict) -> None:
     # quiet machine; a loaded one delays the companion's loop: 57 ms seen at load 19)
     assert arm["latency_median_ms"] <= 50.0, s["commands"]
     assert arm["latency_max_ms"] <= 150.0, s["commands"]
-    # poses fresh for the whole hold: no stale tick, the arm never left HOLD_WORLD
+    # poses fresh from the start (HOLD_CURRENT accepted at the first try; without a clock-rate
+    # model PX4's poses were judged stale and it was refused 23 times) and for the whole
+    # hold: no stale tick, the arm never left HOLD_WORLD
+    assert s["hold_current_tries"] == 1, s["commands"]
     t = s["ticks"]
     assert t["ticks"] > 10 * HOLD_S  # 200 Hz on a quiet machine; 38–52 Hz seen at load 15–19
     assert t["stale_ticks"] == 0, t
