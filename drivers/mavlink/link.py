@@ -142,6 +142,14 @@ _STREAM_OF = {
 # The messages whose rate the link can ask for ([autopilot.rates_hz] names).
 RATE_MESSAGES = frozenset(_STREAM_OF)
 
+# A message's own alternative, asked when the autopilot answers DENIED for it (ArduPilot
+# has no ODOMETRY stream; ATTITUDE is ArduPilot's default attitude; SCALED_IMU its IMU).
+_ALTERNATIVE = {
+    "ODOMETRY": "LOCAL_POSITION_NED",
+    "ATTITUDE_QUATERNION": "ATTITUDE",
+    "HIGHRES_IMU": "SCALED_IMU",
+}
+
 _MAV_AUTOPILOT_INVALID = 8
 _MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 _MAV_AUTOPILOT_PX4 = 12
@@ -218,6 +226,9 @@ def open_connection(
     signed_only_ids: Iterable[int] = SIGNED_ONLY_IDS,
     accept_unsigned_telemetry: bool = False,
     baud: int = 115200,
+    connect_wait_s: float | None = 10.0,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
 ) -> Any:
     """A pymavlink connection (MAVLink 2) from a URL; with a key, signing on.
 
@@ -227,6 +238,10 @@ def open_connection(
     in ``signed_only_ids`` (commands, PARAM_SET stay signed-only): telemetry of an autopilot
     that does not sign; a frame with a signature that fails is always dropped. Rejections
     are logged and counted in ``conn.mav.signing.reject_count``.
+
+    ``tcp:H:P`` to a peer not listening yet (a companion often boots before the autopilot):
+    retried with back-off (0.25 s doubling to 5 s), each refusal logged, for up to
+    ``connect_wait_s`` (None: until it listens), then :class:`LinkError`.
     """
     if not (1 <= source_system <= 255 and 0 <= source_component <= 255):
         raise LinkError(f"source ids out of range: {source_system}/{source_component}")
@@ -235,16 +250,34 @@ def open_connection(
     if not url.startswith(("udp", "tcp")) and "," in url:
         device, b = url.rsplit(",", 1)
         baud = int(b)
-    try:
-        conn = mavutil.mavlink_connection(
-            device,
-            baud=baud,
-            source_system=source_system,
-            source_component=source_component,
-            autoreconnect=url.startswith("tcp:"),
-        )
-    except Exception as e:  # noqa: BLE001 - socket/serial errors of many kinds
-        raise LinkError(f"cannot open {url!r}: {e}") from e
+    t_give_up = math.inf if connect_wait_s is None else clock() + connect_wait_s
+    delay_s = 0.25
+    attempt = 0
+    while True:
+        attempt += 1
+        try:
+            conn = mavutil.mavlink_connection(
+                device,
+                baud=baud,
+                source_system=source_system,
+                source_component=source_component,
+                autoreconnect=url.startswith("tcp:"),
+                **({"retries": 0} if url.startswith("tcp:") else {}),  # ours: back-off, logged
+            )
+            break
+        except OSError as e:
+            if not url.startswith("tcp:") or clock() + delay_s > t_give_up:
+                raise LinkError(f"cannot open {url!r}: {e}") from e
+            log.warning(
+                "%s: %s (attempt %d); the autopilot may not be up yet: retrying in %.2g s",
+                url, e.strerror or e, attempt, delay_s,
+            )  # fmt: skip
+            sleep(delay_s)
+            delay_s = min(5.0, 2.0 * delay_s)
+        except Exception as e:  # noqa: BLE001 - socket/serial errors of many kinds
+            raise LinkError(f"cannot open {url!r}: {e}") from e
+    if attempt > 1:
+        log.warning("%s: connected after %d attempts", url, attempt)
     port = getattr(conn, "port", None)
     if isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM:
         try:
@@ -465,7 +498,7 @@ def _direct_decoders(
         est = ts._best
         if est is None:
             return rx
-        t: float = (remote_us * 1000.0 - est.offset_ns) * 1e-9
+        t: float = (remote_us * 1000.0 * est.k + est.b_ns) * 1e-9
         return t if t <= rx else rx
 
     def attitude_q(f: tuple[Any, ...], rx: float) -> AttitudeSample | None:
@@ -585,7 +618,8 @@ class MessageReader:
         self.shed_datagrams = 0
         self._shed = False
         self.junk_runs = 0
-        self.frame_hooks: list[Callable[[bytes], None]] = []  # every UDP frame (e.g. a .tlog)
+        # every frame received, before the id filter (a .tlog: AutopilotLink.record_frames)
+        self.frame_hooks: list[Callable[[bytes], None]] = []
         self.bad_frames = 0
         self.skipped_frames = 0
         self.v1_frames = 0
@@ -841,6 +875,7 @@ class MessageReader:
 
     def _read_stream(self) -> list[tuple[Any, float]]:
         out: list[tuple[Any, float]] = []
+        hooks = self.frame_hooks
         for _ in range(self.max_datagrams):
             try:
                 data = self.conn.recv(4096)
@@ -858,6 +893,10 @@ class MessageReader:
                 continue
             for m in msgs:
                 t = m.get_type()
+                if hooks and t != "BAD_DATA":
+                    frame = bytes(m.get_msgbuf())
+                    for fh in hooks:
+                        fh(frame)
                 if t == "BAD_DATA" or t.startswith("UNKNOWN"):
                     self.bad_frames += 1
                 elif _is_v1(m):  # MAVLink 2 only, on streams too
@@ -869,22 +908,37 @@ class MessageReader:
 
 @dataclass(frozen=True, slots=True)
 class RateStatus:
+    """One configured stream: ``name``/``requested_hz`` as configured; ``message``/``asked_hz``
+    what is asked for now (another message or a lower rate after a DENIED); ``measured_hz``
+    what arrives (the achieved rate, over the last 2 s); ``state``: "asking", "ok" (at least
+    half the asked rate arrives), "denied" (the autopilot refused it and its alternative, or
+    the alternative is configured already), "gave_up" (asked ``max_requests`` times, never
+    arrived at half the rate)."""
+
     name: str
     requested_hz: float
     measured_hz: float
     requests_sent: int
     method: str  # "interval", "data_stream"
+    message: str = ""
+    asked_hz: float = 0.0
+    state: str = "asking"
 
 
 class _RateTracker:
     def __init__(self, name: str, hz: float) -> None:
         self.name = name
         self.hz = hz
+        self.msg = name  # the message asked for now (an alternative after a DENIED)
+        self.ask_hz = hz
         self.arrivals: deque[float] = deque(maxlen=max(8, int(hz * 2) + 2))
         self.requests = 0
+        self.total_requests = 0
         self.last_request_s = -math.inf
         self.method = "interval"
         self.acked = False
+        self.state = "asking"
+        self.reported = False  # the achieved rate was logged once
 
     def measured_hz(self, now: float, window_s: float = 2.0) -> float:
         # arrivals are rx stamps of one monotonic clock, hence sorted: a bisection, not a scan
@@ -954,7 +1008,7 @@ class AutopilotLink:
         link_timeout_s: float = 2.0,
         autopilot_system_id: int | None = None,
         reask_s: float = 1.0,
-        timesync_period_s: float = 1.0,
+        timesync_period_s: float = 0.5,
         other_sink: Callable[[Any, float], None] | None = None,
         other_ids: Iterable[int] | None = None,
         on_link_change: Callable[[bool], None] | None = None,
@@ -991,6 +1045,8 @@ class AutopilotLink:
         self._lost = False
         self._rates = {n: _RateTracker(n, hz) for n, hz in self.rates_hz.items()}
         self._id_to_rate = {MSG_IDS[n]: r for n, r in self._rates.items()}
+        self.max_requests = 5
+        self._asked: deque[tuple[_RateTracker, float]] = deque()  # SET_MESSAGE_INTERVAL sent
         self._ts_pending: deque[int] = deque(maxlen=16)
         self._last_ts_sent_s = -math.inf
         self.dropped_samples = 0
@@ -1014,12 +1070,32 @@ class AutopilotLink:
     def found(self) -> bool:
         return self.system_id is not None and self.component_id is not None
 
+    def record_frames(self, record: Callable[[bytes], None]) -> None:
+        """Give ``record(frame)`` every frame this connection receives (before the id
+        filter, so the frames nobody here decodes too) and every frame it sends (the arm
+        component's as well, when it shares the connection): a complete .tlog
+        (``TlogWriter.record``) that keeps the fast receive path."""
+        self.reader.frame_hooks.append(record)
+        orig_write = self.conn.write
+
+        def write(buf: bytes) -> Any:
+            record(bytes(buf))
+            return orig_write(buf)
+
+        self.conn.write = write
+
     def rate_status(self) -> list[RateStatus]:
         now = self.clock()
-        return [
-            RateStatus(r.name, r.hz, r.measured_hz(now), r.requests, r.method)
-            for r in self._rates.values()
-        ]
+        out = []
+        for r in self._rates.values():
+            hz = r.measured_hz(now)
+            state = "ok" if r.state == "asking" and hz >= 0.5 * r.ask_hz else r.state
+            out.append(
+                RateStatus(
+                    r.name, r.hz, hz, r.total_requests, r.method, r.msg, r.ask_hz, state
+                )  # fmt: skip
+            )
+        return out
 
     def poll(self, timeout_s: float = 0.0, *, until_sample: bool = False) -> list[Sample]:
         """Wait up to ``timeout_s`` for data, read what is waiting, return its samples.
@@ -1071,6 +1147,9 @@ class AutopilotLink:
                 if not lost:
                     for r in self._rates.values():
                         r.last_request_s = -math.inf  # it may have rebooted: ask again
+                        r.requests = 0
+                        if r.state == "gave_up":
+                            r.state = "asking"
                 if self.on_link_change is not None:
                     self.on_link_change(lost)
         if not self.found and self.announce and now >= self._next_announce_s:
@@ -1089,7 +1168,7 @@ class AutopilotLink:
             self._last_ts_sent_s = now
             t0 = int(now * 1e9)
             self._ts_pending.append(t0)
-            self._send("timesync_send", 0, t0)
+            self._send_timesync(0, t0, self.system_id, self.component_id)
 
     def _last_heard_s(self) -> float:
         """When the autopilot was last heard: its latest HEARTBEAT or the latest frame of a
@@ -1281,8 +1360,8 @@ class AutopilotLink:
         tgt_sys = getattr(m, "target_system", 0)
         if tgt_sys not in (0, self.conn.mav.srcSystem):
             return
-        if m.tc1 == 0:  # a request: answer with our clock
-            self._send("timesync_send", int(rx * 1e9), m.ts1)
+        if m.tc1 == 0:  # a request: answer with our clock, to whoever asked
+            self._send_timesync(int(rx * 1e9), m.ts1, m.get_srcSystem(), m.get_srcComponent())
             return
         if from_ap and m.ts1 in self._ts_pending:
             self._ts_pending.remove(m.ts1)
@@ -1293,35 +1372,93 @@ class AutopilotLink:
             return False
         if m.get_srcSystem() != self.system_id:
             return False
-        for r in self._rates.values():
-            if r.method == "interval" and r.requests > 0 and not r.acked:
-                if m.result == 0:
-                    r.acked = True
-                elif m.result in (2, 3):  # DENIED / UNSUPPORTED → old protocol
-                    r.method = "data_stream"
-                    r.last_request_s = -math.inf
-                break
+        # COMMAND_ACK does not say which message: the oldest request still unanswered (the
+        # autopilot answers in order; a request older than 1 s counts as lost)
+        now = self.clock()
+        while self._asked and now - self._asked[0][1] > 1.0:
+            self._asked.popleft()
+        if not self._asked:
+            return True
+        r = self._asked.popleft()[0]
+        if m.result == 0:
+            if not r.acked and (r.msg, r.ask_hz) != (r.name, r.hz):
+                self._notice(f"{r.name} {r.hz:g} Hz denied; {r.msg} {r.ask_hz:g} Hz")
+            r.acked = True
+        elif m.result == 2:  # DENIED: a lower rate, then the message's alternative
+            self._denied(r)
+        elif m.result == 3:  # UNSUPPORTED (the command): the old protocol
+            r.method = "data_stream"
+            r.last_request_s = -math.inf
         return True
+
+    def _denied(self, r: _RateTracker) -> None:
+        """The autopilot refused (r.msg, r.ask_hz): ask half the rate (down to 50 Hz), then
+        the message's alternative at the configured rate, then stop with one STATUSTEXT.
+        Never a whole REQUEST_DATA_STREAM group at another rate."""
+        r.requests = 0
+        r.last_request_s = -math.inf
+        r.acked = False
+        if r.ask_hz > 50.0:
+            r.ask_hz = max(50.0, r.ask_hz / 2.0)
+            return
+        alt = _ALTERNATIVE.get(r.msg)
+        if alt is not None and r.msg == r.name:
+            if alt in self._rates or any(x.msg == alt for x in self._rates.values()):
+                r.state = "denied"
+                self._notice(f"{r.name} denied by the autopilot; {alt} is used")
+                return
+            r.msg, r.ask_hz = alt, r.hz
+            self._id_to_rate = {MSG_IDS[x.msg]: x for x in self._rates.values()}
+            r.arrivals.clear()
+            if self._direct:  # the direct decoders count arrivals per message id
+                self._direct = _direct_table(mavlink_module().mavlink, _direct_decoders(self))
+            return
+        r.state = "denied"
+        what = r.name if r.msg == r.name else f"{r.name} and {r.msg}"
+        self._notice(f"{what} denied by the autopilot")
+
+    def _notice(self, text: str) -> None:
+        """A WARNING in the log and one STATUSTEXT (severity WARNING) to the GCS."""
+        log.warning("autopilot streams: %s", text)
+        self._send("statustext_send", 4, text.encode("ascii", "replace")[:50])
 
     def _request_rates(self, now: float) -> None:
         for r in self._rates.values():
-            if r.measured_hz(now) >= 0.5 * r.hz and r.requests > 0:
+            if r.state != "asking":
+                continue
+            # over the time since the last request when shorter than 2 s: a stream that
+            # started 1 s ago is not at half its rate
+            achieved = r.measured_hz(now, min(2.0, max(0.25, now - r.last_request_s)))
+            if achieved >= 0.5 * r.ask_hz and r.requests > 0:
+                if not r.reported and now - r.last_request_s >= 3.0:
+                    # the achieved rate, once (PX4 SIH gives 200 Hz asked as ~123 Hz)
+                    r.reported = True
+                    log.info(
+                        "autopilot stream %s: asked %g Hz, arrives at %.1f Hz",
+                        r.msg, r.ask_hz, achieved,
+                    )  # fmt: skip
                 continue
             if now - r.last_request_s < self.reask_s:
+                continue
+            if r.requests >= self.max_requests:
+                r.state = "gave_up"
+                self._notice(f"{r.msg} asked {r.ask_hz:g} Hz, gets {achieved:.0f} Hz")
                 continue
             if r.method == "interval" and r.requests >= 3 and not r.acked:
                 r.method = "data_stream"  # never acknowledged: try the old protocol
             r.last_request_s = now
             r.requests += 1
+            r.total_requests += 1
             if r.method == "interval":
+                self._asked.append((r, now))
                 self._send(
                     "command_long_send",
                     self.system_id,
                     self.component_id,
                     _MAV_CMD_SET_MESSAGE_INTERVAL,
                     0,
-                    float(MSG_IDS[r.name]),
-                    1e6 / r.hz,
+                    float(MSG_IDS[r.msg]),
+                    1e6 / r.ask_hz,
                     0,
                     0,
                     0,
@@ -1333,10 +1470,19 @@ class AutopilotLink:
                     "request_data_stream_send",
                     self.system_id,
                     self.component_id,
-                    _STREAM_OF.get(r.name, 0),
-                    max(1, int(round(r.hz))),
+                    _STREAM_OF.get(r.msg, 0),
+                    max(1, int(round(r.ask_hz))),
                     1,
                 )
+
+    def _send_timesync(self, tc1: int, ts1: int, target_system: int, target_component: int) -> None:
+        """TIMESYNC addressed to one component (the MAVLink 2 extension fields
+        target_system/target_component), so an autopilot does not forward it to its other
+        links (PX4 forwards an untargeted one to the GCS)."""
+        try:
+            self.conn.mav.send(_timesync_msg(tc1, ts1, target_system, target_component))
+        except OSError as e:
+            log.debug("send TIMESYNC failed: %s", e)
 
     def _send(self, fn: str, *args: Any, **kw: Any) -> None:
         try:
@@ -1346,6 +1492,25 @@ class AutopilotLink:
 
 
 _G_M_S2e3 = _G_M_S2 * 1e-3
+
+
+def _timesync_msg(tc1: int, ts1: int, target_system: int, target_component: int) -> Any:
+    """A TIMESYNC message with the target extension fields of current common.xml, which
+    the dialect of pymavlink 2.4.50 lacks: the payload is packed with them appended
+    (extensions do not enter CRC_EXTRA; receivers without them ignore the two bytes)."""
+    mavlink = mavlink_module().mavlink
+    cls = mavlink.MAVLink_timesync_message
+    if "target_system" in cls.fieldnames:
+        return cls(tc1, ts1, target_system, target_component)
+    msg = cls(tc1, ts1)
+    ext = bytes((target_system & 0xFF, target_component & 0xFF))
+
+    def pack(mav: Any, force_mavlink1: bool = False) -> bytes:
+        payload = msg.unpacker.pack(msg.tc1, msg.ts1) + ext
+        return msg._pack(mav, msg.crc_extra, payload, force_mavlink1=force_mavlink1)  # type: ignore[no-any-return]
+
+    msg.pack = pack
+    return msg
 
 
 def _epoch_to_local(stamp_us: float, rx: float) -> float:
