@@ -12,6 +12,14 @@ Nothing here keeps state between calls except what it returns (:class:`Controlle
 nothing performs I/O. The caller (``companion.service``) owns time and devices.
 No NaN leaves :func:`step`: a non-finite goal or pose keeps the last valid command and sets
 ``Flags.INVALID_INPUT``.
+
+Nothing freezes it either: the state :func:`step` returns is always a point IK solves, so
+whatever came before (NaN, goals out of reach, at or above the base plane, beyond the joint
+limits, jumps), the next reachable goal is reached. Where the limited path would cross a
+point IK cannot solve (the thin ring near the base plane where the plate would sit above its
+knees), the follower stops at the last solvable point of that tick's step and detours toward
+the deepest point of the z axis (from where every reachable point is in a straight line)
+until the straight way to the goal is clear again (``Flags.IK_FAILED`` on those ticks).
 """
 
 from __future__ import annotations
@@ -55,7 +63,7 @@ class Flags(IntFlag):
     RATE_LIMITED = 2  # speed or acceleration limit active
     JOINT_LIMITED = 4  # a joint angle hit its configured limit
     INVALID_INPUT = 8  # NaN/inf goal or pose: last command kept
-    IK_FAILED = 16  # IK failed even after clamping (should not happen): last command kept
+    IK_FAILED = 16  # the limited path met a point IK cannot solve: detouring via the axis
     POSE_STALE = 32  # set by the mode machine: compensating stopped
     TRANSITION = 64  # a smooth mode-transition move is in progress
 
@@ -107,6 +115,14 @@ class ControllerState:
     theta_ddot_rad_s2: Vec3 = (0.0, 0.0, 0.0)
     target_m: Vec3 | None = None  # last clamped target (its velocity estimate)
     target_v_m_s: Vec3 | None = None  # last target velocity (its acceleration estimate)
+    detour: bool = False  # the straight way was blocked: heading for the deepest axis point
+    ik_theta_rad: Vec3 | None = None  # IK of p_m before the joint limits: each leg's branch
+
+    @property
+    def branch_rad(self) -> Vec3:
+        """The angles the next least-travel IK starts from: IK of p_m (not the joint-limited
+        command, whose nearest branch may be another one)."""
+        return self.ik_theta_rad if self.ik_theta_rad is not None else self.theta_rad
 
 
 @dataclass(frozen=True, slots=True)
@@ -297,7 +313,7 @@ def step(
     flags = Flags.NONE
     goal = (float(goal_base_m[0]), float(goal_base_m[1]), float(goal_base_m[2]))
     if not _finite(goal) or not (dt_s > 0.0 and math.isfinite(dt_s)):
-        return state, _hold(state, goal, Flags.INVALID_INPUT)
+        return _stopped(state), _hold(state, goal, Flags.INVALID_INPUT)
     gv = goal_v_base_m_s
     if gv is not None and not _finite(gv):
         gv = None
@@ -305,6 +321,11 @@ def step(
     clamped, was_clamped = kin.nearest_reachable(
         s.geometry, goal, s.workspace_margin_m, start_m=state.target_m
     )
+    if _ik_or_none(s, clamped, state.branch_rad) is None:
+        # inside the workspace but beyond a joint limit: back off toward the axis
+        clamped = _toward_axis(s, clamped, state.branch_rad)
+        flags |= Flags.JOINT_LIMITED
+        was_clamped = True
     if was_clamped:
         flags |= Flags.CLAMPED_WORKSPACE
         gv = None
@@ -315,19 +336,46 @@ def step(
     ta = None
     if tv is not None and state.target_v_m_s is not None:
         ta = tuple((tv[k] - state.target_v_m_s[k]) / dt_s for k in range(3))
-    p, v, limited = limit_motion(
-        state.p_m, state.v_m_s, clamped, tv, dt_s, s.max_speed_m_s, s.max_accel_m_s2, ta
-    )
+    detour = state.detour and not _segment_clear(s, state.p_m, clamped, state.branch_rad)
+    if detour:
+        # the straight way is blocked: head for the deepest axis point (zero velocity there)
+        a = kin.deepest_axis_point(s.geometry)
+        p, v, limited = limit_motion(
+            state.p_m, state.v_m_s, a, _ZERO3, dt_s, s.max_speed_m_s, s.max_accel_m_s2, None
+        )
+        flags |= Flags.IK_FAILED
+        gv = None
+    else:
+        p, v, limited = limit_motion(
+            state.p_m, state.v_m_s, clamped, tv, dt_s, s.max_speed_m_s, s.max_accel_m_s2, ta
+        )
     if limited:
         flags |= Flags.RATE_LIMITED
     if kin.workspace_margin_m(s.geometry, p) < 0.0:
         # the straight-line limited path cut a corner of the workspace: re-clamp
         p, _ = kin.nearest_reachable(s.geometry, p, s.workspace_margin_m)
     # 3. IK, least travel from the last command
-    try:
-        th = kin.ik_least_travel(s.geometry, p, state.theta_rad)
-    except kin.KinematicsError:
-        return state, _hold(state, goal, flags | Flags.IK_FAILED)
+    th_ok = _ik_or_none(s, p, state.branch_rad)
+    if th_ok is None:
+        # the step left the solvable set: slide back onto it toward the axis if that is a
+        # small correction that still gets nearer the target, else stop at the last solvable
+        # point of this step and detour from there
+        q = _toward_axis(s, p, state.branch_rad)
+        th_q = _ik_or_none(s, q, state.branch_rad)
+        step_m = math.dist(p, state.p_m)
+        if (
+            th_q is not None
+            and math.dist(q, p) <= max(2.0 * step_m, 1e-3)
+            and math.dist(q, clamped) < math.dist(state.p_m, clamped)
+        ):
+            p, th_ok = q, th_q
+        else:
+            p, th_ok = _last_solvable(s, state, p)
+            flags |= Flags.IK_FAILED
+            detour = True
+        v = tuple((p[k] - state.p_m[k]) / dt_s for k in range(3))  # type: ignore[assignment]
+        gv = None
+    th = th_ik = th_ok
     # 4. joint limits
     th, jl = clamp_joints(th, s.joint_min_rad, s.joint_max_rad)
     if jl:
@@ -363,7 +411,7 @@ def step(
     else:
         th_goal = th
     if not (_finite(th_goal) and _finite(p) and _finite(v)):
-        return state, _hold(state, goal, flags | Flags.INVALID_INPUT)
+        return _stopped(state), _hold(state, goal, flags | Flags.INVALID_INPUT)
     new_state = ControllerState(
         p_m=p,
         v_m_s=v,
@@ -372,6 +420,8 @@ def step(
         theta_ddot_rad_s2=th_ddot,  # type: ignore[arg-type]
         target_m=clamped,
         target_v_m_s=tv,  # type: ignore[arg-type]
+        detour=detour,
+        ik_theta_rad=th_ik,
     )
     return new_state, Command(
         theta_goal_rad=th_goal,
@@ -407,6 +457,89 @@ def servo_stiffness_nm_rad(p_gain: int, stall_torque_nm: float) -> float:
     """K of an XM430 position loop: PWM = (P/128)·e[pulse], 885 PWM = stall torque,
     4096 pulses per turn (e-manual, Position P Gain)."""
     return (p_gain / 128.0) * (stall_torque_nm / 885.0) * (4096.0 / (2.0 * math.pi))
+
+
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+
+def _stopped(state: ControllerState) -> ControllerState:
+    """The state after a tick that kept the last command: the plate is not moving."""
+    return ControllerState(
+        p_m=state.p_m,
+        v_m_s=_ZERO3,
+        theta_rad=state.theta_rad,
+        target_m=state.target_m,
+        detour=state.detour,
+        ik_theta_rad=state.ik_theta_rad,
+    )
+
+
+def _ik_or_none(s: ControllerSettings, p: Sequence[float], theta: Sequence[float]) -> Vec3 | None:
+    """Least-travel IK of p if it exists with every joint within its limits, else None."""
+    try:
+        th = kin.ik_least_travel(s.geometry, p, theta)
+    except kin.KinematicsError:
+        return None
+    lo, hi = s.joint_min_rad - 1e-9, s.joint_max_rad + 1e-9
+    return th if all(lo <= t <= hi for t in th) else None
+
+
+def _toward_axis(s: ControllerSettings, p: Sequence[float], theta: Sequence[float]) -> Vec3:
+    """The point of the segment (deepest axis point → p) nearest p that IK solves within
+    the joint limits (bisection; the axis point itself if none is found)."""
+    a = kin.deepest_axis_point(s.geometry)
+    lo, hi = 0.0, 1.0
+    th = _ik_or_none(s, a, theta)
+    if th is None:
+        return (float(p[0]), float(p[1]), float(p[2]))  # limits exclude the axis: nothing safer
+    for _ in range(20):
+        mid = 0.5 * (lo + hi)
+        q = (a[0] + mid * (p[0] - a[0]), a[1] + mid * (p[1] - a[1]), a[2] + mid * (p[2] - a[2]))
+        nxt = _ik_or_none(s, q, th)
+        if nxt is not None:
+            lo, th = mid, nxt
+        else:
+            hi = mid
+    return (a[0] + lo * (p[0] - a[0]), a[1] + lo * (p[1] - a[1]), a[2] + lo * (p[2] - a[2]))
+
+
+def _segment_clear(
+    s: ControllerSettings, a: Sequence[float], b: Sequence[float], theta: Sequence[float]
+) -> bool:
+    """True when IK (least travel, chained) solves every sample of the segment a → b
+    (about every 1 cm, at most 24 samples; b included)."""
+    n = max(1, min(24, math.ceil(math.dist(a, b) / 0.01)))
+    th: Sequence[float] = theta
+    for k in range(1, n + 1):
+        t = k / n
+        q = (a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]), a[2] + t * (b[2] - a[2]))
+        nxt = _ik_or_none(s, q, th)
+        if nxt is None:
+            return False
+        th = nxt
+    return True
+
+
+def _last_solvable(s: ControllerSettings, state: ControllerState, p: Vec3) -> tuple[Vec3, Vec3]:
+    """The point nearest p on the step state.p_m → p that IK solves, and its angles.
+
+    state.p_m was solved last tick, so this never jumps. If it is not solvable (a state from
+    elsewhere), back off from p toward the deepest axis point, which always is."""
+    start, th0 = state.p_m, _ik_or_none(s, state.p_m, state.branch_rad)
+    if th0 is None:
+        start = kin.deepest_axis_point(s.geometry)
+        th0 = _ik_or_none(s, start, state.branch_rad) or kin.ik_least_travel(s.geometry, start)
+    lo, hi, th_lo = 0.0, 1.0, th0
+    for _ in range(20):
+        mid = 0.5 * (lo + hi)
+        q = tuple(start[k] + mid * (p[k] - start[k]) for k in range(3))
+        th = _ik_or_none(s, q, th_lo)
+        if th is not None:
+            lo, th_lo = mid, th
+        else:
+            hi = mid
+    q = tuple(start[k] + lo * (p[k] - start[k]) for k in range(3))
+    return (q[0], q[1], q[2]), th_lo
 
 
 def _hold(state: ControllerState, goal: Vec3, flags: Flags) -> Command:

@@ -41,6 +41,7 @@ __all__ = [
     "joint_rates",
     "workspace_margin_m",
     "nearest_reachable",
+    "deepest_axis_point",
 ]
 
 Vec3 = tuple[float, float, float]
@@ -123,22 +124,23 @@ def nearest_reachable(
     interior_m: Sequence[float] | None = None,
     start_m: Sequence[float] | None = None,
 ) -> tuple[Vec3, bool]:
-    """(point, clamped): P itself when its ``workspace_margin_m`` is ≥ ``margin_m``, else the
-    nearest point that has it (``kinematics.workspace.nearest_reachable`` with z_max_m = 0).
+    """(point, clamped): P itself when its ``workspace_margin_m`` is ≥ ``margin_m`` and IK
+    reaches it with the plate below its knees, else the nearest point that has the margin
+    (``kinematics.workspace.nearest_reachable`` with z_max_m = 0).
 
-    Where that point would put the plate above its knee plane (near the base plane), the
-    result backs off toward the deepest point of the z axis until ``ik_least_travel``
-    accepts it. ``start_m`` warm-starts the projection (the previous tick's clamped point:
-    consecutive goals move little, and the answer then stays in the same region of the
-    non-convex workspace). ``interior_m`` is accepted for compatibility and unused. Raises
-    KinematicsError for non-finite input.
+    Where that point (or P itself, inside the margin) would put the plate above its knee
+    plane (a thin ring near the base plane, off axis), the result backs off toward the
+    deepest point of the z axis until ``ik_least_travel`` accepts it. ``start_m`` warm-starts
+    the projection (the previous tick's clamped point: consecutive goals move little, and the
+    answer then stays in the same region of the non-convex workspace). ``interior_m`` is
+    accepted for compatibility and unused. Raises KinematicsError for non-finite input.
     """
     p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
     try:
         q = _nearest_reachable(g, p, margin_m, z_max_m=0.0, start_m=start_m)
     except ValueError as exc:
         raise _as_kin_error(exc) from None
-    if q == p:
+    if q == p and _plate_below_knees(g, q):
         return q, False
     if _plate_below_knees(g, q):
         return q, True
@@ -154,6 +156,12 @@ def nearest_reachable(
         else:
             hi = mid
     return (a[0] + lo * (q[0] - a[0]), a[1] + lo * (q[1] - a[1]), a[2] + lo * (q[2] - a[2])), True
+
+
+def deepest_axis_point(g: Geometry) -> Vec3:
+    """The point of the z axis with the largest workspace margin (``kinematics.workspace``):
+    every reachable point is in a straight line from it."""
+    return _deepest_axis_point(g)
 
 
 def _plate_below_knees(g: Geometry, p: Vec3) -> bool:

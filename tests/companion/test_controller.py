@@ -19,6 +19,7 @@ from companion.controller import (
 )
 from kinematics import transforms as tf
 from kinematics.geometry import THESIS_GEOMETRY as G
+from kinematics.workspace import deepest_axis_point
 
 MOUNT_B = (0.0, 0.0, 0.10)
 Q_HANG = (0.0, 1.0, 0.0, 0.0)
@@ -261,5 +262,110 @@ def test_clamp_of_a_moving_goal_outside_is_warm_started_from_the_last_target():
         state, cmd = step(s, state, goal, 0.005)
         assert cmd.flags & Flags.CLAMPED_WORKSPACE
         cold, _ = kin.nearest_reachable(G, goal, s.workspace_margin_m)
-        assert np.allclose(cmd.clamped_base_m, cold, atol=1e-6)
+        if cmd.flags & Flags.JOINT_LIMITED:
+            # beyond a joint limit there: backed off toward the deepest axis point
+            a = np.array(deepest_axis_point(G))
+            d = np.array(cmd.clamped_base_m) - a
+            assert np.linalg.norm(np.cross(d, np.array(cold) - a)) < 1e-9
+            th = kin.ik_least_travel(G, cmd.clamped_base_m)
+            assert all(s.joint_min_rad - 1e-9 <= t <= s.joint_max_rad + 1e-9 for t in th)
+        else:
+            assert np.allclose(cmd.clamped_base_m, cold, atol=1e-6)
         assert kin.workspace_margin_m(G, cmd.clamped_base_m) >= s.workspace_margin_m - 1e-9
+
+
+def _reach_s(s, p0, goal):
+    """The follower's own time from p0 to goal by the longest way it may take (via the
+    deepest axis point), at the speed and acceleration limits, plus 0.1 s to settle."""
+    a = deepest_axis_point(s.geometry)
+    d = math.dist(p0, a) + math.dist(a, goal)
+    return d / s.max_speed_m_s + 4.0 * s.max_speed_m_s / s.max_accel_m_s2 + 0.1
+
+
+def _reached(s, state, goal, dt, limit_s):
+    """Step toward goal for limit_s; the tick it is reached (within 0.1 mm, IK of it
+    commanded, no flag but rate limiting), or None."""
+    th_goal = kin.ik_least_travel(s.geometry, goal)
+    for k in range(int(limit_s / dt) + 1):
+        state, cmd = step(s, state, goal, dt)
+        assert all(math.isfinite(c) for c in cmd.theta_goal_rad)
+        if (
+            math.dist(cmd.limited_base_m, goal) < 1e-4
+            and not cmd.flags & ~Flags.RATE_LIMITED
+            and np.allclose(cmd.theta_ref_rad, th_goal, atol=1e-3)
+        ):
+            return k
+    return None
+
+
+def test_one_ik_failure_no_longer_freezes_the_controller():
+    """Issue 12 item 1, offline: from the stow point a goal drifting in 100 ticks to
+    (−0.044, −0.144, −0.005) m (off axis, at the base plane) froze the old controller for
+    good (IK_FAILED every tick, also for the stow point and the workspace centre)."""
+    s = settings_()
+    stow = (0.0, 0.0, -0.085)
+    state = initial_state(s, kin.ik_least_travel(G, stow))
+    end = (-0.044, -0.144, -0.005)
+    dt = 0.002
+    for k in range(101):
+        g = tuple(stow[i] + k / 100 * (end[i] - stow[i]) for i in range(3))
+        state, _ = step(s, state, g, dt)
+    for goal in (stow, (0.0, 0.0, -0.24)):
+        k = _reached(s, state, goal, dt, _reach_s(s, state.p_m, goal))
+        assert k is not None, goal
+        for _ in range(k + 1):
+            state, _ = step(s, state, goal, dt)
+
+
+_point = st.tuples(st.floats(-0.25, 0.25), st.floats(-0.25, 0.25), st.floats(-0.40, 0.02))
+_bad = st.one_of(
+    st.just((math.nan, 0.0, -0.2)),
+    st.just((0.0, math.inf, -0.2)),
+    st.tuples(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(-2.0, 2.0)),  # far out
+    st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.01, 0.2)),  # base plane
+    st.builds(  # the ring near the base plane where the plate would sit above its knees
+        lambda a, r, z: (r * math.cos(a), r * math.sin(a), z),
+        st.floats(-math.pi, math.pi),
+        st.floats(0.13, 0.17),
+        st.floats(-0.035, -0.004),
+    ),
+    _point,
+)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seq=st.lists(st.tuples(_bad, st.integers(1, 60), st.booleans()), min_size=1, max_size=5),
+    final=st.builds(
+        lambda a, r, z: (r * math.cos(a), r * math.sin(a), z),
+        st.floats(-math.pi, math.pi),
+        st.floats(0.0, 0.15),
+        st.floats(-0.34, -0.03),
+    ),
+    dt=st.sampled_from([0.002, 0.005]),
+)
+def test_no_goal_sequence_leaves_the_controller_unable_to_reach_a_reachable_goal(seq, final, dt):
+    """Issue 12 item 1: whatever came before (NaN, far out, at or above the base plane, the
+    knee ring, beyond the joint limits, jumps or drifts), the next reachable goal is reached
+    within the follower's own time."""
+    from hypothesis import assume
+
+    s = settings_()
+    assume(kin.workspace_margin_m(G, final) >= s.workspace_margin_m)
+    try:
+        th = kin.ik_least_travel(G, final)
+    except kin.KinematicsError:
+        assume(False)
+    assume(all(s.joint_min_rad <= t <= s.joint_max_rad for t in th))
+    state = initial_state(s, kin.ik_least_travel(G, (0.0, 0.0, -0.085)))
+    prev = state.p_m
+    for goal, n, drift in seq:
+        for k in range(n):
+            g = goal
+            if drift and all(math.isfinite(c) for c in goal):
+                g = tuple(prev[i] + (k + 1) / n * (goal[i] - prev[i]) for i in range(3))
+            state, cmd = step(s, state, g, dt)
+            assert all(math.isfinite(c) for c in cmd.theta_goal_rad)
+        if all(math.isfinite(c) for c in goal):
+            prev = goal
+    assert _reached(s, state, final, dt, _reach_s(s, state.p_m, final)) is not None
