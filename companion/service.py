@@ -823,9 +823,25 @@ class CompanionService:
         return self.modes.stop_trajectory()
 
     def clear_fault(self) -> CommandResult:
+        latched = self._latched_alarms()
+        if latched:
+            # the servo still reports it: clearing now would only fault again on the next read
+            return denied(f"servo alarm still latched ({latched}): reboot the servos first")
         self._servo_alarm = False  # re-raised by the next servo read if still present
         self.stats.consecutive_servo_errors = 0
         return self.modes.clear_fault(self.fk_base)
+
+    def _latched_alarms(self) -> str:
+        """The hardware-error bits the latest servo read reported, as text ('' if none)."""
+        hw = getattr(self.arm_state, "hardware_error", None) or ()
+        ids = list(getattr(self.servos, "ids", ())) or [1, 2, 3]
+        parts = []
+        for k, bits in enumerate(hw):
+            if bits:
+                sid = ids[k] if k < len(ids) else k + 1
+                name = getattr(bits, "name", None) or f"0x{int(bits):02x}"
+                parts.append(f"servo {sid}: {name}")
+        return ", ".join(parts)
 
     def reboot_servos(self) -> CommandResult:
         bus = getattr(self.servos, "bus", None)

@@ -117,8 +117,15 @@ def test_servo_alarm_faults_and_recovers(chain, tmp_path):
     assert svc.modes.mode == ArmMode.FAULT
     assert svc.state().faults != 0
     assert svc.set_mode(ArmMode.HOLD_BODY).result == MavResult.DENIED
+    # issue 12 item 8: the servo still reports the alarm: clear-fault refused, saying why
+    r = svc.clear_fault()
+    assert r.result == MavResult.DENIED and "latched" in r.reason and "servo 2" in r.reason
+    assert svc.modes.mode == ArmMode.FAULT
     assert svc.reboot_servos().ok
     time.sleep(0.3)
+    for _k in range(5):  # the next reads show the alarm gone
+        svc.tick(time.monotonic())
+        time.sleep(0.004)
     assert svc.clear_fault().ok
     for _k in range(50, 120):
         svc.tick(time.monotonic())
