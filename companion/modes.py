@@ -10,7 +10,9 @@ new (possibly moving) target, never a jump (``trajectories.blend``).
 
 Safety reactions, evaluated every tick in :meth:`ModeMachine.update`:
 - pose stale in HOLD_WORLD → hold the last base-frame position (stop compensating); stale
-  for longer than ``stow_after_stale_s`` → STOWED;
+  for longer than ``stow_after_stale_s`` → STOWED; compensating again only once the pose has
+  been fresh for ``fresh_dwell_s`` without a break (hysteresis: poses arriving right at the
+  timeout make one transition, not one per pose);
 - autopilot link lost → STOWED; vehicle landed or disarmed (on the edge) → STOWED;
 - servo alarm → FAULT, holding the last position or torque off (``fault_policy``); left
   only by ``clear_fault`` (→ HOLD_BODY where the arm is), or by DISABLED;
@@ -45,6 +47,7 @@ class ModeSettings:
     auto_stow_on_disarmed: bool = True
     fault_policy: str = "hold"  # or "torque_off"
     arrived_tolerance_m: float = 0.01
+    fresh_dwell_s: float = 0.5  # fresh this long without a break after a stale pose: resume
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,6 +97,7 @@ class ModeMachine:
         self._last_p: Vec3 | None = None
         self._stale_since: float | None = None
         self._stale_hold: Vec3 | None = None
+        self._fresh_since: float | None = None  # fresh again since (while still held stale)
         self.faults = ArmFault.NONE
         self.fault_text = ""
         self._prev_landed: bool | None = None
@@ -244,12 +248,21 @@ class ModeMachine:
                 g = self.goal_base_m or self._last_p or self.s.stow_position_m
                 target = Sample(g, _ZERO, _ZERO)
         else:  # HOLD_WORLD
-            if inp.world_target is not None and inp.pose_fresh:
-                if self._stale_since is not None:
+            fresh = inp.world_target is not None and inp.pose_fresh
+            if fresh and self._stale_since is not None:
+                if self._fresh_since is None:
+                    self._fresh_since = self._now
+                if self._now - self._fresh_since >= self.s.fresh_dwell_s:
                     self._stale_since = None
                     self._stale_hold = None
+                    self._fresh_since = None
                     self._events.append("pose fresh again: compensating")
                     self._start_blend()
+                else:
+                    fresh = False  # not yet trusted again: keep holding
+            elif not fresh:
+                self._fresh_since = None
+            if fresh and inp.world_target is not None:
                 target = inp.world_target
             else:
                 stale = True
@@ -335,6 +348,7 @@ class ModeMachine:
         self.mode = mode
         self._stale_since = None
         self._stale_hold = None
+        self._fresh_since = None
         self._events.append(why)
         if blend_ or force_blend:
             self._start_blend()
