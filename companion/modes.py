@@ -215,7 +215,9 @@ class ModeMachine:
                     m = ArmMode.STOWED
                 if m == ArmMode.HOLD_BODY and self.goal_base_m is None:
                     self.goal_base_m = inp.measured_base_m or self.s.stow_position_m
-                self._enter(m, f"start in {m.name}")
+                # a restart does not restore the mode held before (a hold becomes STOWED:
+                # safe), and the first status text says so
+                self._enter(m, f"start in {m.name}: the mode before a restart is not restored")
         self._safety(inp)
         stale = False
         target: Sample | None

@@ -58,3 +58,26 @@ def test_poses_at_the_stale_edge_make_one_transition_not_one_per_pose(chain, tmp
     pose_lines = [e for e in _events(tl) if "pose stale" in e or "pose fresh" in e]
     assert 1 <= len(pose_lines) <= 3, pose_lines
     assert all(math.isfinite(c) for c in svc.ctl_state.theta_rad)
+
+
+class _Component:
+    """What the service tells the ground station (the MAVLink component's STATUSTEXTs)."""
+
+    def __init__(self) -> None:
+        self.texts: list[str] = []
+
+    def statustext(self, text: str) -> None:
+        self.texts.append(text)
+
+    def service(self, now: float) -> None:
+        pass
+
+
+def test_first_statustext_says_a_restart_does_not_restore_the_mode(chain, tmp_path):  # noqa: F811
+    """Issue 12 item 10: a restart forgets a hold (it comes up STOWED: safe) and says so."""
+    svc, _ = _service(chain, tmp_path)
+    svc.component = comp = _Component()
+    svc.tick(1000.0)
+    svc.close()
+    assert svc.modes.mode == ArmMode.STOWED
+    assert comp.texts and "STOWED" in comp.texts[0] and "restart" in comp.texts[0]
