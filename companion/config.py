@@ -22,8 +22,8 @@ Sections (all optional; defaults are the thesis robot on the simulated world)::
     [mavlink]    system_id, component_id, signing_key_hex, signing_key_file,
                  allowed_system_ids, state_rate_hz, tlog
     [control]    rate_hz, lead_s, controller = ours | thesis | off, workspace_margin_m,
-                 max_speed_m_s, max_accel_m_s2, stow_position_m, start_mode,
-                 goal_world_ned_m, feedforward, servo_lag_s
+                 max_speed_m_s, max_accel_m_s2, stow_position_m, working_pose_m,
+                 start_mode, goal_world_ned_m, feedforward, servo_lag_s
     [safety]     pose_stale_s, stow_after_stale_s, auto_stow_on_landed,
                  auto_stow_on_disarmed, transition_speed_m_s
     [log]        folder, tick_log, tlog
@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -77,6 +78,35 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "HIGHRES_IMU": 200.0,  # one IMU stream only: two would feed every sample twice
     "EXTENDED_SYS_STATE": 2.0,
 }
+
+
+def working_pose_of(control: ControlConfig, geometry: Geometry) -> Vec3:
+    """The working pose (base frame, m): ``control.working_pose_m``, else the workspace
+    centre (the deepest point of the z axis for this geometry)."""
+    if control.working_pose_m is not None:
+        return control.working_pose_m
+    from kinematics.workspace import deepest_axis_point
+
+    return deepest_axis_point(geometry)
+
+
+def _unreachable(geometry: Geometry, p: Sequence[float], margin_m: float, servos: Any) -> str:
+    """Why the arm cannot hold p (base frame), or '' when it can: workspace margin, IK with
+    the plate below its knees, joint limits."""
+    from . import kin
+
+    try:
+        m = kin.workspace_margin_m(geometry, p)
+        if m < margin_m:
+            return f"workspace margin {1000.0 * m:.1f} mm, needs {1000.0 * margin_m:.1f} mm"
+        th = kin.ik_least_travel(geometry, p)
+    except kin.KinematicsError as exc:
+        return str(exc)
+    lo, hi = servos.joint_min_rad, servos.joint_max_rad
+    if not all(lo <= a <= hi for a in th):
+        angles = ", ".join(f"{a:.3f}" for a in th)
+        return f"joint angles ({angles}) rad outside servos.joint_min_rad..joint_max_rad"
+    return ""
 
 
 class ConfigError(ValueError):
@@ -202,6 +232,9 @@ class ControlConfig:
     max_speed_m_s: float = 1.5
     max_accel_m_s2: float = 20.0
     stow_position_m: Vec3 = (0.0, 0.0, -0.085)
+    # where a hold-world entered from STOWED moves first (base frame); None: the workspace
+    # centre, the deepest point of the z axis (kinematics.workspace.deepest_axis_point)
+    working_pose_m: Vec3 | None = None
     start_mode: str = "stowed"
     goal_world_ned_m: Vec3 | None = None
     feedforward: bool = True
@@ -638,6 +671,11 @@ def parse_config(
             t, "control", "goal_world_ned_m", (0.0, 0.0, 0.0), 3, -1e4, 1e4
         )
     stow = c.vector(t, "control", "stow_position_m", d_c.stow_position_m, 3, -0.6, 0.0)
+    working: Vec3 | None = None
+    if "working_pose_m" in t:
+        working = c.vector(  # type: ignore[assignment]
+            t, "control", "working_pose_m", (0.0, 0.0, -0.24), 3, -0.6, 0.6
+        )
     control = ControlConfig(
         rate_hz=c.whole(t, "control", "rate_hz", d_c.rate_hz, 10, 1000),
         lead_s=c.number(t, "control", "lead_s", d_c.lead_s, -1.0, 0.2),
@@ -652,6 +690,7 @@ def parse_config(
             t, "control", "max_accel_m_s2", d_c.max_accel_m_s2, 0.0, 500.0, lo_open=True
         ),
         stow_position_m=stow,  # type: ignore[arg-type]
+        working_pose_m=working,
         start_mode=c.string(t, "control", "start_mode", d_c.start_mode, START_MODES),
         goal_world_ned_m=goal_world,
         feedforward=c.boolean(t, "control", "feedforward", d_c.feedforward),
@@ -688,6 +727,15 @@ def parse_config(
         tlog=c.boolean(t, "log", "tlog", d_l.tlog),
     )
 
+    if not c.problems:
+        # the poses the service moves to by itself must be reachable with this geometry
+        for key, p in (
+            ("stow_position_m", control.stow_position_m),
+            ("working_pose_m", working_pose_of(control, geometry)),
+        ):
+            why = _unreachable(geometry, p, control.workspace_margin_m, servos)
+            if why:
+                c.add(f"control.{key}: {list(p)} m is not reachable with this geometry ({why})")
     if c.problems:
         raise ConfigError(c.problems, source)
     return Config(

@@ -71,7 +71,7 @@ from .commands import (
     accepted,
     denied,
 )
-from .config import Config
+from .config import Config, working_pose_of
 from .controller import (
     BodyPose,
     Command,
@@ -85,6 +85,7 @@ from .controller import (
     world_from_base,
 )
 from .modes import ModeInputs, ModeMachine, ModeSettings
+from .reach import ReachEpisodes
 from .ticklog import TickLogWriter, TickRecord, TlogWriter
 from .trajectories import THESIS_SINUSOID, Sample, Sinusoid
 
@@ -352,6 +353,8 @@ class CompanionService:
             q_frd_from_imu=tf.multiply(cfg.mount.q_frd_from_base, cfg.imu.q_base_from_imu),
         )
         self.estimator = estimator
+        self.reach = ReachEpisodes()  # goal out-of-reach episodes: told once each
+        self.working_pose_m = working_pose_of(c, cfg.geometry)  # hold-world from STOWED
         self.stats = LoopStats()
         self.ctl_state: ControllerState | None = None
         self.last_cmd: Command | None = None
@@ -608,6 +611,7 @@ class CompanionService:
             )
             flags = cmd.flags
             goal = cmd.theta_goal_rad
+        self._reach_tick(now, cmd)
         if out.pose_stale:
             flags |= Flags.POSE_STALE
         if out.transition:
@@ -635,6 +639,22 @@ class CompanionService:
         if self.tick_log is not None:
             self._log_tick(now, out.mode, flags, cmd, goal, dt, late)
         return cmd
+
+    def _reach_tick(self, now: float, cmd: Command | None) -> None:
+        """Out-of-reach episodes: one STATUSTEXT when one begins, a log line when it ends."""
+        out_of_reach = (
+            cmd is not None
+            and self.modes.mode in (ArmMode.HOLD_WORLD, ArmMode.HOLD_BODY, ArmMode.TRACK)
+            and bool(cmd.flags & (Flags.CLAMPED_WORKSPACE | Flags.JOINT_LIMITED))
+        )
+        short = math.dist(cmd.goal_base_m, cmd.clamped_base_m) if out_of_reach and cmd else 0.0
+        start, end = self.reach.update(now, out_of_reach, short)
+        if start is not None:
+            self._event(now, start)
+        if end is not None:
+            log.info("%s", end)
+            if self.tick_log is not None:
+                self.tick_log.event(now, end)
 
     def _gravity_base(self, pose: BodyPose | None) -> Vec3:
         """Gravity in the base frame, R_base←frd R_frd←ned (0, 0, g); the drone level when
@@ -770,7 +790,7 @@ class CompanionService:
         mode = ArmMode(mode)
         if mode == ArmMode.HOLD_WORLD and self.modes.goal_world_ned_m is None:
             r = self.hold_current()
-            if not r.ok:
+            if not r.ok or r.reason:
                 return r
             return accepted("holding the current position in the world")
         return self.modes.request_mode(mode, pose_fresh=self.pose_fresh)
@@ -796,12 +816,24 @@ class CompanionService:
         if pose is None or not self.pose_fresh:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "pose is stale")
         p = self.fk_base or self.modes.last_target_m()
+        note = ""
+        if self.modes.mode == ArmMode.STOWED:
+            # the stow point is near the top of the workspace: a small descent would push the
+            # goal into the base plane. Hold the world point at the working pose instead.
+            p = self.working_pose_m
+            note = (
+                "from STOWED: moving to the working pose "
+                f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, holding the world point there"
+            )
         if p is None:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "arm position unknown")
+        if self.modes.mode == ArmMode.FAULT:
+            return self.modes.request_mode(ArmMode.HOLD_WORLD, pose_fresh=True)
         goal = world_from_base(p, pose, self.ctl.base_position_frd_m, self.ctl.q_frd_from_base)
         self.modes.set_goal_world(goal)
         self._off_frozen = None
-        return self.modes.request_mode(ArmMode.HOLD_WORLD, pose_fresh=True)
+        r = self.modes.request_mode(ArmMode.HOLD_WORLD, pose_fresh=True)
+        return accepted(note) if r.ok and note else r
 
     def start_trajectory(
         self, kind: TrajectoryKind, *, duration_s: float, amplitude_scale: float
@@ -871,6 +903,8 @@ class CompanionService:
         faults = self.modes.faults
         if not self.pose_fresh and self.modes.mode == ArmMode.HOLD_WORLD:
             faults |= ArmFault.POSE_LOST
+        if self.reach.clamped:
+            faults |= ArmFault.IK_INFEASIBLE  # the goal is clamped to the nearest reachable
         return ArmStateReport(
             mode=self.modes.mode,
             faults=faults,

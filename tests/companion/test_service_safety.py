@@ -81,3 +81,127 @@ def test_first_statustext_says_a_restart_does_not_restore_the_mode(chain, tmp_pa
     svc.close()
     assert svc.modes.mode == ArmMode.STOWED
     assert comp.texts and "STOWED" in comp.texts[0] and "restart" in comp.texts[0]
+
+
+def test_goal_leaving_the_workspace_is_clamped_told_once_and_resumed_exactly(chain, tmp_path):  # noqa: F811
+    """Issue 14, at the edge: a scripted drift of the drone takes the held world point out
+    of the workspace and back; the goal is clamped to the nearest reachable point, the
+    ground station told once (STATUSTEXT, and ArmFault.IK_INFEASIBLE in the state while
+    clamped), and the hold follows the goal again the tick it is back in reach."""
+    from companion import kin
+    from companion.commands import ArmFault
+    from companion.controller import Flags
+
+    svc, tl = _service(chain, tmp_path)
+    svc.component = comp = _Component()
+    poses = _Poses()
+    svc.poll_samples = poses
+    t0, dt = 1000.0, 0.005
+    T, D = 2.0, 2.0  # the drift: 0.35 m north and back in T s (≤ 0.55 m/s), from t0 + D
+    for k in range(int((D + T + 0.8) / dt) + 1):  # a pose every tick: a smooth goal
+        tk = t0 + dt * k
+        x = 0.35 * math.sin(math.pi * (tk - t0 - D) / T) ** 2 if D <= tk - t0 <= D + T else 0.0
+        poses.at(tk - 1e-6, (x, 0.0, 0.0))
+    t = t0
+    while t < t0 + 0.1:
+        svc.tick(t)
+        t += dt
+    assert svc.hold_current().ok  # from STOWED: at the working pose
+    g = svc.modes.goal_world_ned_m
+    rows = []  # (in reach, clamped flag, goal, limited, clamped point, IK_INFEASIBLE reported)
+    while t < t0 + D + T + 0.8:
+        cmd = svc.tick(t)
+        t += dt
+        if svc.modes.mode != ArmMode.HOLD_WORLD or cmd is None or t < t0 + D:
+            continue
+        goal = cmd.goal_base_m
+        th = None
+        if kin.workspace_margin_m(kin_g := svc.geometry, goal) >= svc.ctl.workspace_margin_m:
+            try:
+                th = kin.ik_least_travel(kin_g, goal)
+            except kin.KinematicsError:
+                th = None
+        in_reach = th is not None and all(
+            svc.ctl.joint_min_rad <= a <= svc.ctl.joint_max_rad for a in th
+        )
+        reported = bool(svc.state().faults & ArmFault.IK_INFEASIBLE)
+        flagged = bool(cmd.flags & (Flags.CLAMPED_WORKSPACE | Flags.JOINT_LIMITED))
+        rows.append((in_reach, flagged, goal, cmd.limited_base_m, cmd.clamped_base_m, reported))
+    svc.close()
+    assert svc.modes.goal_world_ned_m == g
+    out = [r for r in rows if not r[0]]
+    assert len(out) > 20, "the drift must leave the workspace"
+    # out of reach: clamped and reported, the plate at the nearest reachable point
+    assert all(r[1] and r[5] for r in out)
+    assert all(kin.workspace_margin_m(svc.geometry, r[4]) >= 0.0 for r in out)
+    # the tick the goal is back in reach it is no longer clamped (the flag clears): the
+    # target is the goal itself again; the motion limiter catches up with it (the goal came
+    # back at 0.5 m/s) and once it is steady, the plate is exactly on it
+    back = [i for i in range(1, len(rows)) if rows[i][0] and not rows[i - 1][0]]
+    assert back
+    for i in back:
+        assert not rows[i][1] and not rows[i][5]
+        assert math.dist(rows[i][4], rows[i][2]) < 1e-9
+    assert all(r[0] and not r[1] and not r[5] for r in rows[back[-1] :])
+    assert all(math.dist(r[3], r[2]) < 1e-6 for r in rows[-40:])
+    told = [x for x in comp.texts if "out of reach" in x]
+    assert len(told) == 1, comp.texts
+    assert any("back in reach" in e for e in _events(tl))
+
+
+def test_a_geometry_that_cannot_reach_the_stow_pose_is_refused_at_load(chain, tmp_path):  # noqa: F811
+    """Issue 12 item 7 (geometry): L 0.02, l 0.03 passed validation and wrote 60 packets to
+    the servos; now exit 2, the field named, not a byte to the servos."""
+    import os
+    import subprocess
+    import sys
+
+    cfgp = tmp_path / "tiny.toml"
+    cfgp.write_text(
+        f'[servos]\nport = "{chain.port}"\n'
+        "[geometry]\nL_m = 0.02\nl_m = 0.03\nR_m = 0.0844\nr_m = 0.038\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion", "run", "--config", str(cfgp)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env=dict(os.environ, HOME=str(tmp_path)),
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "control.stow_position_m" in proc.stderr and "not reachable" in proc.stderr
+    assert "control.working_pose_m" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert chain.packets_served == 0
+
+
+def _hover(svc, poses, t0, duration_s, dt=0.005):
+    """Fresh poses at 100 Hz (drone at the origin) and ticks for duration_s from t0."""
+    for k in range(int(duration_s / 0.01) + 1):
+        poses.at(t0 + 0.01 * k)
+    t = t0
+    while t < t0 + duration_s:
+        svc.tick(t)
+        t += dt
+    return t
+
+
+def test_hold_world_from_stowed_moves_to_the_working_pose_first(chain, tmp_path):  # noqa: F811
+    """Issue 12 item 1: hold-world entered from STOWED took the stow point, near the top of
+    the workspace; now it moves to the working pose (default: the workspace centre) and
+    holds the world point there, and the ACK says so."""
+    from kinematics.workspace import deepest_axis_point
+
+    svc, _ = _service(chain, tmp_path)
+    poses = _Poses()
+    svc.poll_samples = poses
+    t = _hover(svc, poses, 1000.0, 0.1)
+    assert svc.modes.mode == ArmMode.STOWED
+    r = svc.set_mode(ArmMode.HOLD_WORLD)
+    assert r.ok and "working pose" in r.reason, r
+    t = _hover(svc, poses, t, 2.5)
+    svc.close()
+    centre = deepest_axis_point(svc.geometry)
+    assert svc.modes.mode == ArmMode.HOLD_WORLD
+    assert math.dist(svc.fk_base, centre) < 0.01, svc.fk_base
+    assert math.dist(svc.last_cmd.goal_base_m, centre) < 1e-6
