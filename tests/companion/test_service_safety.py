@@ -205,3 +205,39 @@ def test_hold_world_from_stowed_moves_to_the_working_pose_first(chain, tmp_path)
     assert svc.modes.mode == ArmMode.HOLD_WORLD
     assert math.dist(svc.fk_base, centre) < 0.01, svc.fk_base
     assert math.dist(svc.last_cmd.goal_base_m, centre) < 1e-6
+
+
+def test_a_hold_drifting_into_the_base_plane_then_shutdown_still_stows(chain, tmp_path):  # noqa: F811
+    """Issue 12 item 1, as seen in flight: a held world point drifting toward the base
+    plane, off axis, froze the controller (IK_FAILED every tick) through the shutdown stow.
+    Now the arm keeps moving and the stow on shutdown completes."""
+    from companion import kin
+
+    svc, _ = _service(chain, tmp_path)
+    poses = _Poses()
+    svc.poll_samples = poses
+    dt = 0.005
+    t = _hover(svc, poses, 1000.0, 0.1)
+    assert svc.hold_current().ok
+    t = _hover(svc, poses, t, 2.0)
+    g0 = svc.last_cmd.goal_base_m
+    end = (-0.044, -0.144, -0.005)  # base frame; the base is (x, −y, −z) of FRD here
+    d_ned = (-(end[0] - g0[0]), end[1] - g0[1], end[2] - g0[2])
+    n = 100  # the drift, in 100 ticks as in the flight
+    for k in range(n + 200):
+        a = min(1.0, (k + 1) / n)
+        poses.at(t + k * dt - 1e-6, (a * d_ned[0], a * d_ned[1], a * d_ned[2]))
+    for _ in range(n + 60):
+        svc.tick(t)
+        t += dt
+    svc.request_stop()
+    for _ in range(int(4.0 / dt)):
+        if svc.modes.shutdown_complete(svc.fk_base):
+            break
+        svc.tick(t)
+        t += dt
+    svc.close()
+    assert svc.modes.shutdown_complete(svc.fk_base)
+    assert svc.modes.mode == ArmMode.STOWED
+    assert math.dist(svc.fk_base, svc.cfg.control.stow_position_m) < 0.015
+    assert kin.workspace_margin_m(svc.geometry, svc.ctl_state.p_m) >= 0.0
