@@ -97,7 +97,7 @@ def test_goal_leaving_the_workspace_is_clamped_told_once_and_resumed_exactly(cha
     poses = _Poses()
     svc.poll_samples = poses
     t0, dt = 1000.0, 0.005
-    T, D = 2.0, 2.0  # the drift: 0.35 m north and back in T s (≤ 0.55 m/s), from t0 + D
+    T, D = 1.6, 1.4  # the drift: 0.35 m north and back in T s (≤ 0.7 m/s), from t0 + D
     for k in range(int((D + T + 0.8) / dt) + 1):  # a pose every tick: a smooth goal
         tk = t0 + dt * k
         x = 0.35 * math.sin(math.pi * (tk - t0 - D) / T) ** 2 if D <= tk - t0 <= D + T else 0.0
@@ -219,7 +219,7 @@ def test_a_hold_drifting_into_the_base_plane_then_shutdown_still_stows(chain, tm
     dt = 0.005
     t = _hover(svc, poses, 1000.0, 0.1)
     assert svc.hold_current().ok
-    t = _hover(svc, poses, t, 2.0)
+    t = _hover(svc, poses, t, 1.4)  # at the working pose
     g0 = svc.last_cmd.goal_base_m
     end = (-0.044, -0.144, -0.005)  # base frame; the base is (x, −y, −z) of FRD here
     d_ned = (-(end[0] - g0[0]), end[1] - g0[1], end[2] - g0[2])
