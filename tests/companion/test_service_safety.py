@@ -3,6 +3,8 @@ pose staleness at the timeout edge, what a restart says, reach episodes (issue 1
 
 import math
 
+import pytest
+
 from companion.commands import ArmMode
 from companion.ticklog import read_ticks
 from drivers.samples import OdometrySample
@@ -207,13 +209,18 @@ def test_hold_world_from_stowed_moves_to_the_working_pose_first(chain, tmp_path)
     assert math.dist(svc.last_cmd.goal_base_m, centre) < 1e-6
 
 
-def test_a_hold_drifting_into_the_base_plane_then_shutdown_still_stows(chain, tmp_path):  # noqa: F811
+@pytest.mark.parametrize("then", ["shutdown", "pose_lost"])
+def test_a_hold_drifting_into_the_base_plane_then_stows(chain, tmp_path, then):  # noqa: F811
     """Issue 12 item 1, as seen in flight: a held world point drifting toward the base
-    plane, off axis, froze the controller (IK_FAILED every tick) through the shutdown stow.
-    Now the arm keeps moving and the stow on shutdown completes."""
+    plane, off axis, froze the controller (IK_FAILED every tick) through the automatic and
+    the shutdown stow. Now the arm keeps moving, and the stow on shutdown, or on pose loss,
+    completes."""
+    import dataclasses
+
     from companion import kin
 
     svc, _ = _service(chain, tmp_path)
+    svc.modes.s = dataclasses.replace(svc.modes.s, stow_after_stale_s=0.3)
     poses = _Poses()
     svc.poll_samples = poses
     dt = 0.005
@@ -224,20 +231,32 @@ def test_a_hold_drifting_into_the_base_plane_then_shutdown_still_stows(chain, tm
     end = (-0.044, -0.144, -0.005)  # base frame; the base is (x, −y, −z) of FRD here
     d_ned = (-(end[0] - g0[0]), end[1] - g0[1], end[2] - g0[2])
     n = 100  # the drift, in 100 ticks as in the flight
-    for k in range(n + 200):
+    for k in range(n + (200 if then == "shutdown" else 60)):  # pose_lost: no more poses
         a = min(1.0, (k + 1) / n)
         poses.at(t + k * dt - 1e-6, (a * d_ned[0], a * d_ned[1], a * d_ned[2]))
     for _ in range(n + 60):
         svc.tick(t)
         t += dt
-    svc.request_stop()
+    if then == "shutdown":
+        svc.request_stop()
+    stow = svc.cfg.control.stow_position_m
+
+    def stowed() -> bool:
+        if then == "shutdown":
+            return svc.modes.shutdown_complete(svc.fk_base)
+        return (  # the move ended on the stow point, and the arm is there
+            svc.modes.mode == ArmMode.STOWED
+            and math.dist(svc.last_cmd.goal_base_m, stow) < 1e-9
+            and math.dist(svc.fk_base, stow) < 0.01
+        )
+
     for _ in range(int(4.0 / dt)):
-        if svc.modes.shutdown_complete(svc.fk_base):
+        if stowed():
             break
         svc.tick(t)
         t += dt
     svc.close()
-    assert svc.modes.shutdown_complete(svc.fk_base)
+    assert stowed()
     assert svc.modes.mode == ArmMode.STOWED
     assert math.dist(svc.fk_base, svc.cfg.control.stow_position_m) < 0.015
     assert kin.workspace_margin_m(svc.geometry, svc.ctl_state.p_m) >= 0.0
