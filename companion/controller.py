@@ -492,7 +492,7 @@ def _toward_axis(s: ControllerSettings, p: Sequence[float], theta: Sequence[floa
     th = _ik_or_none(s, a, theta)
     if th is None:
         return (float(p[0]), float(p[1]), float(p[2]))  # limits exclude the axis: nothing safer
-    for _ in range(20):
+    for _ in range(14):  # 2⁻¹⁴ of the segment: < 0.03 mm
         mid = 0.5 * (lo + hi)
         q = (a[0] + mid * (p[0] - a[0]), a[1] + mid * (p[1] - a[1]), a[2] + mid * (p[2] - a[2]))
         nxt = _ik_or_none(s, q, th)
@@ -530,7 +530,7 @@ def _last_solvable(s: ControllerSettings, state: ControllerState, p: Vec3) -> tu
         start = kin.deepest_axis_point(s.geometry)
         th0 = _ik_or_none(s, start, state.branch_rad) or kin.ik_least_travel(s.geometry, start)
     lo, hi, th_lo = 0.0, 1.0, th0
-    for _ in range(20):
+    for _ in range(14):  # 2⁻¹⁴ of the segment: < 0.03 mm
         mid = 0.5 * (lo + hi)
         q = tuple(start[k] + mid * (p[k] - start[k]) for k in range(3))
         th = _ik_or_none(s, q, th_lo)
