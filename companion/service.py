@@ -76,7 +76,7 @@ from .commands import (
     accepted,
     denied,
 )
-from .config import Config
+from .config import Config, working_pose_of
 from .controller import (
     BodyPose,
     Command,
@@ -90,6 +90,7 @@ from .controller import (
     world_from_base,
 )
 from .modes import ModeInputs, ModeMachine, ModeSettings
+from .reach import ReachEpisodes
 from .ticklog import TickLogWriter, TickRecord, TlogWriter
 from .trajectories import THESIS_SINUSOID, Sample, Sinusoid
 
@@ -382,6 +383,8 @@ class CompanionService:
             q_frd_from_imu=tf.multiply(cfg.mount.q_frd_from_base, cfg.imu.q_base_from_imu),
         )
         self.estimator = estimator
+        self.reach = ReachEpisodes()  # goal out-of-reach episodes: told once each
+        self.working_pose_m = working_pose_of(c, cfg.geometry)  # hold-world from STOWED
         self.stats = LoopStats()
         self.ctl_state: ControllerState | None = None
         self.last_cmd: Command | None = None
@@ -639,6 +642,7 @@ class CompanionService:
             )
             flags = cmd.flags
             goal = cmd.theta_goal_rad
+        self._reach_tick(now, cmd)
         if out.pose_stale:
             flags |= Flags.POSE_STALE
         if out.transition:
@@ -668,6 +672,22 @@ class CompanionService:
         if self.tick_log is not None:
             self._log_tick(now, out.mode, flags, cmd, goal, dt, late)
         return cmd
+
+    def _reach_tick(self, now: float, cmd: Command | None) -> None:
+        """Out-of-reach episodes: one STATUSTEXT when one begins, a log line when it ends."""
+        out_of_reach = (
+            cmd is not None
+            and self.modes.mode in (ArmMode.HOLD_WORLD, ArmMode.HOLD_BODY, ArmMode.TRACK)
+            and bool(cmd.flags & (Flags.CLAMPED_WORKSPACE | Flags.JOINT_LIMITED))
+        )
+        short = math.dist(cmd.goal_base_m, cmd.clamped_base_m) if out_of_reach and cmd else 0.0
+        start, end = self.reach.update(now, out_of_reach, short)
+        if start is not None:
+            self._event(now, start)
+        if end is not None:
+            log.info("%s", end)
+            if self.tick_log is not None:
+                self.tick_log.event(now, end)
 
     def _gravity_base(self, pose: BodyPose | None) -> Vec3:
         """Gravity in the base frame, R_base←frd R_frd←ned (0, 0, g); the drone level when
@@ -819,7 +839,7 @@ class CompanionService:
         mode = ArmMode(mode)
         if mode == ArmMode.HOLD_WORLD and self.modes.goal_world_ned_m is None:
             r = self.hold_current()
-            if not r.ok:
+            if not r.ok or r.reason:
                 return r
             return accepted("holding the current position in the world")
         return self.modes.request_mode(mode, pose_fresh=self.pose_fresh)
@@ -847,8 +867,19 @@ class CompanionService:
         # what was commanded, not the measured plate: under load the plate sags below its
         # command, and holding the sagged point would command a sag on top of it (issue 13)
         p = (self.modes.last_target_m() if self._torque_on else None) or self.fk_base
+        note = ""
+        if self.modes.mode == ArmMode.STOWED:
+            # the stow point is near the top of the workspace: a small descent would push the
+            # goal into the base plane. Hold the world point at the working pose instead.
+            p = self.working_pose_m
+            note = (
+                "from STOWED: moving to the working pose "
+                f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, holding the world point there"
+            )
         if p is None:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "arm position unknown")
+        if self.modes.mode == ArmMode.FAULT:
+            return self.modes.request_mode(ArmMode.HOLD_WORLD, pose_fresh=True)
         goal = world_from_base(p, pose, self.ctl.base_position_frd_m, self.ctl.q_frd_from_base)
         if self.controller_kind == "ours":  # a fixed-lag average, not one pose sample
             mount_b, mount_q = self.ctl.base_position_frd_m, self.ctl.q_frd_from_base
@@ -856,7 +887,8 @@ class CompanionService:
             goal = avg if avg is not None else goal
         self.modes.set_goal_world(goal)
         self._off_frozen = None
-        return self.modes.request_mode(ArmMode.HOLD_WORLD, pose_fresh=True)
+        r = self.modes.request_mode(ArmMode.HOLD_WORLD, pose_fresh=True)
+        return accepted(note) if r.ok and note else r
 
     def start_trajectory(
         self, kind: TrajectoryKind, *, duration_s: float, amplitude_scale: float
@@ -882,9 +914,25 @@ class CompanionService:
             return CommandResult(
                 MavResult.TEMPORARILY_REJECTED, "servo bus is gone: waiting for it to come back"
             )
+        latched = self._latched_alarms()
+        if latched:
+            # the servo still reports it: clearing now would only fault again on the next read
+            return denied(f"servo alarm still latched ({latched}): reboot the servos first")
         self._servo_alarm = False  # re-raised by the next servo read if still present
         self.stats.consecutive_servo_errors = 0
         return self.modes.clear_fault(self.fk_base)
+
+    def _latched_alarms(self) -> str:
+        """The hardware-error bits the latest servo read reported, as text ('' if none)."""
+        hw = getattr(self.arm_state, "hardware_error", None) or ()
+        ids = list(getattr(self.servos, "ids", ())) or [1, 2, 3]
+        parts = []
+        for k, bits in enumerate(hw):
+            if bits:
+                sid = ids[k] if k < len(ids) else k + 1
+                name = getattr(bits, "name", None) or f"0x{int(bits):02x}"
+                parts.append(f"servo {sid}: {name}")
+        return ", ".join(parts)
 
     def reboot_servos(self) -> CommandResult:
         bus = getattr(self.servos, "bus", None)
@@ -914,6 +962,8 @@ class CompanionService:
         faults = self.modes.faults
         if not self.pose_fresh and self.modes.mode == ArmMode.HOLD_WORLD:
             faults |= ArmFault.POSE_LOST
+        if self.reach.clamped:
+            faults |= ArmFault.IK_INFEASIBLE  # the goal is clamped to the nearest reachable
         return ArmStateReport(
             mode=self.modes.mode,
             faults=faults,

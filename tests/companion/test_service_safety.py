@@ -1,0 +1,262 @@
+"""Safety behaviour of the service loop against the simulated servo chain on a real pty:
+pose staleness at the timeout edge, what a restart says, reach episodes (issue 12, 14)."""
+
+import math
+
+import pytest
+
+from companion.commands import ArmMode
+from companion.ticklog import read_ticks
+from drivers.samples import OdometrySample
+from tests.companion.test_service import _service, chain  # noqa: F401 - the fixture
+
+Q = (1.0, 0.0, 0.0, 0.0)
+
+
+class _Poses:
+    """Odometry samples of a drone hovering at the origin, level, at chosen times."""
+
+    def __init__(self) -> None:
+        self.pending: list[OdometrySample] = []
+
+    def at(self, rx_t: float, p=(0.0, 0.0, 0.0), *, age_s: float = 0.0) -> None:
+        """A pose arriving at rx_t, measured age_s before."""
+        self.pending.append(OdometrySample(rx_t - age_s, rx_t, p, Q, None, None, "autopilot"))
+
+    def __call__(self, now: float) -> list[OdometrySample]:
+        out = [s for s in self.pending if s.rx_t_s <= now]
+        self.pending = [s for s in self.pending if s.rx_t_s > now]
+        return out
+
+
+def _events(tl):
+    return [e["event"] for e in read_ticks(tl.path, events=True) if "event" in e]
+
+
+def test_poses_at_the_stale_edge_make_one_transition_not_one_per_pose(chain, tmp_path):  # noqa: F811
+    """Issue 12 item 9: poses arriving right at the pose timeout flapped stale/fresh (92 log
+    lines in 1.5 s); now at most a few transitions (stale, perhaps fresh again or stowed)."""
+    svc, tl = _service(chain, tmp_path)
+    poses = _Poses()
+    svc.poll_samples = poses
+    stale_s = svc.pose.stale_s
+    t0, dt = 1000.0, 0.005
+    t = t0
+    for k in range(100):  # fresh poses at 100 Hz: hold the current point in the world
+        poses.at(t0 + 0.01 * k)
+    while t < t0 + 0.1:
+        svc.tick(t)
+        t += dt
+    assert svc.hold_current().ok
+    assert svc.modes.mode == ArmMode.HOLD_WORLD
+    # from now on poses at 100 Hz whose age on arrival is about the timeout (± 4 ms)
+    for k in range(160):
+        poses.at(t + 0.01 * k, age_s=stale_s - 0.004 * (-1) ** k)
+    t_end = t + 1.5
+    while t < t_end:
+        svc.tick(t)
+        t += dt
+    svc.close()
+    pose_lines = [e for e in _events(tl) if "pose stale" in e or "pose fresh" in e]
+    assert 1 <= len(pose_lines) <= 3, pose_lines
+    assert all(math.isfinite(c) for c in svc.ctl_state.theta_rad)
+
+
+class _Component:
+    """What the service tells the ground station (the MAVLink component's STATUSTEXTs)."""
+
+    def __init__(self) -> None:
+        self.texts: list[str] = []
+
+    def statustext(self, text: str) -> None:
+        self.texts.append(text)
+
+    def service(self, now: float) -> None:
+        pass
+
+
+def test_first_statustext_says_a_restart_does_not_restore_the_mode(chain, tmp_path):  # noqa: F811
+    """Issue 12 item 10: a restart forgets a hold (it comes up STOWED: safe) and says so."""
+    svc, _ = _service(chain, tmp_path)
+    svc.component = comp = _Component()
+    svc.tick(1000.0)
+    svc.close()
+    assert svc.modes.mode == ArmMode.STOWED
+    assert comp.texts and "STOWED" in comp.texts[0] and "restart" in comp.texts[0]
+
+
+def test_goal_leaving_the_workspace_is_clamped_told_once_and_resumed_exactly(chain, tmp_path):  # noqa: F811
+    """Issue 14, at the edge: a scripted drift of the drone takes the held world point out
+    of the workspace and back; the goal is clamped to the nearest reachable point, the
+    ground station told once (STATUSTEXT, and ArmFault.IK_INFEASIBLE in the state while
+    clamped), and the hold follows the goal again the tick it is back in reach."""
+    from companion import kin
+    from companion.commands import ArmFault
+    from companion.controller import Flags
+
+    svc, tl = _service(chain, tmp_path)
+    svc.component = comp = _Component()
+    poses = _Poses()
+    svc.poll_samples = poses
+    t0, dt = 1000.0, 0.005
+    T, D = 1.6, 1.4  # the drift: 0.35 m north and back in T s (≤ 0.7 m/s), from t0 + D
+    for k in range(int((D + T + 0.8) / dt) + 1):  # a pose every tick: a smooth goal
+        tk = t0 + dt * k
+        x = 0.35 * math.sin(math.pi * (tk - t0 - D) / T) ** 2 if D <= tk - t0 <= D + T else 0.0
+        poses.at(tk - 1e-6, (x, 0.0, 0.0))
+    t = t0
+    while t < t0 + 0.1:
+        svc.tick(t)
+        t += dt
+    assert svc.hold_current().ok  # from STOWED: at the working pose
+    g = svc.modes.goal_world_ned_m
+    rows = []  # (in reach, clamped flag, goal, limited, clamped point, IK_INFEASIBLE reported)
+    while t < t0 + D + T + 0.8:
+        cmd = svc.tick(t)
+        t += dt
+        if svc.modes.mode != ArmMode.HOLD_WORLD or cmd is None or t < t0 + D:
+            continue
+        goal = cmd.goal_base_m
+        th = None
+        if kin.workspace_margin_m(kin_g := svc.geometry, goal) >= svc.ctl.workspace_margin_m:
+            try:
+                th = kin.ik_least_travel(kin_g, goal)
+            except kin.KinematicsError:
+                th = None
+        in_reach = th is not None and all(
+            svc.ctl.joint_min_rad <= a <= svc.ctl.joint_max_rad for a in th
+        )
+        reported = bool(svc.state().faults & ArmFault.IK_INFEASIBLE)
+        flagged = bool(cmd.flags & (Flags.CLAMPED_WORKSPACE | Flags.JOINT_LIMITED))
+        rows.append((in_reach, flagged, goal, cmd.limited_base_m, cmd.clamped_base_m, reported))
+    svc.close()
+    assert svc.modes.goal_world_ned_m == g
+    out = [r for r in rows if not r[0]]
+    assert len(out) > 20, "the drift must leave the workspace"
+    # out of reach: clamped and reported, the plate at the nearest reachable point
+    assert all(r[1] and r[5] for r in out)
+    assert all(kin.workspace_margin_m(svc.geometry, r[4]) >= 0.0 for r in out)
+    # the tick the goal is back in reach it is no longer clamped (the flag clears): the
+    # target is the goal itself again; the motion limiter catches up with it (the goal came
+    # back at 0.5 m/s) and once it is steady, the plate is exactly on it
+    back = [i for i in range(1, len(rows)) if rows[i][0] and not rows[i - 1][0]]
+    assert back
+    for i in back:
+        assert not rows[i][1] and not rows[i][5]
+        assert math.dist(rows[i][4], rows[i][2]) < 1e-9
+    assert all(r[0] and not r[1] and not r[5] for r in rows[back[-1] :])
+    assert all(math.dist(r[3], r[2]) < 1e-6 for r in rows[-40:])
+    told = [x for x in comp.texts if "out of reach" in x]
+    assert len(told) == 1, comp.texts
+    assert any("back in reach" in e for e in _events(tl))
+
+
+def test_a_geometry_that_cannot_reach_the_stow_pose_is_refused_at_load(chain, tmp_path):  # noqa: F811
+    """Issue 12 item 7 (geometry): L 0.02, l 0.03 passed validation and wrote 60 packets to
+    the servos; now exit 2, the field named, not a byte to the servos."""
+    import os
+    import subprocess
+    import sys
+
+    cfgp = tmp_path / "tiny.toml"
+    cfgp.write_text(
+        f'[servos]\nport = "{chain.port}"\n'
+        "[geometry]\nL_m = 0.02\nl_m = 0.03\nR_m = 0.0844\nr_m = 0.038\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion", "run", "--config", str(cfgp)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env=dict(os.environ, HOME=str(tmp_path)),
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "control.stow_position_m" in proc.stderr and "not reachable" in proc.stderr
+    assert "control.working_pose_m" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert chain.packets_served == 0
+
+
+def _hover(svc, poses, t0, duration_s, dt=0.005):
+    """Fresh poses at 100 Hz (drone at the origin) and ticks for duration_s from t0."""
+    for k in range(int(duration_s / 0.01) + 1):
+        poses.at(t0 + 0.01 * k)
+    t = t0
+    while t < t0 + duration_s:
+        svc.tick(t)
+        t += dt
+    return t
+
+
+def test_hold_world_from_stowed_moves_to_the_working_pose_first(chain, tmp_path):  # noqa: F811
+    """Issue 12 item 1: hold-world entered from STOWED took the stow point, near the top of
+    the workspace; now it moves to the working pose (default: the workspace centre) and
+    holds the world point there, and the ACK says so."""
+    from kinematics.workspace import deepest_axis_point
+
+    svc, _ = _service(chain, tmp_path)
+    poses = _Poses()
+    svc.poll_samples = poses
+    t = _hover(svc, poses, 1000.0, 0.1)
+    assert svc.modes.mode == ArmMode.STOWED
+    r = svc.set_mode(ArmMode.HOLD_WORLD)
+    assert r.ok and "working pose" in r.reason, r
+    t = _hover(svc, poses, t, 2.5)
+    svc.close()
+    centre = deepest_axis_point(svc.geometry)
+    assert svc.modes.mode == ArmMode.HOLD_WORLD
+    assert math.dist(svc.fk_base, centre) < 0.01, svc.fk_base
+    assert math.dist(svc.last_cmd.goal_base_m, centre) < 1e-6
+
+
+@pytest.mark.parametrize("then", ["shutdown", "pose_lost"])
+def test_a_hold_drifting_into_the_base_plane_then_stows(chain, tmp_path, then):  # noqa: F811
+    """Issue 12 item 1, as seen in flight: a held world point drifting toward the base
+    plane, off axis, froze the controller (IK_FAILED every tick) through the automatic and
+    the shutdown stow. Now the arm keeps moving, and the stow on shutdown, or on pose loss,
+    completes."""
+    import dataclasses
+
+    from companion import kin
+
+    svc, _ = _service(chain, tmp_path)
+    svc.modes.s = dataclasses.replace(svc.modes.s, stow_after_stale_s=0.3)
+    poses = _Poses()
+    svc.poll_samples = poses
+    dt = 0.005
+    t = _hover(svc, poses, 1000.0, 0.1)
+    assert svc.hold_current().ok
+    t = _hover(svc, poses, t, 1.4)  # at the working pose
+    g0 = svc.last_cmd.goal_base_m
+    end = (-0.044, -0.144, -0.005)  # base frame; the base is (x, −y, −z) of FRD here
+    d_ned = (-(end[0] - g0[0]), end[1] - g0[1], end[2] - g0[2])
+    n = 100  # the drift, in 100 ticks as in the flight
+    for k in range(n + (200 if then == "shutdown" else 60)):  # pose_lost: no more poses
+        a = min(1.0, (k + 1) / n)
+        poses.at(t + k * dt - 1e-6, (a * d_ned[0], a * d_ned[1], a * d_ned[2]))
+    for _ in range(n + 60):
+        svc.tick(t)
+        t += dt
+    if then == "shutdown":
+        svc.request_stop()
+    stow = svc.cfg.control.stow_position_m
+
+    def stowed() -> bool:
+        if then == "shutdown":
+            return svc.modes.shutdown_complete(svc.fk_base)
+        return (  # the move ended on the stow point, and the arm is there
+            svc.modes.mode == ArmMode.STOWED
+            and math.dist(svc.last_cmd.goal_base_m, stow) < 1e-9
+            and math.dist(svc.fk_base, stow) < 0.01
+        )
+
+    for _ in range(int(4.0 / dt)):
+        if stowed():
+            break
+        svc.tick(t)
+        t += dt
+    svc.close()
+    assert stowed()
+    assert svc.modes.mode == ArmMode.STOWED
+    assert math.dist(svc.fk_base, svc.cfg.control.stow_position_m) < 0.015
+    assert kin.workspace_margin_m(svc.geometry, svc.ctl_state.p_m) >= 0.0
