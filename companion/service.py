@@ -869,8 +869,33 @@ class CompanionService:
             pose_stale=not self.pose_fresh,
             trajectory_active=self.modes.trajectory is not None,
             fault_text=self.modes.fault_text,
-            extra={"overruns": float(self.stats.overruns), "ticks": float(self.stats.ticks)},
+            extra={
+                "overruns": float(self.stats.overruns),
+                "ticks": float(self.stats.ticks),
+                **self._achieved_rates_hz(),
+            },
         )
+
+    def _achieved_rates_hz(self) -> dict[str, float]:
+        """``rate_<MESSAGE>_hz``: the rate each configured autopilot stream arrives at."""
+        rs = getattr(self.link, "rate_status", None)
+        return {} if rs is None else {f"rate_{r.name}_hz": r.measured_hz for r in rs()}
+
+
+def _stream_report(link: Any) -> dict[str, dict[str, Any]] | None:
+    """Per configured autopilot stream: what was asked, what arrives (the achieved rate) and
+    its state (``AutopilotLink.rate_status``), for the run summary."""
+    if link is None or not hasattr(link, "rate_status"):
+        return None
+    return {
+        r.name: {
+            "message": r.message,
+            "asked_hz": r.asked_hz,
+            "measured_hz": round(r.measured_hz, 1),
+            "state": r.state,
+        }
+        for r in link.rate_status()
+    }
 
 
 # ------------------------------------------------------------------------------ composition
@@ -1246,6 +1271,7 @@ def run_service(cfg: Config, *, duration_s: float | None = None, log_dir: str | 
         "servo_errors": st.servo_errors,
         "compute_ms_p50": 1e3 * cs[len(cs) // 2] if cs else None,
         "tick_log": str(svc.tick_log.path) if svc.tick_log else None,
+        "streams": _stream_report(svc.link),
     }
     import json
 

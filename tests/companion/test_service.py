@@ -292,3 +292,25 @@ def test_hold_current_holds_what_was_commanded_not_the_sagged_plate(chain, tmp_p
     want = world_from_base(goal_b, pose, svc.ctl.base_position_frd_m, svc.ctl.q_frd_from_base)
     assert math.dist(svc.modes.goal_world_ned_m, want) < 2e-5
     svc.close()
+
+
+def test_achieved_stream_rates_in_state_and_run_summary(chain, tmp_path):
+    """The rate each autopilot stream arrives at (PX4 SIH: 200 Hz asked, ~123 Hz given) is
+    in the state report and the run summary, beside what was asked."""
+    from companion.service import _stream_report
+    from drivers.mavlink.link import RateStatus
+
+    class Link:
+        link_lost = False
+
+        def rate_status(self):
+            return [RateStatus("HIGHRES_IMU", 200.0, 123.4, 1, "interval", "HIGHRES_IMU", 200.0,
+                               "ok")]  # fmt: skip
+
+    cfg = parse_config({"servos": {"port": chain.port}, "log": {"folder": str(tmp_path)}})
+    svc = CompanionService(cfg, _servos_from_config(cfg), link=Link(), pose_sync=False)
+    assert svc.state().extra["rate_HIGHRES_IMU_hz"] == pytest.approx(123.4)
+    rep = _stream_report(svc.link)
+    assert rep == {"HIGHRES_IMU": {"message": "HIGHRES_IMU", "asked_hz": 200.0,
+                                   "measured_hz": 123.4, "state": "ok"}}  # fmt: skip
+    svc.close()
