@@ -104,6 +104,12 @@ class AutopilotError(RuntimeError):
 class _Stream:
     interval_s: float
     next_t_s: float
+    # PX4's scheduling (quantum_s > 0): checked only at its sample updates (every quantum_s
+    # after boot), sent once more than interval − 0.3 ms has passed since last_s; then
+    # last_s advances by one interval (fixed rate) unless more than 1.5 intervals passed
+    # (MavlinkStream::update). 200 Hz on a 4 ms grid: 8 ms, 125 Hz; 100 Hz: 12/8 ms, 100 Hz.
+    quantum_s: float = 0.0
+    last_s: float = -math.inf
 
 
 @dataclass(slots=True)
@@ -395,12 +401,7 @@ class FlightController:
             return DENIED  # ArduCopter 4.6.3 SITL refused 400 Hz (accepted 200 Hz)
         # Capped at the loop rate (the physics step), as ArduPilot caps at its loop rate.
         interval_s = max(interval_us * 1e-6, self.sim.dt_s)
-        q = self.flavor.stream_quantum_s
-        if q > 0:
-            # PX4 sends a stream at the first sample update (SIH: every 4 ms) at which its
-            # interval has passed (within 0.3 ms): 200 Hz asked gives 8 ms, 125 Hz
-            interval_s = max(1, math.ceil((interval_s - 3e-4) / q - 1e-9)) * q
-        self._set_stream(link, msg_id, _Stream(interval_s, self._now))
+        self._set_stream(link, msg_id, _Stream(interval_s, self._now, self.flavor.stream_quantum_s))
         return ACCEPTED
 
     def tick(self, t_s: float) -> None:
@@ -416,9 +417,12 @@ class FlightController:
             streams = link.streams
             for msg_id, stream in streams.items():
                 if t_s + 1e-9 >= stream.next_t_s:
-                    stream.next_t_s += stream.interval_s
-                    if stream.next_t_s < t_s:
-                        stream.next_t_s = t_s + stream.interval_s
+                    if stream.quantum_s > 0:
+                        self._px4_reschedule(stream, t_s)
+                    else:
+                        stream.next_t_s += stream.interval_s
+                        if stream.next_t_s < t_s:
+                            stream.next_t_s = t_s + stream.interval_s
                     self._send(link, self._streamable[msg_id])
             link.next_due_s = min((x.next_t_s for x in streams.values()), default=math.inf)
         mocap_hz = self.params["SIM_MOC_HZ"].value
@@ -437,6 +441,14 @@ class FlightController:
                 for link in self.links:
                     if link.peers:
                         link.send(_pack(hb, link.mocap_encoder))
+
+    def _px4_reschedule(self, stream: _Stream, t_s: float) -> None:
+        """After a send at t_s: PX4's next send time on its sample-update grid."""
+        iv, q = stream.interval_s, stream.quantum_s
+        fixed_rate = t_s - stream.last_s < 1.5 * iv
+        stream.last_s = stream.last_s + iv if fixed_rate else t_s
+        due = stream.last_s + iv - 3e-4 - self.boot_t_s  # sent when more than this passed
+        stream.next_t_s = self.boot_t_s + (math.floor(due / q + 1e-9) + 1) * q
 
     def _send(self, link: UdpLink, name: str) -> None:
         msg = self._cache.get(name)

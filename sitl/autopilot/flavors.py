@@ -23,9 +23,10 @@ Default streams (Hz), per link
 
 SET_MESSAGE_INTERVAL
     ArduPilot (ArduCopter 4.6.3 SITL as measured): DENIED for ODOMETRY (no such stream) and
-    for fast rates (400 Hz refused, 200 Hz accepted; here: above 250 Hz). PX4 (SIH): accepted, but a
-    stream goes out at the first 250 Hz sample update after its interval has passed, so the
-    interval is rounded up to a multiple of 4 ms (200 Hz → 125 Hz; measured 123 Hz).
+    for fast rates (400 Hz refused, 200 Hz accepted; here: above 250 Hz). PX4 (SIH): accepted,
+    but a stream is checked only at its 250 Hz sample updates and sent once its interval has
+    passed since the last (fixed-rate) send time (MavlinkStream::update): 200 Hz asked gives
+    8 ms, 125 Hz (measured 123 Hz); 100 Hz alternates 12/8 ms, 100 Hz (measured 99 Hz).
 """
 
 from __future__ import annotations
