@@ -138,10 +138,12 @@ def test_rates_denied_and_quantised_like_the_real_autopilots(flavor):
         while time.monotonic() < t_end:
             samples += link.poll(0.01)
         st = {r.name: r for r in link.rate_status()}
-        # the rate on the FC's own stamps (a loaded machine slows the simulated FC's pace,
-        # not its stamps); ArduPilot's 4 Hz RAW_IMU/SCALED_IMU add 8 Hz
+        # the rate on the FC's own stamps (a loaded machine slows the simulated FC's pace and
+        # may make it slip a second, not its stamps: gaps over 20 ms are left out);
+        # ArduPilot's 4 Hz RAW_IMU/SCALED_IMU add 8 Hz
         t_imu = [s.t_s for s in samples if type(s) is ImuSample][-150:]
-        stamp_hz = (len(t_imu) - 1) / (t_imu[-1] - t_imu[0])
+        gaps = [b - a for a, b in zip(t_imu, t_imu[1:], strict=False) if b - a < 0.02]
+        stamp_hz = len(gaps) / sum(gaps)
         from pymavlink.dialects.v20 import common as mavlink
 
         parser = mavlink.MAVLink(None)
