@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -150,6 +151,7 @@ def run_bench(
     duration_s: float = 20.0,
     warmup_s: float = 5.0,
 ) -> dict[str, Any]:
+    load_start = os.getloadavg()[0]
     res = {
         name: run_case(ppm, ls, duration_s=duration_s, warmup_s=warmup_s) for name, ppm, ls in cases
     }
@@ -158,6 +160,7 @@ def run_bench(
     return {
         "duration_s": duration_s,
         "warmup_s": warmup_s,
+        "load_avg_1min": [round(load_start, 2), round(os.getloadavg()[0], 2)],  # start, end
         "cases": res,
         "goals_met": all(r["skew_max_ms"] <= goals.get(n, 2.0) for n, r in res.items()),
     }
