@@ -125,3 +125,14 @@ def test_slope_rests_on_the_whole_window_not_an_early_burst():
         _drifting(est, t0, rate, up, rtt - up)
     t_true = t0 + 1_000_000_000
     assert abs(est.remote_to_local_ns(OFFSET_NS + t_true * rate) - t_true) < 500_000
+
+
+def test_bench_timesync_bad_duration_is_one_line_exit_2():
+    import subprocess
+    import sys
+
+    p = subprocess.run(
+        [sys.executable, "-m", "companion", "bench", "timesync", "--duration", "0"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "--duration" in p.stderr
