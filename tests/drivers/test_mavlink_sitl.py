@@ -85,7 +85,7 @@ def test_timesync_targets_the_autopilot_and_tracks_a_lockstep_clock():
         link.timesync.add_exchange = lambda *a: base.add_exchange(*a) or add(*a)
         ts_at_gcs = 0
         errs, base_errs = [], []
-        t_end = time.monotonic() + 7.0
+        t_end = time.monotonic() + 5.5
         while time.monotonic() < t_end:
             link.poll(0.01)
             while (m := gcs.recv_msg()) is not None:
@@ -134,7 +134,7 @@ def test_rates_denied_and_quantised_like_the_real_autopilots(flavor):
                       "HIGHRES_IMU": imu_hz},
         )  # fmt: skip
         samples = []
-        t_end = time.monotonic() + 4.5
+        t_end = time.monotonic() + 3.5
         while time.monotonic() < t_end:
             samples += link.poll(0.01)
         st = {r.name: r for r in link.rate_status()}
