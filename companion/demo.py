@@ -276,6 +276,9 @@ q_frd_from_base = [{", ".join(str(c) for c in Q_FRD_FROM_BASE)}]
 [servos]
 port = "{world["servo_port"]}"
 baud = 4000000
+# the simulated chain is a process on a shared machine: a reply can be a scheduler
+# slice late, which real XM430s never are (3 missed in a row is a FAULT)
+timeout_s = 0.02
 zero_offset_ticks = [{", ".join(f"{o:.1f}" for o in offsets)}]
 
 [autopilot]

@@ -51,6 +51,7 @@ q_frd_from_base = [{", ".join(str(c) for c in Q_FRD_FROM_BASE)}]
 [servos]
 port = "{servo_port}"
 baud = 4000000
+timeout_s = 0.02  # the simulated chain on a shared machine may answer late
 
 [autopilot]
 url = "{url}"

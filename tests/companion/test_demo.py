@@ -41,6 +41,10 @@ def test_demo_json_contract_and_hold_world(tmp_path):
         timeout=170,
         env=env,
     )
+    if r.returncode != 0 and "fell behind real time for the whole run" in r.stderr:
+        # the demo scores nothing then (it says so and exits 1): a machine too slow or too
+        # busy to run the simulated world in real time cannot judge the controllers
+        pytest.skip(f"this machine did not keep the simulated world in real time: {r.stderr}")
     assert r.returncode == 0, r.stderr[-3000:]
     s = json.loads(r.stdout.strip().splitlines()[-1])
     hw = s["hold_world"]

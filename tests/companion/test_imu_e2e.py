@@ -40,7 +40,7 @@ def test_run_imu_only_reads_the_xsens_pty_and_compensates(tmp_path):
         assert ready["imu_port"], ready
         cfg = tmp_path / "c.toml"
         cfg.write_text(
-            f'[servos]\nport = "{ready["servo_port"]}"\nbaud = 4000000\n'
+            f'[servos]\nport = "{ready["servo_port"]}"\nbaud = 4000000\ntimeout_s = 0.02\n'
             f'[autopilot]\nurl = "{ready["companion"]}"\n'
             f'[pose]\nsource = "imu"\nimu_settle_s = 5.0\nimu_crossover_hz = 0.3\n'
             f'[imu]\nport = "{ready["imu_port"]}"\n'

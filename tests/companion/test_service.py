@@ -58,7 +58,9 @@ def chain():
 def _service(chain, tmp_path, **control):
     cfg = parse_config(
         {
-            "servos": {"port": chain.port},
+            # the simulated chain shares this process (and 2 cores): its replies can be a
+            # scheduler slice late, which real XM430s never are
+            "servos": {"port": chain.port, "timeout_s": 0.02},
             "control": {"start_mode": "stowed", **control},
             "log": {"folder": str(tmp_path)},
         }
@@ -141,7 +143,7 @@ def test_servo_alarm_faults_and_recovers(chain, tmp_path):
 def test_run_sigterm_stows_then_torque_off(chain, tmp_path, sig):
     cfgp = tmp_path / "c.toml"
     cfgp.write_text(
-        f'[servos]\nport = "{chain.port}"\n[autopilot]\nurl = "udpin:127.0.0.1:0"\n'
+        f'[servos]\nport = "{chain.port}"\ntimeout_s = 0.02\n[autopilot]\nurl = "udpin:127.0.0.1:0"\n'
         f'[control]\nstart_mode = "hold_body"\n[log]\nfolder = "{tmp_path}"\n'
     )
     env = dict(os.environ, HOME=str(tmp_path))

@@ -49,7 +49,7 @@ def live(tmp_path_factory):
         ready = _read_json_line(world, 30.0)
         cfg = folder / "companion.toml"
         cfg.write_text(
-            f'[servos]\nport = "{ready["servo_port"]}"\nbaud = 4000000\n'
+            f'[servos]\nport = "{ready["servo_port"]}"\nbaud = 4000000\ntimeout_s = 0.02\n'
             f'[autopilot]\nurl = "{ready["companion"]}"\n'
             '[pose]\nsource = "mocap"\n'
             '[control]\nrate_hz = 200\nstart_mode = "stowed"\n'
@@ -83,8 +83,10 @@ def live(tmp_path_factory):
 
 def _dump_dom(url: str, profile: Path) -> dict:
     profile.mkdir()
+    # niced: a browser starting up takes both cores for a moment, and the simulated world and
+    # servo chain beside it must keep real time (the servos would otherwise answer late)
     r = subprocess.run(
-        [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+        ["nice", "-n", "19", CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
          "--no-first-run", "--disable-background-networking", "--disable-component-update",
          "--disable-sync", f"--user-data-dir={profile}", "--virtual-time-budget=700",
          "--dump-dom", url],
