@@ -143,7 +143,8 @@ def test_servo_alarm_faults_and_recovers(chain, tmp_path):
 def test_run_sigterm_stows_then_torque_off(chain, tmp_path, sig):
     cfgp = tmp_path / "c.toml"
     cfgp.write_text(
-        f'[servos]\nport = "{chain.port}"\ntimeout_s = 0.02\n[autopilot]\nurl = "udpin:127.0.0.1:0"\n'
+        f'[servos]\nport = "{chain.port}"\ntimeout_s = 0.02\n'
+        '[autopilot]\nurl = "udpin:127.0.0.1:0"\n'
         f'[control]\nstart_mode = "hold_body"\n[log]\nfolder = "{tmp_path}"\n'
     )
     env = dict(os.environ, HOME=str(tmp_path))
