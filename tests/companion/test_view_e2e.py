@@ -87,7 +87,8 @@ def _dump_dom(url: str, profile: Path) -> dict:
     # servo chain beside it must keep real time (the servos would otherwise answer late)
     r = subprocess.run(
         ["nice", "-n", "19", CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu",
-         "--disable-quic", "--no-first-run", "--disable-background-networking", "--disable-component-update",
+         "--disable-quic", "--no-first-run", "--disable-background-networking",
+         "--disable-component-update",
          "--disable-sync", f"--user-data-dir={profile}", "--virtual-time-budget=700",
          "--dump-dom", url],
         capture_output=True, text=True, timeout=90,
