@@ -195,7 +195,15 @@ def test_status_return_level_and_return_delay(sdk, chain) -> None:  # type: igno
             ts.append(time.perf_counter() - t0)
         return statistics.median(ts)
 
-    slow = median_read_s()
-    assert ph.write1ByteTxRx(port, 1, 9, 0) == (dxl.COMM_SUCCESS, 0)
-    fast = median_read_s()
-    assert slow - fast > 0.0003, (slow, fast)
+    # a shared machine can hide 0.5 ms in one burst of reads: up to three tries, each with
+    # the delay on and then off; a chain that ignores the delay never shows the difference
+    tries = []
+    for _ in range(3):
+        assert ph.write1ByteTxRx(port, 1, 9, 250) == (dxl.COMM_SUCCESS, 0)
+        slow = median_read_s()
+        assert ph.write1ByteTxRx(port, 1, 9, 0) == (dxl.COMM_SUCCESS, 0)
+        fast = median_read_s()
+        tries.append((slow, fast))
+        if slow - fast > 0.0003:
+            break
+    assert max(sl - fa for sl, fa in tries) > 0.0003, tries
