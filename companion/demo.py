@@ -518,8 +518,14 @@ def _spectral(
     from .analyze import band_rmse, tilt_part, window_rmse
 
     w = truth.window(t[0], t[-1])
-    if len(w.t_s) < 4:
-        return {}
+    if len(w.t_s) < 4:  # too little truth to split (a run scored on a few ticks): say so
+        nan3 = [math.nan] * 3
+        return {
+            "band_rmse_m": {"lt_0p5_hz": nan3, "0p5_5_hz": nan3, "gt_5_hz": nan3},
+            "tilt_part_rmse_m": nan3,
+            "tilt_disturbance_rms_m": nan3,
+            "window_5s_rmse_m": nan3,
+        }
     t_capture = float(capture["t"])
     goal = truth.at(np.array([t_capture]))[0]
     q_used = None

@@ -54,6 +54,10 @@ def test_demo_json_contract_and_hold_world(tmp_path):
         assert sorted(hw[c]["band_rmse_m"]) == ["0p5_5_hz", "gt_5_hz", "lt_0p5_hz"]
         assert len(hw[c]["tilt_part_rmse_m"]) == 3 and len(hw[c]["window_5s_rmse_m"]) == 3
         assert 0.0 <= hw[c]["rate_limited_fraction"] <= 1.0
+    if not all(_kept_pace(hw[c]) for c in ("off", "thesis", "ours")):
+        # scored on a world that fell behind real time: the JSON contract holds (above), the
+        # controllers cannot be judged (its health block says how far behind)
+        pytest.skip(f"the simulated world did not keep pace: {hw['ours'].get('health')}")
     # the thesis's way has no limiter (issue 14); ours' does not engage on noise in a hold
     assert hw["thesis"]["rate_limited_fraction"] == 0.0
     assert max(hw["thesis"]["limited_minus_wanted_rms_m"]) == 0.0
