@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from kinematics import transforms as tf
+
 from .mcap_log import LogFormatError, read_log, truth_from_log
 
 __all__ = [
@@ -210,16 +212,7 @@ def load_truth(path: str | Path, q_frd_from_base: Sequence[float] = (0.0, 1.0, 0
     return Truth(t, ee, ee_base, body, q, base, lag)
 
 
-def _rotmats(q: NDArray[np.float64]) -> NDArray[np.float64]:
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
+_rotmats = tf.rotation_matrices
 
 
 def ee_in_base(

@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from estimators.common import GRAVITY_M_S2
+from kinematics import transforms as tf
 
 __all__ = ["Trajectory", "gusty_hover", "band_recovery", "tilt_error_rad", "quat_angle_rad"]
 
@@ -79,16 +80,7 @@ def _euler_to_quat(r: F64, p: F64, y: F64) -> F64:
     )
 
 
-def _rotmats(q: F64) -> F64:
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], 1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], 1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1),
-        ],
-        axis=1,
-    )
+_rotmats = tf.rotation_matrices
 
 
 def gusty_hover(

@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "rotation_matrices",
     "Quat",
     "Vec3",
     "conjugate",
@@ -109,6 +110,21 @@ def rotation_matrix(q: Sequence[float]) -> NDArray[np.float64]:
         ],
         dtype=np.float64,
     )
+
+
+def rotation_matrices(q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N, 4) unit quaternions (w, x, y, z) → (N, 3, 3): ``out[i] == rotation_matrix(q[i])``."""
+    q = np.asarray(q, dtype=np.float64)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    out: NDArray[np.float64] = np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+    return out
 
 
 def from_axis_angle(axis: Sequence[float], angle_rad: float) -> Quat:

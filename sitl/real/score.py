@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from kinematics import transforms as tf
+
 from .clock import ClockMap
 from .truth import VehicleTruth
 
@@ -31,18 +33,7 @@ __all__ = ["rotmats", "plate_ned", "score_hold", "tick_stats", "rmse"]
 GRID_HZ = 100.0
 
 
-def rotmats(q: np.ndarray) -> np.ndarray:
-    """(N, 4) (w, x, y, z) → (N, 3, 3) rotation matrices."""
-    q = np.asarray(q, dtype=float)
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
+rotmats = tf.rotation_matrices  # (N, 4) (w, x, y, z) → (N, 3, 3)
 
 
 def arm_point_frd(

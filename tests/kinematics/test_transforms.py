@@ -78,3 +78,20 @@ def test_normalize_rejects_zero_and_nan():
 def test_axis_angle():
     q = tf.from_axis_angle((0, 0, 2), math.pi / 2)
     assert close(tf.rotate(q, (1, 0, 0)), (0, 1, 0))
+
+
+def test_rotation_matrices_batch_matches_one_at_a_time_and_a_known_rotation():
+    import numpy as np
+
+    from kinematics import transforms as tf
+
+    yaw90 = tf.from_axis_angle((0.0, 0.0, 1.0), np.pi / 2)
+    rng = np.random.default_rng(0)
+    qs = rng.normal(size=(20, 4))
+    qs /= np.linalg.norm(qs, axis=1, keepdims=True)
+    qs = np.vstack([np.array(yaw90), qs])
+    rm = tf.rotation_matrices(qs)
+    assert rm.shape == (21, 3, 3)
+    assert rm[0] @ np.array([1.0, 0.0, 0.0]) == pytest.approx([0.0, 1.0, 0.0], abs=1e-12)
+    for q, r in zip(qs, rm, strict=True):
+        assert r == pytest.approx(tf.rotation_matrix(q), abs=1e-15)
