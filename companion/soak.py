@@ -14,8 +14,9 @@ seconds, default min(duration, 60)).
 Keys (each phase): ``overrun_fraction`` (ticks started more than a period late),
 ``max_tick_gap_ms`` (longest time between two tick starts), ``rss_growth_mb`` (resident
 memory of this process — the companion — at the end minus after the warm-up),
-``poses_lost`` (MAVLink sequence gaps in the frames of the pose sender, the mocap relay:
-frames sent to the companion it never read), ``cpu_fraction`` (CPU time of this process
+``poses_lost`` (MAVLink sequence gaps in the frames of the senders of pose messages —
+the mocap relay, the autopilot — counted on the raw frames the reader parsed: frames sent
+to the companion it never read), ``cpu_fraction`` (CPU time of this process
 over wall time; the world and the flood run in their own processes), ``loadavg_1m`` (the
 machine's load, os.getloadavg, at the end of the phase), and ``flood_sent``.
 """
@@ -34,16 +35,6 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["register", "bench_soak"]
-
-_POSE_TYPES = frozenset(
-    {
-        "ODOMETRY",
-        "ATT_POS_MOCAP",
-        "VISION_POSITION_ESTIMATE",
-        "ATTITUDE_QUATERNION",
-        "LOCAL_POSITION_NED",
-    }
-)
 
 
 def _rss_mb() -> float:
@@ -89,7 +80,7 @@ def _flood(conn: Any) -> None:
         owed += rate * 0.001
         while owed >= 1.0:
             try:
-                sock.sendto(frames[k % 3].pack(mav), dst)  # pack: a fresh sequence number
+                sock.sendto(frames[k % 3].pack(mav), dst)
             except OSError:
                 pass
             k += 1
@@ -102,44 +93,33 @@ def _flood(conn: Any) -> None:
     conn.send(k)
 
 
-def _seq_of(msg: Any) -> int | None:
-    """The frame's sequence number: pymavlink's get_seq, or from the raw frame (the link's
-    fast path keeps it: MAVLink 2 byte 4, MAVLink 1 byte 2)."""
-    get = getattr(msg, "get_seq", None)
-    if get is not None:
-        return int(get())
-    buf = msg.get_msgbuf() if hasattr(msg, "get_msgbuf") else b""
-    if len(buf) > 4 and buf[0] == 0xFD:
-        return int(buf[4])
-    if len(buf) > 2 and buf[0] == 0xFE:
-        return int(buf[2])
-    return None
+# ODOMETRY, ATT_POS_MOCAP, VISION_POSITION_ESTIMATE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED
+_POSE_IDS = frozenset({331, 138, 102, 31, 32})
 
 
 class _SeqGaps:
-    """Counts MAVLink sequence gaps per sender, for the senders of pose messages."""
+    """Counts MAVLink 2 sequence gaps per sender, for the senders of pose messages, from the
+    raw frames the link's reader parsed (its frame hooks see every frame before the id
+    filter and the direct decoders): a frame the reader never parsed — lost in the kernel's
+    socket buffer, or dropped unread during a backlog — is a gap."""
 
     def __init__(self) -> None:
-        self.last: dict[tuple[int, int], int] = {}
-        self.pose_senders: set[tuple[int, int]] = set()
+        self.last: dict[int, int] = {}
+        self.pose_senders: set[int] = set()
         self.lost = 0
         self.poses = 0
 
-    def see(self, msg: Any) -> None:
-        try:
-            src = (msg.get_srcSystem(), msg.get_srcComponent())
-        except AttributeError:
+    def see(self, frame: bytes) -> None:
+        if len(frame) < 10 or frame[0] != 0xFD:
             return
-        seq = _seq_of(msg)
-        if seq is None:
-            return
-        if msg.get_type() in _POSE_TYPES:
+        src = frame[5] << 8 | frame[6]
+        if (frame[7] | frame[8] << 8 | frame[9] << 16) in _POSE_IDS:
             self.pose_senders.add(src)
             self.poses += 1
         last = self.last.get(src)
-        self.last[src] = seq
+        self.last[src] = frame[4]
         if last is not None and src in self.pose_senders:
-            self.lost += (seq - last - 1) % 256
+            self.lost += (frame[4] - last - 1) % 256
 
 
 def _phase(
@@ -157,13 +137,7 @@ def _phase(
     svc = build_service(cfg, log_dir=str(folder))
     gaps = _SeqGaps()
     link = svc.link
-    handle = link.handle_message
-
-    def counting_handle(msg: Any, rx: float) -> Any:
-        gaps.see(msg)
-        return handle(msg, rx)
-
-    link.handle_message = counting_handle  # the bench's own instrument, on this instance
+    link.reader.frame_hooks.append(gaps.see)  # the bench's own instrument, on this instance
     tick = svc.tick
     gap = [0.0, math.nan]  # longest gap, last tick start
 

@@ -592,7 +592,9 @@ class MessageReader:
     fileno stays readable) for the next read. ``budget_stops`` counts the reads cut short.
     After such a read, while the backlog lasts (until a read finds the socket empty),
     :meth:`read_samples` decodes only the autopilot's datagrams (the ``direct_src`` of the
-    first frame; two header bytes decide) and drops the others unread
+    first frame; two header bytes decide) and those of the senders in ``keep_senders``
+    (``system << 8 | component``: the link adds a mocap relay once it has given a pose),
+    and drops the others unread
     (``shed_datagrams``): a flood fills the socket's FIFO, and the pose behind it would
     otherwise wait for every junk datagram before it to be decoded. Others (a ground
     station's commands) are dropped during a backlog: the command protocol retries.
@@ -616,6 +618,7 @@ class MessageReader:
         self.budget_stops = 0
         self.budget_frames_dropped = 0
         self.shed_datagrams = 0
+        self.keep_senders: set[int] = set()  # besides direct_src: read during a backlog
         self._shed = False
         self.junk_runs = 0
         # every frame received, before the id filter (a .tlog: AutopilotLink.record_frames)
@@ -716,6 +719,9 @@ class MessageReader:
             direct = {}
         src_sys, src_comp = direct_src if direct_src is not None else (-1, -1)
         shed = self._shed and direct_src is not None
+        keep = self.keep_senders
+        if shed:
+            keep.add(src_sys << 8 | src_comp)
         shed_next = direct_src is not None  # shed after this read if it runs out of budget
         server = self._udp_server
         append = out.append
@@ -736,7 +742,7 @@ class MessageReader:
             rx = clock()
             if rx > stop_s:  # this one is read: handle it, then leave the rest queued
                 over = True
-            if shed and (n < 12 or data[5] != src_sys or data[6] != src_comp or data[0] != 0xFD):
+            if shed and (n < 12 or data[0] != 0xFD or (data[5] << 8 | data[6]) not in keep):
                 # a backlog (the last read ran out of budget): only the autopilot's datagrams
                 # are worth their decoding until the socket is empty again
                 self.shed_datagrams += 1
@@ -1214,7 +1220,10 @@ class AutopilotLink:
                     return self._odometry(
                         msg, rx, "autopilot", self.local_time_s(msg.time_usec, rx)
                     )
-                return self._mocap(mid, msg, rx)
+                s = self._mocap(mid, msg, rx)
+                if s is not None:  # a pose source: kept during a backlog (MessageReader)
+                    self.reader.keep_senders.add(src_sys << 8 | src_comp)
+                return s
             if from_ap and mid in self._AP_SAMPLE_IDS:
                 return self._from_autopilot(mid, msg, rx)
         except (ValueError, TypeError, OverflowError, AttributeError):

@@ -133,3 +133,43 @@ def test_during_a_backlog_only_the_autopilots_datagrams_are_decoded(link):
     s.close()
     assert got and got[0].rx_t_s > 0
     assert link.reader.shed_datagrams >= 300  # dropped unread, not decoded one by one
+
+
+def test_during_a_backlog_a_known_mocap_senders_poses_still_come_through(link):
+    """The pose source may be a mocap relay, not the autopilot: once it has given a pose,
+    its datagrams are kept during a backlog as the autopilot's are (a flood shed the mocap
+    poses of a hold-world: seen in `bench soak`), while a stranger's are still dropped."""
+    m, ap = _autopilot()
+    dst = ("127.0.0.1", link.conn.port.getsockname()[1])
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+    s.sendto(m.MAVLink_heartbeat_message(2, 12, 128, 0, 4, 3).pack(ap), dst)
+    relay = m.MAVLink(None, srcSystem=1, srcComponent=197)  # a mocap relay
+
+    def odom(t_us: int) -> bytes:
+        nan9 = [float("nan")] * 21
+        return m.MAVLink_odometry_message(
+            t_us, 20, 12, 0.1, 0.2, -0.3, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, nan9, nan9
+        ).pack(relay)
+
+    s.sendto(odom(1000), dst)
+    first = []
+    for _ in range(20):
+        first += [x for x in link.poll(0.05) if getattr(x, "source", "") == "mocap"]
+        if first:
+            break
+    assert link.found and first, "the relay's first pose is read"
+    other = m.MAVLink(None, srcSystem=6, srcComponent=8)
+    for _ in range(600):
+        s.sendto(m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(other), dst)
+    s.sendto(odom(2000), dst)
+    link.reader.budget_s = 0.0005
+    got = []
+    for _ in range(200):
+        got += [x for x in link.poll(0.0) if getattr(x, "source", "") == "mocap"]
+        if got or not link.reader.wait(0.05):
+            break
+    s.close()
+    assert got, "the mocap pose behind the flood was shed"
+    assert got[0].position_ned_m == pytest.approx((0.1, 0.2, -0.3))
+    assert link.reader.shed_datagrams >= 300  # the stranger's datagrams still dropped unread
