@@ -279,7 +279,10 @@ def make_estimator(cfg: Config) -> Any:
         return est
     from estimators.pose_filter import PoseFilter
 
-    sigma = 0.0005 if cfg.pose.source == "mocap" else 0.01
+    # mocap: Vicon-grade samples. autopilot: its EKF's output, already fused and smooth: the
+    # filter only carries it to the tick's time (a 1 cm σ let the IMU-driven prediction
+    # wander 2.5–3 mm from it; tests/companion/test_pose_source_autopilot.py)
+    sigma = 0.0005 if cfg.pose.source == "mocap" else 0.001
     return PoseFilter(position_sigma_m=sigma, stale_after_s=cfg.safety.pose_stale_s)
 
 

@@ -72,9 +72,9 @@ def test_ardupilot_sitl_hold_world_in_wind(tmp_path: Path) -> None:
     _common_checks(s)
     h = s["hold"]
     assert s["wind_changes"] >= HOLD_S / 2.0
-    # the companion adds (almost) nothing to the estimate's own error, on every axis
-    # (the goal is 1.1 over longer holds; a 20 s window is noisier)
-    assert all(r <= 1.25 for r in h["ratio_ours_to_estimate"]), h
+    # the companion adds (almost) nothing to the estimate's own error, on every axis (the
+    # issue's goal; 1.01/1.01/0.98 over a 300 s hold; a 1 cm σ on the estimate gave 1.17–1.22)
+    assert all(r <= 1.1 for r in h["ratio_ours_to_estimate"]), h
     # and it holds much better than no compensation horizontally
     assert all(r < 0.6 for r in h["ratio_ours_to_off"][:2]), h
     # the ArduPilot SITL clock runs within 0.1 % of the host's
