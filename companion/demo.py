@@ -36,7 +36,7 @@ log), its tilt-induced part (``tilt_part_rmse_m``, ``companion.analyze.tilt_part
 short holds (``window_5s_rmse_m``: 5 s windows each scored against its own start).
 Each reports ``disturbance_rms_m``: the RMS (per axis, NED) of the base's true motion.
 
-The runs of the plan go ``parallel`` at a time (1.5 per core, at most 3;
+The runs of the plan go ``parallel`` at a time (one per two cores, at most 3;
 ``DELTA_DEMO_PARALLEL`` overrides): every run is its own world with the same seed and wind.
 "off" uses no pose, so one run of it serves the three hold tables; every run waits the same
 settling time after the arm is up, so all are scored over the same stretch of the wind.
@@ -967,13 +967,14 @@ def print_tables(s: dict[str, Any]) -> None:
 
 
 def _parallel_from_env(cpu_count: int | None = None) -> int:
-    """Worlds run at a time: ``DELTA_DEMO_PARALLEL`` (1–3), else 1.5 per core (at most 3).
+    """Worlds run at a time: ``DELTA_DEMO_PARALLEL`` (1–3), else one per two cores (1–3).
 
-    One world with its companion costs about 45 % of a core (world ≈ 25 %, companion ≈ 20 %
-    at 200 Hz): three at a time on 2 cores kept real time (world pace p99 1–3 ms, 90–99 % of
-    the scored samples kept); one core gets one at a time."""
+    One world with its companion needs up to a core: on a 2-core 2.0 GHz Xeon VM the world
+    took 62–64 % of a core and the companion 48 % at 200 Hz (``python -m sitl.bench``); three
+    at a time there (1.5 per core, the old default, sized on a machine 2.4× faster) left every
+    world behind real time and the demo with nothing it could score."""
     cores = os.cpu_count() if cpu_count is None else cpu_count
-    raw = os.environ.get("DELTA_DEMO_PARALLEL", str(max(1, min(3, (3 * (cores or 1)) // 2))))
+    raw = os.environ.get("DELTA_DEMO_PARALLEL", str(max(1, min(3, (cores or 1) // 2))))
     try:
         n = int(raw)
     except ValueError:

@@ -91,7 +91,7 @@ def test_parallel_setting_from_env(monkeypatch):
 
     monkeypatch.delenv("DELTA_DEMO_PARALLEL", raising=False)
     # 1.5 worlds (with their companions) per core, at most 3
-    assert [demo._parallel_from_env(n) for n in (1, 2, 3, 4, 6, 16)] == [1, 3, 3, 3, 3, 3]
+    assert [demo._parallel_from_env(n) for n in (1, 2, 3, 4, 6, 16)] == [1, 1, 1, 2, 3, 3]
     monkeypatch.setenv("DELTA_DEMO_PARALLEL", "2")
     assert demo._parallel_from_env() == 2
     for bad in ("0", "4", "two"):
