@@ -13,15 +13,21 @@ record is dropped when it is full) and writes them on its own thread through a
   stops logging for good — "log: disk full, logging stopped, control goes on" — and a full
   queue is reported as "log: N records dropped" at most every ``drop_report_s``.
 - The writer flushes when its queue runs empty, so a crash loses at most the records of the
-  last few milliseconds.
+  last ``batch_s`` (20 ms).
+
+Cost on the loop's thread: ``submit`` is one ``deque.append`` (no lock, no wake-up); the
+writer wakes every ``batch_s`` and writes what has piled up, handing the GIL back every
+0.5 ms of work. A ``queue.Queue`` woke the writer for every record (a Condition notify and
+a GIL hand-off per record: at 200 Hz with the .tlog that was ~700 a second and a quarter
+of the companion's CPU).
 """
 
 from __future__ import annotations
 
+import collections
 import errno
 import logging
 import os
-import queue
 import threading
 import time
 from collections.abc import Callable
@@ -30,8 +36,6 @@ from typing import Any, Protocol
 __all__ = ["RecordSink", "LogWriter"]
 
 log = logging.getLogger(__name__)
-
-_STOP = object()
 
 
 class RecordSink(Protocol):
@@ -65,6 +69,7 @@ class LogWriter:
         on_event: Callable[[str], None] = lambda _t: None,
         name: str = "log",
         drop_report_s: float = 10.0,
+        batch_s: float = 0.02,
     ) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be at least 1, got {capacity}")
@@ -78,7 +83,11 @@ class LogWriter:
         self._on_event = on_event
         self.name = name
         self.drop_report_s = drop_report_s
-        self._q: queue.Queue[Any] = queue.Queue(maxsize=capacity)
+        self.capacity = int(capacity)
+        self.batch_s = float(batch_s)
+        # appended by the caller, popped by the writer: both atomic under the GIL
+        self._q: collections.deque[Any] = collections.deque()
+        self._wake = threading.Event()  # set by close(): finish now
         self._dropped = 0
         self._reported_dropped = 0
         self._last_drop_report = -float("inf")
@@ -100,14 +109,10 @@ class LogWriter:
     def submit(self, record: Any) -> bool:
         """Queue one record; never blocks. False when it was dropped (queue full, logging
         stopped or closed)."""
-        if self.stopped_reason is not None or self._closing:
+        if self.stopped_reason is not None or self._closing or len(self._q) >= self.capacity:
             self._dropped += 1
             return False
-        try:
-            self._q.put_nowait(record)
-        except queue.Full:
-            self._dropped += 1
-            return False
+        self._q.append(record)
         return True
 
     def dropped(self) -> int:
@@ -119,13 +124,7 @@ class LogWriter:
             return
         self._closing = True
         deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                self._q.put(_STOP, timeout=max(0.0, deadline - time.monotonic()))
-                break
-            except queue.Full:
-                if time.monotonic() >= deadline:
-                    break
+        self._wake.set()
         self._thread.join(max(0.0, deadline - time.monotonic()))
         if self._thread.is_alive():  # the thread closes the file when it gets there
             log.warning("%s: writer did not finish in %.1f s", self.name, timeout_s)
@@ -159,32 +158,36 @@ class LogWriter:
     def _run(self) -> None:
         q = self._q
         while True:
-            try:
-                rec = q.get(timeout=0.5)
-            except queue.Empty:
+            if not q:
+                if self._closing:
+                    break
+                self._wake.wait(self.batch_s)
                 self._report_drops()
                 continue
-            if rec is _STOP:
-                break
-            if self._sink is None:
-                continue  # logging stopped: drain and forget
-            lost = 1  # the record in hand, until written
-            try:
-                self._bytes += self._sink.write(rec)
-                self.written += 1
-                lost = 0
-                if q.empty():
-                    flush = getattr(self._sink, "flush", None)
-                    if flush is not None:
-                        flush()
-                if self._bytes >= self.max_bytes:
-                    self._close_sink_or_raise()
-                    self._sink = self._open(self._index + 1)
-            except Exception as e:  # noqa: BLE001 - whatever the disk does, control goes on
-                self._dropped += lost
-                self._stop_logging(e)
+            yield_at = time.perf_counter() + 0.0005
+            while q:
+                rec = q.popleft()
+                if self._sink is None:
+                    continue  # logging stopped: drain and forget
+                lost = 1  # the record in hand, until written
+                try:
+                    self._bytes += self._sink.write(rec)
+                    self.written += 1
+                    lost = 0
+                    if not q:
+                        flush = getattr(self._sink, "flush", None)
+                        if flush is not None:
+                            flush()
+                    if self._bytes >= self.max_bytes:
+                        self._close_sink_or_raise()
+                        self._sink = self._open(self._index + 1)
+                except Exception as e:  # noqa: BLE001 - whatever the disk does, control goes on
+                    self._dropped += lost
+                    self._stop_logging(e)
+                if time.perf_counter() >= yield_at:  # hand the GIL to the control loop
+                    time.sleep(0)
+                    yield_at = time.perf_counter() + 0.0005
             self._report_drops()
-            time.sleep(0)  # hand the GIL to the control loop between records
         self._close_sink()
 
     def _close_sink_or_raise(self) -> None:
@@ -198,16 +201,8 @@ class LogWriter:
         log.error("%s: write failed (%s): logging stopped, control goes on", self.name, e)
         self._close_sink()
         # what was queued is lost too
-        n = 0
-        while True:
-            try:
-                item = self._q.get_nowait()
-            except queue.Empty:
-                break
-            if item is _STOP:
-                self._q.put_nowait(_STOP)
-                break
-            n += 1
+        n = len(self._q)
+        self._q.clear()
         self._dropped += n
         self._reported_dropped = self._dropped  # one text says it all
         self._emit(f"{self.name}: {why}, logging stopped, control goes on")
