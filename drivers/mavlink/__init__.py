@@ -1,13 +1,14 @@
-"""MAVLink to the autopilot: connection, fast reader, samples, TIMESYNC (see ``link``)."""
+"""MAVLink to the autopilot: connection, reader, decode table, autopilot state, TIMESYNC,
+assembled by ``link.AutopilotLink`` (see ``link``)."""
 
-from drivers.mavlink.link import (
-    AutopilotLink,
+from drivers.mavlink.connection import (
     LinkError,
-    MessageReader,
     enable_signing,
     load_signing_key,
     open_connection,
 )
+from drivers.mavlink.link import AutopilotLink
+from drivers.mavlink.reader import MessageReader
 from drivers.mavlink.timesync import TimesyncEstimate, TimesyncEstimator
 
 __all__ = [

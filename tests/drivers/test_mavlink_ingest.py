@@ -14,9 +14,9 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from drivers.mavlink.decode import new_attitude, new_imu, new_position  # noqa: E402
 from drivers.mavlink.link import (  # noqa: E402
     AutopilotLink,
-    _builder,
     enable_signing,
     open_connection,
 )
@@ -24,9 +24,6 @@ from drivers.samples import (  # noqa: E402
     AttitudeSample,
     HeartbeatSample,
     ImuSample,
-    LandedState,
-    LandedStateSample,
-    OdometrySample,
     PositionSample,
 )
 
@@ -355,20 +352,21 @@ def test_signed_only_link_does_not_decode_unsigned_pose_directly(rig):
 
 
 @pytest.mark.parametrize(
-    "cls,args",
+    "build,cls,args",
     [
-        (AttitudeSample, (1.0, 2.0, (1.0, 0.0, 0.0, 0.0), (0.1, 0.2, 0.3), "autopilot")),
-        (PositionSample, (1.0, 2.0, (1.0, 2.0, 3.0), None, "autopilot")),
-        (OdometrySample, (1.0, 2.0, (1, 2, 3), (1, 0, 0, 0), None, (0, 0, 1), "mocap")),
-        (ImuSample, (1.0, 2.0, (0, 0, -9.8), (0, 0, 0), "frd", "autopilot")),
-        (ImuSample, (1.0, 2.0, (0, 0, -9.8), (0, 0, 0), "imu", "x", (1.0, 0.0, 0.0, 0.0))),
-        (LandedStateSample, (1.0, 2.0, LandedState.IN_AIR)),
-        (HeartbeatSample, (1.0, 2.0, 1, 1, "px4", True, 4, 129, 4)),
+        (
+            new_attitude,
+            AttitudeSample,
+            (1.0, 2.0, (1.0, 0.0, 0.0, 0.0), (0.1, 0.2, 0.3), "autopilot"),
+        ),
+        (new_position, PositionSample, (1.0, 2.0, (1.0, 2.0, 3.0), None, "autopilot")),
+        (new_imu, ImuSample, (1.0, 2.0, (0, 0, -9.8), (0, 0, 0), "frd", "autopilot")),
+        (new_imu, ImuSample, (1.0, 2.0, (0, 0, -9.8), (0, 0, 0), "imu", "x", (1.0, 0.0, 0.0, 0.0))),
     ],
 )
-def test_builder_makes_the_same_frozen_sample(cls, args):
-    build = _builder(cls)
-    assert build is not cls  # the fast constructor applies to every sample type
+def test_builder_makes_the_same_frozen_sample(build, cls, args):
+    """The pose path's constructors (slots set directly) make the class's own sample."""
+    build = build()
     a, b = build(*args), cls(*args)
     assert type(a) is cls and a == b and hash(a) == hash(b) and repr(a) == repr(b)
     assert dataclasses.astuple(a) == dataclasses.astuple(b)
@@ -378,7 +376,11 @@ def test_builder_makes_the_same_frozen_sample(cls, args):
         build(*args[:2])  # missing fields are an error, as with the class
 
 
-def test_builder_falls_back_to_the_class_when_it_cannot_apply():
+def test_builder_refuses_a_class_whose_fields_changed():
+    """Written out per class: a sample class whose fields differ fails loudly, at link
+    construction, not with a wrong sample."""
+    from drivers.mavlink.decode import _slot_setters
+
     @dataclasses.dataclass(frozen=True, slots=True)
     class Checked:
         x: float
@@ -387,16 +389,21 @@ def test_builder_falls_back_to_the_class_when_it_cannot_apply():
             if self.x < 0:
                 raise ValueError("x")
 
-    assert _builder(Checked) is Checked
+    with pytest.raises(TypeError):
+        _slot_setters(Checked, ("x",))
+    with pytest.raises(TypeError):
+        _slot_setters(AttitudeSample, ("t_s", "rx_t_s"))
 
 
 def test_core_formats_match_pymavlink():
     """The direct decoders' field layouts are pymavlink's (the wire order of common.xml)."""
     from pymavlink.dialects.v20 import common as m
 
-    from drivers.mavlink.link import _DIRECT_CORE
+    from drivers.mavlink.decode import DECODE_TABLE
 
-    for mid, (fmt, names) in _DIRECT_CORE.items():
+    direct = {mid: (r.core, r.fields) for mid, r in DECODE_TABLE.items() if r.core is not None}
+    assert set(direct) == {30, 31, 32, 105}
+    for mid, (fmt, names) in direct.items():
         cls = m.mavlink_map[mid]
         assert tuple(cls.ordered_fieldnames[: len(names)]) == names
         full = struct.Struct(cls.unpacker.format)
