@@ -1,37 +1,53 @@
-"""The arm's tunables as MAVLink parameters: definitions, checked sets, persistence.
+"""The arm's tunables as MAVLink parameters: ONE table, :data:`ARM_PARAMS`.
 
-A :class:`ParamStore` holds typed values for a fixed list of :class:`ParamDef`. A set is
-checked (name known, finite, integer for integer types, within [min, max]), then its
-``apply_fn`` runs, then the value is stored, then the persistence callback runs; if the
-apply or the persistence raises, the old value is restored (and re-applied), so nothing is
-ever half-applied. A read-only parameter (``ParamDef.read_only``: why, and how to change it)
-shows a value fixed at start-up (the config's); a set of another value is refused with that
-reason (the old value stays; re-sending the same value is accepted, nothing to do). The
-parameter protocol itself (PARAM_REQUEST_LIST / _READ / PARAM_SET → PARAM_VALUE) is spoken
-by ``companion.mavlink_component``; this module has no I/O except :class:`TomlParamFile`.
+Each row: name (≤ 16 chars), MAVLink type, default, range, units, description, the config
+path it starts from (and how its value is read from the config), and either a setter (a
+live parameter: how a PARAM_SET reaches the running service) or why it is read-only.
+Everything else is derived from the table: the parameter definitions the protocol serves
+(:func:`default_param_defs`), the start-up values from the config (:func:`param_values`),
+the live setters wired to a service (:func:`param_apply`) and the docs' list
+(:func:`param_table_markdown`). Adding a parameter is one row.
 
-Integer parameters travel in PARAM_VALUE.param_value, a float, in one of two encodings:
-"cast" (the value converted to float: ArduPilot's convention, MAVProxy, pymavlink scripts) or
-"bytewise" (the integer's bytes in the float's bytes: PX4's convention, which QGroundControl
-and MAVSDK use on PX4 and on systems without an ArduPilot autopilot).
-:func:`encode_param_value` / :func:`decode_param_value` convert; integers are limited to
-|v| < 2**24 so that "cast" stays exact.
+Ranges are the config's (companion/config.py), so every valid config value is a valid
+parameter value and the service's start-up values are never dropped for the default.
+Read-only ones show what the service runs with and refuse sets: ARM_LOOP_HZ (the loop's
+period is fixed at start-up) and ARM_STOW_ON_LOSS (the arm always stows on autopilot link
+loss: ``companion.modes``).
+
+The machinery (checked sets, all-or-nothing, persistence, float encodings of integers) is
+``companion.param_store``'s; its names are re-exported here.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
-import os
-import struct
-import tomllib
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from enum import IntEnum
-from pathlib import Path
+from typing import Any
 
-from kinematics.transforms import BASE_POSITION_FRD_DEFAULT_M, Q_FRD_FROM_BASE_DEFAULT, to_euler_zyx
+from kinematics import transforms as tf
+from kinematics.transforms import BASE_POSITION_FRD_DEFAULT_M, Q_FRD_FROM_BASE_DEFAULT
+
+from .param_store import (
+    PARAM_ENCODINGS,
+    PARAM_NAME_MAX,
+    MavParamType,
+    ParamDef,
+    ParamError,
+    ParamSetResult,
+    ParamStore,
+    TomlParamFile,
+    decode_param_value,
+    encode_param_value,
+    float32_decimal,
+    looks_bytewise,
+)
 
 __all__ = [
+    "ARM_PARAMS",
+    "ArmParam",
     "MavParamType",
     "ParamDef",
     "ParamError",
@@ -39,6 +55,9 @@ __all__ = [
     "ParamStore",
     "TomlParamFile",
     "default_param_defs",
+    "param_values",
+    "param_apply",
+    "param_table_markdown",
     "encode_param_value",
     "decode_param_value",
     "looks_bytewise",
@@ -47,363 +66,223 @@ __all__ = [
     "PARAM_ENCODINGS",
 ]
 
-PARAM_ENCODINGS = ("cast", "bytewise")
-
-PARAM_NAME_MAX = 16
-_INT_LIMIT = 1 << 24
+log = logging.getLogger("companion.service")  # the service's start-up messages, as before
 
 
-class MavParamType(IntEnum):
-    """MAV_PARAM_TYPE of common.xml (the ones used here)."""
+class _Live:
+    """The live parameters' setters for one service. All run in the loop's thread (a
+    PARAM_SET is handled while the loop polls its socket, before a tick computes
+    anything), so a tick sees either the old value or the new one."""
 
-    UINT8 = 1
-    INT8 = 2
-    UINT16 = 3
-    INT16 = 4
-    UINT32 = 5
-    INT32 = 6
-    REAL32 = 9
+    def __init__(self, svc: Any) -> None:
+        self.svc = svc
+        # the mount as six numbers; a set replaces one and queues the whole mount for the
+        # next tick (applied atomically between ticks, never half-way through one)
+        m_pos = svc.ctl.base_position_frd_m
+        m_rpy = [math.degrees(a) for a in tf.to_euler_zyx(svc.ctl.q_frd_from_base)]
+        self.mount = [m_pos[0], m_pos[1], m_pos[2], m_rpy[0], m_rpy[1], m_rpy[2]]
 
+    def ctl(self, **kw: Any) -> None:
+        self.svc.ctl = dataclasses.replace(self.svc.ctl, **kw)
 
-_INT_RANGES = {
-    MavParamType.UINT8: (0, 255),
-    MavParamType.INT8: (-128, 127),
-    MavParamType.UINT16: (0, 65535),
-    MavParamType.INT16: (-32768, 32767),
-    MavParamType.UINT32: (0, _INT_LIMIT - 1),
-    MavParamType.INT32: (-_INT_LIMIT + 1, _INT_LIMIT - 1),
-}
+    def lead(self, v: float) -> None:
+        self.svc._lead_s = v if v >= 0.0 else None  # -1: measured
 
+    def mount_at(self, k: int, v: float) -> None:
+        svc, mount = self.svc, self.mount
+        fixed = k >= 3 or svc.cfg.imu.position_base_m is not None
+        if fixed and svc.cfg.pose.source == "imu" and abs(v - mount[k]) > 1e-6:
+            # the IMU filter's sensor rotation (FRD <- base <- IMU) and lever arm are fixed
+            raise ValueError("pose source imu: the IMU mounting is read-only (restart)")
+        mount[k] = v
+        q = tf.from_euler_zyx(*(math.radians(a) for a in mount[3:]))
+        svc._pending_mount = ((mount[0], mount[1], mount[2]), tf.normalize(q))
 
-_INT_FORMATS = {
-    MavParamType.UINT8: "<B",
-    MavParamType.INT8: "<b",
-    MavParamType.UINT16: "<H",
-    MavParamType.INT16: "<h",
-    MavParamType.UINT32: "<I",
-    MavParamType.INT32: "<i",
-}
+    def state_rate(self, v: float) -> None:
+        # the component is created after its parameters (attach_component): none yet, or
+        # none at all (a service without MAVLink), means nothing is sent at any rate
+        if self.svc.component is not None:
+            self.svc.component.set_state_rate_hz(v)
 
+    def pose_timeout(self, v: float) -> None:
+        # both staleness limits at once, in the loop's thread: the raw pose's (thesis) and
+        # the filter's own (ours); the filter checks the value first, so a refused set
+        # changes neither
+        setter = getattr(self.svc.estimator, "set_stale_after_s", None)
+        if setter is not None:
+            setter(v)
+        self.svc.pose.stale_s = v
 
-def encode_param_value(value: float, ptype: MavParamType, encoding: str) -> float:
-    """The float to put in param_value for ``value`` of type ``ptype``."""
-    if ptype == MavParamType.REAL32 or encoding == "cast":
-        return float(value)
-    if encoding != "bytewise":
-        raise ValueError(f"encoding must be one of {PARAM_ENCODINGS}, got {encoding!r}")
-    raw = struct.pack(_INT_FORMATS[ptype], int(value)).ljust(4, b"\x00")
-    return float(struct.unpack("<f", raw)[0])
-
-
-def float32_decimal(raw: float) -> float:
-    """The shortest decimal that is the same float32 as ``raw``: what the sender typed.
-
-    param_value is a float32, so a GCS setting 0.02 sends 0.0199999995…; checked as is, that
-    is below a minimum of 0.02 (and 0.2 is above a maximum of 0.2), and it would be saved
-    as 0.019999999552965164. Non-finite values are returned unchanged."""
-    f = float(raw)
-    if not math.isfinite(f):
-        return f
-    try:
-        want = struct.pack("<f", f)
-    except OverflowError:
-        return f
-    for digits in range(1, 10):
-        d = float(f"{f:.{digits}g}")
-        try:
-            if struct.pack("<f", d) == want:
-                return d
-        except OverflowError:
-            continue
-    return f
+    def link_timeout(self, v: float) -> None:
+        if self.svc.link is not None:  # AutopilotLink: checked at its next housekeeping (10 ms)
+            self.svc.link.link_timeout_s = v
 
 
-def decode_param_value(raw: float, ptype: MavParamType, encoding: str) -> float:
-    """The value carried by param_value ``raw`` (a float) for a parameter of type ``ptype``
-    (REAL32: as :func:`float32_decimal`)."""
-    if ptype == MavParamType.REAL32:
-        return float32_decimal(raw)
-    if encoding == "cast":
-        return float(raw)
-    if encoding != "bytewise":
-        raise ValueError(f"encoding must be one of {PARAM_ENCODINGS}, got {encoding!r}")
-    b = struct.pack("<f", raw)
-    size = struct.calcsize(_INT_FORMATS[ptype])
-    return float(struct.unpack(_INT_FORMATS[ptype], b[:size])[0])
-
-
-def looks_bytewise(raw: float) -> bool:
-    """True if ``raw`` can only be a bytewise-encoded integer: a non-zero denormal float.
-
-    A cast-encoded integer parameter is 0.0 or has |v| ≥ 1, never a denormal, and an integer
-    of up to 23 bits (all of this project's) encodes bytewise as a denormal."""
-    bits = struct.unpack("<I", struct.pack("<f", raw))[0]
-    return bits != 0 and (bits & 0x7F800000) == 0 and not (bits & 0x80000000)
-
-
-class ParamError(ValueError):
-    """A bad parameter definition (or a bad stored value at load time)."""
+Setter = Callable[[_Live, float], None]
 
 
 @dataclass(frozen=True, slots=True)
-class ParamDef:
-    """One parameter. ``apply_fn(value)`` pushes a new value into the running service; it
-    may raise (ValueError or any Exception) to refuse the value. ``read_only``: non-empty
-    for a value that cannot change at run time, saying what to do instead (e.g. "set
-    control.rate_hz in the config and restart"); such a parameter has no apply_fn."""
+class ArmParam:
+    """One row of the table. ``config``: the config path the start-up value comes from,
+    ``from_config(cfg)`` that value (None: the default); ``setter(live, v)`` for a live
+    parameter, else ``read_only``: why not, and what to do instead."""
 
     name: str
     type: MavParamType
     default: float
     min: float
     max: float
+    units: str
     description: str
-    apply_fn: Callable[[float], None] | None = None
+    config: str
+    from_config: Callable[[Any], float] | None
+    setter: Setter | None = None
+    read_only: str = ""
     special: tuple[float, ...] = ()  # values accepted outside [min, max] (e.g. -1 = "auto")
-    read_only: str = ""  # non-empty: refuse sets, with this reason
-
-    def __post_init__(self) -> None:
-        if not self.name or len(self.name) > PARAM_NAME_MAX:
-            raise ParamError(
-                f"parameter name {self.name!r}: 1..{PARAM_NAME_MAX} characters, "
-                f"got {len(self.name)}"
-            )
-        if not self.name.isascii() or not self.name.isprintable() or " " in self.name:
-            raise ParamError(f"parameter name {self.name!r}: printable ASCII without spaces")
-        object.__setattr__(self, "type", MavParamType(self.type))
-        if not (math.isfinite(self.min) and math.isfinite(self.max) and self.min <= self.max):
-            raise ParamError(f"{self.name}: min {self.min} / max {self.max} invalid")
-        if self.type in _INT_RANGES:
-            lo, hi = _INT_RANGES[self.type]
-            if self.min < lo or self.max > hi:
-                raise ParamError(f"{self.name}: range outside {self.type.name} [{lo}, {hi}]")
-        reason = self.check(self.default)
-        if reason:
-            raise ParamError(f"{self.name}: default {self.default}: {reason}")
-        if self.read_only and self.apply_fn is not None:
-            raise ParamError(f"{self.name}: a read-only parameter has no apply_fn")
-
-    @property
-    def is_int(self) -> bool:
-        return self.type != MavParamType.REAL32
-
-    def check(self, value: float) -> str:
-        """'' if ``value`` is acceptable, else the reason (naming the allowed range)."""
-        if not isinstance(value, int | float) or isinstance(value, bool):
-            return f"not a number: {value!r}"
-        if not math.isfinite(value):
-            return "not finite"
-        if self.is_int and float(value) != math.floor(value):
-            return f"{self.type.name} needs an integer"
-        if not (self.min <= value <= self.max) and value not in self.special:
-            extra = "".join(f" or {v:g}" for v in self.special)
-            return f"{value:g} outside [{self.min:g}, {self.max:g}]{extra}"
-        return ""
-
-    def coerce(self, value: float) -> float:
-        return float(int(value)) if self.is_int else float(value)
 
 
-@dataclass(frozen=True, slots=True)
-class ParamSetResult:
-    """Outcome of a set: ``value`` is what the parameter holds afterwards."""
-
-    ok: bool
-    value: float
-    reason: str = ""
+def _mount_rpy_deg(cfg: Any, k: int) -> float:
+    return math.degrees(tf.to_euler_zyx(cfg.mount.q_frd_from_base)[k])
 
 
-class ParamStore:
-    """Typed values for a fixed list of parameter definitions (order = MAVLink index).
-
-    ``values``: initial values (e.g. from the config file); names not defined are refused
-    with ParamError, bad values too (read-only parameters take theirs from here, e.g. the
-    config's). ``persist(values)`` is called with the mapping of all current values of the
-    writable parameters (read-only ones come from the config, not the file) after each
-    accepted change; if it raises, the change is rolled back.
-    """
-
-    def __init__(
-        self,
-        defs: Iterable[ParamDef],
-        *,
-        values: Mapping[str, float] | None = None,
-        persist: Callable[[dict[str, float]], None] | None = None,
-    ) -> None:
-        self._defs: list[ParamDef] = list(defs)
-        self._index: dict[str, int] = {}
-        for i, d in enumerate(self._defs):
-            if d.name in self._index:
-                raise ParamError(f"duplicate parameter {d.name}")
-            self._index[d.name] = i
-        self._values: list[float] = [d.coerce(d.default) for d in self._defs]
-        self._persist = persist
-        for name, v in (values or {}).items():
-            k = self._index.get(name)
-            if k is None:
-                raise ParamError(f"unknown parameter {name!r} in stored values")
-            reason = self._defs[k].check(v)
-            if reason:
-                raise ParamError(f"stored {name}: {reason}")
-            self._values[k] = self._defs[k].coerce(v)
-
-    def __len__(self) -> int:
-        return len(self._defs)
-
-    def __contains__(self, name: object) -> bool:
-        return name in self._index
-
-    def names(self) -> list[str]:
-        return [d.name for d in self._defs]
-
-    def definition(self, name: str) -> ParamDef:
-        return self._defs[self._index[name]]
-
-    def index_of(self, name: str) -> int | None:
-        return self._index.get(name)
-
-    def by_index(self, index: int) -> tuple[ParamDef, float] | None:
-        if 0 <= index < len(self._defs):
-            return self._defs[index], self._values[index]
-        return None
-
-    def get(self, name: str) -> float:
-        return self._values[self._index[name]]
-
-    def as_dict(self) -> dict[str, float]:
-        return {d.name: v for d, v in zip(self._defs, self._values, strict=True)}
-
-    def writable_dict(self) -> dict[str, float]:
-        """The values of the parameters that are not read-only (what is persisted)."""
-        return {d.name: v for d, v in zip(self._defs, self._values, strict=True) if not d.read_only}
-
-    def apply_all(self) -> None:
-        """Push every current value through its apply_fn (at start-up)."""
-        for d, v in zip(self._defs, self._values, strict=True):
-            if d.apply_fn is not None:
-                d.apply_fn(v)
-
-    def set(self, name: str, value: float) -> ParamSetResult:
-        """Check, apply, store, persist: all or nothing."""
-        i = self._index.get(name)
-        if i is None:
-            return ParamSetResult(False, math.nan, f"unknown parameter {name!r}")
-        d = self._defs[i]
-        old = self._values[i]
-        reason = d.check(value)
-        if d.read_only:
-            if not reason and d.coerce(value) == old:
-                return ParamSetResult(True, old)  # the value it has: nothing to change
-            return ParamSetResult(False, old, f"{name} is read-only: {d.read_only}")
-        if reason:
-            return ParamSetResult(False, old, f"{name}: {reason}")
-        new = d.coerce(value)
-        if new == old:
-            return ParamSetResult(True, old)  # idempotent re-send: nothing to do
-        try:
-            if d.apply_fn is not None:
-                d.apply_fn(new)
-        except Exception as e:  # noqa: BLE001 - any refusal by the service
-            self._reapply(d, old)
-            return ParamSetResult(False, old, f"{name}: refused: {e}")
-        self._values[i] = new
-        if self._persist is not None:
-            try:
-                self._persist(self.writable_dict())
-            except Exception as e:  # noqa: BLE001 - disk full, read-only config …
-                self._values[i] = old
-                self._reapply(d, old)
-                return ParamSetResult(False, old, f"{name}: not saved: {e}")
-        return ParamSetResult(True, new)
-
-    @staticmethod
-    def _reapply(d: ParamDef, old: float) -> None:
-        if d.apply_fn is None:
-            return
-        try:
-            d.apply_fn(old)
-        except Exception:  # noqa: BLE001 - old value was accepted before; best effort
-            pass
+def _mount(k: int) -> Setter:
+    return lambda live, v: live.mount_at(k, v)
 
 
-class TomlParamFile:
-    """Persist parameter values into table ``[table]`` of a TOML file, atomically.
+_MNT_P = BASE_POSITION_FRD_DEFAULT_M
+_MNT_R, _MNT_PITCH, _MNT_Y = (math.degrees(v) for v in tf.to_euler_zyx(Q_FRD_FROM_BASE_DEFAULT))
+# integers as INT32: MAVSDK's parameter API knows only INT32 and REAL32
+_R, _I32 = MavParamType.REAL32, MavParamType.INT32
 
-    Other tables of the file are kept (comments are not: tomli-w writes plain TOML), so a
-    separate file beside the main config (e.g. ``params.toml``) is the tidy choice.
-    """
-
-    def __init__(self, path: str | Path, *, table: str = "params") -> None:
-        self.path = Path(path)
-        self.table = table
-
-    def load(self) -> dict[str, float]:
-        if not self.path.exists():
-            return {}
-        with self.path.open("rb") as f:
-            data = tomllib.load(f)
-        tbl = data.get(self.table, {})
-        if not isinstance(tbl, dict):
-            raise ParamError(f"{self.path}: [{self.table}] is not a table")
-        return {str(k): float(v) for k, v in tbl.items()}
-
-    def __call__(self, values: dict[str, float]) -> None:
-        import tomli_w
-
-        data: dict[str, object] = {}
-        if self.path.exists():
-            with self.path.open("rb") as f:
-                data = tomllib.load(f)
-        data[self.table] = {k: (int(v) if float(v).is_integer() else v) for k, v in values.items()}
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        with tmp.open("wb") as f:
-            tomli_w.dump(data, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.path)
+ARM_PARAMS: tuple[ArmParam, ...] = (
+    ArmParam(
+        "ARM_LOOP_HZ", _I32, 200, 10, 1000, "Hz", "control loop rate (Hz), read-only",
+        "control.rate_hz", lambda c: float(round(c.control.rate_hz)),
+        read_only="set control.rate_hz in the config and restart",
+    ),
+    ArmParam(
+        "ARM_STATE_HZ", _I32, 10, 1, 100, "Hz", "state telemetry rate (Hz)",
+        "mavlink.state_rate_hz",
+        lambda c: float(max(1, min(100, round(c.mavlink.state_rate_hz)))),
+        _Live.state_rate,
+    ),
+    ArmParam(
+        "ARM_LEAD_S", _R, -1.0, 0.0, 0.2, "s", "pose prediction lead (s), -1 measured",
+        "control.lead_s", lambda c: c.control.lead_s if c.control.lead_s >= 0.0 else -1.0,
+        _Live.lead, special=(-1.0,),  # -1: measured (loop latency + servo lag)
+    ),
+    ArmParam(
+        "ARM_POSE_TMO_S", _R, 0.2, 0.02, 10.0, "s", "pose older than this is stale (s)",
+        "safety.pose_stale_s", lambda c: c.safety.pose_stale_s, _Live.pose_timeout,
+    ),
+    ArmParam(
+        "ARM_LINK_TMO_S", _R, 2.0, 0.1, 60.0, "s", "autopilot heartbeat timeout (s)",
+        "autopilot.link_timeout_s", lambda c: c.autopilot.link_timeout_s, _Live.link_timeout,
+    ),
+    ArmParam(
+        "ARM_VMAX_M_S", _R, 0.5, 0.01, 10.0, "m/s", "end-effector speed limit (m/s)",
+        "control.max_speed_m_s", lambda c: c.control.max_speed_m_s,
+        lambda live, v: live.ctl(max_speed_m_s=v),
+    ),
+    ArmParam(
+        "ARM_AMAX_M_S2", _R, 4.0, 0.1, 500.0, "m/s^2",
+        "end-effector acceleration limit (m/s^2)",
+        "control.max_accel_m_s2", lambda c: c.control.max_accel_m_s2,
+        lambda live, v: live.ctl(max_accel_m_s2=v),
+    ),
+    ArmParam(
+        "ARM_MNT_X_M", _R, _MNT_P[0], -2.0, 2.0, "m", "base origin in FRD, x (m)",
+        "mount.base_position_frd_m[0]", lambda c: c.mount.base_position_frd_m[0], _mount(0),
+    ),
+    ArmParam(
+        "ARM_MNT_Y_M", _R, _MNT_P[1], -2.0, 2.0, "m", "base origin in FRD, y (m)",
+        "mount.base_position_frd_m[1]", lambda c: c.mount.base_position_frd_m[1], _mount(1),
+    ),
+    ArmParam(
+        "ARM_MNT_Z_M", _R, _MNT_P[2], -2.0, 2.0, "m", "base origin in FRD, z (m)",
+        "mount.base_position_frd_m[2]", lambda c: c.mount.base_position_frd_m[2], _mount(2),
+    ),
+    ArmParam(
+        "ARM_MNT_ROLL_D", _R, _MNT_R, -180.0, 180.0, "deg", "base mount roll (deg)",
+        "mount (roll of q_frd_from_base)", lambda c: _mount_rpy_deg(c, 0), _mount(3),
+    ),
+    ArmParam(
+        "ARM_MNT_PITCH_D", _R, _MNT_PITCH, -90.0, 90.0, "deg", "base mount pitch (deg)",
+        "mount (pitch of q_frd_from_base)", lambda c: _mount_rpy_deg(c, 1), _mount(4),
+    ),
+    ArmParam(
+        "ARM_MNT_YAW_D", _R, _MNT_Y, -180.0, 180.0, "deg", "base mount yaw (deg)",
+        "mount (yaw of q_frd_from_base)", lambda c: _mount_rpy_deg(c, 2), _mount(5),
+    ),
+    ArmParam(
+        "ARM_STOW_ON_LOSS", _I32, 1, 0, 1, "", "stows on autopilot link loss: always 1, read-only",
+        "", None, read_only="the arm always stows when the autopilot link is lost",
+    ),
+)  # fmt: skip
 
 
 def default_param_defs(
     apply: Mapping[str, Callable[[float], None]] | None = None,
 ) -> list[ParamDef]:
-    """The arm's tunables (names ≤ 16 chars). ``apply`` maps names to apply functions.
-
-    Ranges are the config's (companion/config.py), so every valid config value is a valid
-    parameter value and the service's start-up values (``_param_values``) are never dropped
-    for the default. Read-only ones (``ParamDef.read_only``) show what the service runs with
-    and refuse sets: ARM_LOOP_HZ (the loop's period is fixed at start-up) and
-    ARM_STOW_ON_LOSS (the arm always stows on autopilot link loss: ``companion.modes``);
-    an ``apply`` entry for them is an error (ParamError)."""
+    """The arm's parameter definitions (the table's order: the MAVLink index). ``apply``
+    maps names to apply functions (:func:`param_apply`); an entry for a read-only parameter
+    is an error (ParamError)."""
     a = dict(apply or {})
-    mnt_p = BASE_POSITION_FRD_DEFAULT_M
-    mnt_r, mnt_pitch, mnt_y = (math.degrees(v) for v in to_euler_zyx(Q_FRD_FROM_BASE_DEFAULT))
-    # integers as INT32: MAVSDK's parameter API knows only INT32 and REAL32
-    R, I32 = MavParamType.REAL32, MavParamType.INT32
-    rows: list[tuple[str, MavParamType, float, float, float, str]] = [
-        ("ARM_LOOP_HZ", I32, 200, 10, 1000, "control loop rate (Hz), read-only"),
-        ("ARM_STATE_HZ", I32, 10, 1, 100, "state telemetry rate (Hz)"),
-        ("ARM_LEAD_S", R, -1.0, 0.0, 0.2, "pose prediction lead (s), -1 measured"),
-        ("ARM_POSE_TMO_S", R, 0.2, 0.02, 10.0, "pose older than this is stale (s)"),
-        ("ARM_LINK_TMO_S", R, 2.0, 0.1, 60.0, "autopilot heartbeat timeout (s)"),
-        ("ARM_VMAX_M_S", R, 0.5, 0.01, 10.0, "end-effector speed limit (m/s)"),
-        ("ARM_AMAX_M_S2", R, 4.0, 0.1, 500.0, "end-effector acceleration limit (m/s^2)"),
-        ("ARM_MNT_X_M", R, mnt_p[0], -2.0, 2.0, "base origin in FRD, x (m)"),
-        ("ARM_MNT_Y_M", R, mnt_p[1], -2.0, 2.0, "base origin in FRD, y (m)"),
-        ("ARM_MNT_Z_M", R, mnt_p[2], -2.0, 2.0, "base origin in FRD, z (m)"),
-        ("ARM_MNT_ROLL_D", R, mnt_r, -180.0, 180.0, "base mount roll (deg)"),
-        ("ARM_MNT_PITCH_D", R, mnt_pitch, -90.0, 90.0, "base mount pitch (deg)"),
-        ("ARM_MNT_YAW_D", R, mnt_y, -180.0, 180.0, "base mount yaw (deg)"),
-        ("ARM_STOW_ON_LOSS", I32, 1, 0, 1, "stows on autopilot link loss: always 1, read-only"),
-    ]
-    special = {"ARM_LEAD_S": (-1.0,)}  # -1: measured (loop latency + servo lag)
-    read_only = {
-        "ARM_LOOP_HZ": "set control.rate_hz in the config and restart",
-        "ARM_STOW_ON_LOSS": "the arm always stows when the autopilot link is lost",
-    }
-    for name in read_only:
-        if name in a:
-            raise ParamError(f"{name} is read-only: no apply function")
+    for p in ARM_PARAMS:
+        if p.read_only and p.name in a:
+            raise ParamError(f"{p.name} is read-only: no apply function")
     return [
-        ParamDef(n, t, d, lo, hi, desc, a.get(n), special.get(n, ()), read_only.get(n, ""))
-        for n, t, d, lo, hi, desc in rows
+        ParamDef(
+            p.name,
+            p.type,
+            p.default,
+            p.min,
+            p.max,
+            p.description,
+            a.get(p.name),
+            p.special,
+            p.read_only,
+        )  # fmt: skip
+        for p in ARM_PARAMS
     ]
+
+
+def param_values(cfg: Any) -> dict[str, float]:
+    """The start-up values from the config: one per row with a config path, those a
+    parameter cannot hold (outside its range) left at the default."""
+    vals = {p.name: p.from_config(cfg) for p in ARM_PARAMS if p.from_config is not None}
+    if vals["ARM_STATE_HZ"] != cfg.mavlink.state_rate_hz:
+        log.warning(
+            "mavlink.state_rate_hz %g: state telemetry runs at %g Hz (ARM_STATE_HZ: 1..100)",
+            cfg.mavlink.state_rate_hz,
+            vals["ARM_STATE_HZ"],
+        )
+    defs = {d.name: d for d in default_param_defs()}
+    return {k: v for k, v in vals.items() if k in defs and not defs[k].check(v)}
+
+
+def param_apply(svc: Any) -> dict[str, Callable[[float], None]]:
+    """The live parameters: name → function pushing a new value into ``svc`` (a
+    ``CompanionService``). Read-only parameters have none."""
+    live = _Live(svc)
+    return {
+        p.name: (lambda v, f=p.setter: f(live, v))  # type: ignore[misc]
+        for p in ARM_PARAMS
+        if p.setter is not None
+    }
+
+
+def param_table_markdown() -> str:
+    """The docs' list of the parameters, from the table."""
+    lines = [
+        "| name | type | default | range | units | config | live | description |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for p in ARM_PARAMS:
+        rng = f"{p.min:g} … {p.max:g}" + "".join(f" or {v:g}" for v in p.special)
+        live = "yes" if p.setter is not None else f"no: {p.read_only}"
+        lines.append(
+            f"| {p.name} | {p.type.name} | {p.default:g} | {rng} | {p.units} | "
+            f"{p.config or '—'} | {live} | {p.description} |"
+        )
+    return "\n".join(lines) + "\n"

@@ -252,7 +252,7 @@ def test_exception_in_the_loop_torques_off_even_with_stop_policy_hold(chain, tmp
 
 
 def test_no_nan_reaches_a_servo(chain, tmp_path, monkeypatch):
-    import companion.service as service_mod
+    import companion.loop as service_mod
     from companion.controller import step as real_step
 
     svc, _ = _service(chain, tmp_path)
@@ -308,7 +308,7 @@ def test_invalid_config_exits_2_one_line_per_problem_servos_untouched(chain, tmp
 def test_hold_current_holds_what_was_commanded_not_the_sagged_plate(chain, tmp_path):
     """`off` (and every controller): HOLD_CURRENT takes the commanded plate, so the plate does
     not drop by its sag under load once more (issue 13: 1.1 mm in z)."""
-    from companion.service import world_from_base
+    from companion.controller import world_from_base
     from drivers.samples import AttitudeSample, PositionSample
 
     svc, _ = _service(chain, tmp_path, controller="off")

@@ -1,0 +1,202 @@
+"""Command handling: the ArmCommandHandler the MAVLink component calls.
+
+:class:`ArmCommands` answers each ARM_* command (``companion.commands``) against the running
+service's state — the pose, the mode machine, the measured arm — and returns a
+:class:`~companion.commands.CommandResult`; the service forwards its handler methods here
+(``svc.commands``, as cflib's ``cf.commander``). Commands arrive in the loop's thread (the
+component is serviced from the tick), so no lock is needed.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from . import kin
+from .capture import capture_world_point
+from .commands import (
+    ArmFault,
+    ArmMode,
+    ArmStateReport,
+    CommandResult,
+    GoalFrame,
+    MavResult,
+    TrajectoryKind,
+    accepted,
+    denied,
+)
+from .controller import base_from_world, world_from_base
+from .servo_faults import latched_alarms
+from .trajectories import THESIS_SINUSOID, Sinusoid
+
+if TYPE_CHECKING:
+    from .loop import CompanionService
+
+__all__ = ["ArmCommands"]
+
+Vec3 = tuple[float, float, float]
+
+
+class ArmCommands:
+    """The service's command handler (``svc.commands``)."""
+
+    def __init__(self, svc: CompanionService) -> None:
+        self.svc = svc
+
+    def _reachable(self, p_base: Vec3) -> bool:
+        svc = self.svc
+        return kin.workspace_margin_m(svc.geometry, p_base) >= svc.ctl.workspace_margin_m
+
+    def set_mode(self, mode: ArmMode) -> CommandResult:
+        svc = self.svc
+        mode = ArmMode(mode)
+        if mode == ArmMode.HOLD_WORLD and svc.modes.goal_world_ned_m is None:
+            r = self.hold_current()
+            if not r.ok or r.reason:
+                return r
+            return accepted("holding the current position in the world")
+        return svc.modes.request_mode(mode, pose_fresh=svc.pose_fresh)
+
+    def set_goal(self, frame: GoalFrame, xyz_m: Vec3) -> CommandResult:
+        svc = self.svc
+        xyz = (float(xyz_m[0]), float(xyz_m[1]), float(xyz_m[2]))
+        if not all(math.isfinite(c) for c in xyz):
+            return denied("goal is not finite")
+        if GoalFrame(frame) == GoalFrame.BASE:
+            if not self._reachable(xyz):
+                return denied(f"goal {xyz} is outside the workspace (margin included)")
+            return svc.modes.set_goal_base(xyz)
+        pose = svc.body_pose
+        if pose is None or not svc.pose_fresh:
+            return CommandResult(MavResult.TEMPORARILY_REJECTED, "pose is stale")
+        g = base_from_world(xyz, pose, svc.ctl.base_position_frd_m, svc.ctl.q_frd_from_base)
+        if not self._reachable(g):
+            return denied("world goal is outside the workspace from the current pose")
+        return svc.modes.set_goal_world(xyz)
+
+    def hold_current(self) -> CommandResult:
+        svc = self.svc
+        pose = svc.body_pose
+        if pose is None or not svc.pose_fresh:
+            return CommandResult(MavResult.TEMPORARILY_REJECTED, "pose is stale")
+        # what was commanded, not the measured plate: under load the plate sags below its
+        # command, and holding the sagged point would command a sag on top of it (issue 13)
+        p = (svc.modes.last_target_m() if svc._torque_on else None) or svc.fk_base
+        note = ""
+        if svc.modes.mode == ArmMode.STOWED:
+            # the stow point is near the top of the workspace: a small descent would push the
+            # goal into the base plane. Hold the world point at the working pose instead.
+            p = svc.working_pose_m
+            note = (
+                "from STOWED: moving to the working pose "
+                f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, holding the world point there"
+            )
+        if p is None:
+            return CommandResult(MavResult.TEMPORARILY_REJECTED, "arm position unknown")
+        if svc.modes.mode == ArmMode.FAULT:
+            return svc.modes.request_mode(ArmMode.HOLD_WORLD, pose_fresh=True)
+        goal = world_from_base(p, pose, svc.ctl.base_position_frd_m, svc.ctl.q_frd_from_base)
+        if svc.controller_kind == "ours":  # a fixed-lag average, not one pose sample
+            mount_b, mount_q = svc.ctl.base_position_frd_m, svc.ctl.q_frd_from_base
+            avg = capture_world_point(p, svc.pose.recent, pose.t_s, mount_b, mount_q)
+            goal = avg if avg is not None else goal
+        svc.modes.set_goal_world(goal)
+        svc._off_frozen = None
+        r = svc.modes.request_mode(ArmMode.HOLD_WORLD, pose_fresh=True)
+        return accepted(note) if r.ok and note else r
+
+    def start_trajectory(
+        self, kind: TrajectoryKind, *, duration_s: float, amplitude_scale: float
+    ) -> CommandResult:
+        svc = self.svc
+        scale = amplitude_scale if amplitude_scale > 0 else 1.0
+        dur = duration_s if duration_s > 0 else math.inf
+        base = THESIS_SINUSOID
+        if TrajectoryKind(kind) == TrajectoryKind.CIRCLE:
+            base = Sinusoid((0.05, 0.05, 0.0), (0.5, 0.5, 0.0), (0.0, math.pi / 2, 0.0))
+        amp = tuple(a * scale for a in base.amplitude_m)
+        traj = Sinusoid(amp, base.frequency_hz, base.phase_rad, base.centre_m, dur)  # type: ignore[arg-type]
+        # the whole path must lie in the workspace
+        for k in range(200):
+            if not self._reachable(traj.at(k / 100.0).p):
+                return denied("trajectory leaves the workspace at this amplitude")
+        return svc.modes.start_trajectory(traj, svc.clock())
+
+    def stop_trajectory(self) -> CommandResult:
+        svc = self.svc
+        return svc.modes.stop_trajectory()
+
+    def clear_fault(self) -> CommandResult:
+        svc = self.svc
+        if getattr(svc.servos, "port_gone", False):
+            return CommandResult(
+                MavResult.TEMPORARILY_REJECTED, "servo bus is gone: waiting for it to come back"
+            )
+        latched = self._latched_alarms()
+        if latched:
+            # the servo still reports it: clearing now would only fault again on the next read
+            return denied(f"servo alarm still latched ({latched}): reboot the servos first")
+        svc.faults.cleared()  # re-raised by the next servo read if still present
+        return svc.modes.clear_fault(svc.fk_base)
+
+    def _latched_alarms(self) -> str:
+        """The hardware-error bits the latest servo read reported, as text ('' if none)."""
+        svc = self.svc
+        return latched_alarms(svc.arm_state, getattr(svc.servos, "ids", ()))
+
+    def reboot_servos(self) -> CommandResult:
+        svc = self.svc
+        bus = getattr(svc.servos, "bus", None)
+        if bus is None:
+            return CommandResult(MavResult.UNSUPPORTED, "no bus to reboot")
+        try:
+            for sid in getattr(svc.servos, "ids", ()):
+                bus.reboot(sid)
+            svc._torque_on = False
+        except Exception as e:  # noqa: BLE001
+            return CommandResult(MavResult.FAILED, f"reboot failed: {e}")
+        return accepted("servos rebooted; clear the fault to resume")
+
+    def state(self) -> ArmStateReport:
+        svc = self.svc
+        th = svc.theta_meas or (svc.ctl_state.theta_rad if svc.ctl_state else (0.0, 0.0, 0.0))
+        ee_b = svc.fk_base or (0.0, 0.0, 0.0)
+        pose = svc.body_pose
+        ee_w = None
+        if pose is not None and svc.fk_base is not None:
+            ee_w = world_from_base(
+                svc.fk_base, pose, svc.ctl.base_position_frd_m, svc.ctl.q_frd_from_base
+            )
+        goal_w = svc.modes.goal_world_ned_m
+        err = None
+        if goal_w is not None and ee_w is not None:
+            err = (goal_w[0] - ee_w[0], goal_w[1] - ee_w[1], goal_w[2] - ee_w[2])
+        faults = svc.modes.faults
+        if not svc.pose_fresh and svc.modes.mode == ArmMode.HOLD_WORLD:
+            faults |= ArmFault.POSE_LOST
+        if svc.reach.clamped:
+            faults |= ArmFault.IK_INFEASIBLE  # the goal is clamped to the nearest reachable
+        return ArmStateReport(
+            mode=svc.modes.mode,
+            faults=faults,
+            joint_angles_rad=th,
+            ee_base_m=ee_b,
+            ee_world_ned_m=ee_w,
+            goal_base_m=svc.last_cmd.goal_base_m if svc.last_cmd else None,
+            goal_world_ned_m=goal_w,
+            error_m=err,
+            pose_stale=not svc.pose_fresh,
+            trajectory_active=svc.modes.trajectory is not None,
+            fault_text=svc.modes.fault_text,
+            extra={
+                "overruns": float(svc.stats.overruns),
+                "ticks": float(svc.stats.ticks),
+                **self._achieved_rates_hz(),
+            },
+        )
+
+    def _achieved_rates_hz(self) -> dict[str, float]:
+        """``rate_<MESSAGE>_hz``: the rate each configured autopilot stream arrives at."""
+        svc = self.svc
+        rs = getattr(svc.link, "rate_status", None)
+        return {} if rs is None else {f"rate_{r.name}_hz": r.measured_hz for r in rs()}

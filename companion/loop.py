@@ -1,0 +1,670 @@
+"""The control loop: :class:`CompanionService`, the scheduler and the tick.
+
+It owns nothing it did not receive (``companion.service.build_service``, the composition
+root, builds the parts; a test passes a simulated servo chain or a fake link). Its jobs
+beside the tick are each another object's: the pose source (``companion.pose_source``),
+command handling (``companion.command_handler``, ``svc.commands``), the servo fault policy
+(``companion.servo_faults``, ``svc.faults``).
+
+One tick (fixed rate, monotonic deadlines; default 200 Hz):
+
+1. read every waiting MAVLink datagram / IMU frame → samples → estimator (and the raw
+   "latest as received" pose kept for the thesis's way);
+2. the pose of the body at the time the command takes effect: ``ours`` = filter estimate at
+   now + lead; ``thesis`` = the latest sample as received; ``off`` = the world goal frozen
+   into the base frame when HOLD_WORLD is entered;
+3. mode machine → target (base frame) → controller (workspace clamp, limits, IK least
+   travel, joint limits, feed-forward) → one servo transaction (sync write + sync read);
+4. FK of the measured joints → telemetry (ArmComponent) and the tick log.
+
+Waiting between ticks blocks in ``select`` on the MAVLink socket (never spins): a pose
+datagram arriving while waiting is decoded at once, and with ``pose_sync`` the tick runs
+right then (the next deadline is re-phased), so a pose reaches the servos within the
+tick's own compute time instead of waiting up to a period.
+
+Shutdown (SIGINT/SIGTERM or ``request_stop``): stow, then torque off (``servos.stop``).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import logging
+import math
+import select
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from drivers.dynamixel.bus import (
+    CorruptPacketError,
+    DynamixelError,
+    HardwareAlarmError,
+    ServoTimeoutError,
+)
+from kinematics import transforms as tf
+from kinematics.geometry import Geometry
+
+from . import kin
+from .command_handler import ArmCommands
+from .commands import ArmMode, ArmStateReport, CommandResult, GoalFrame, TrajectoryKind
+from .config import Config, working_pose_of
+from .controller import (
+    BodyPose,
+    Command,
+    ControllerSettings,
+    ControllerState,
+    Flags,
+    base_from_world,
+    base_velocity_from_world,
+    initial_state,
+    step,
+    world_from_base,
+)
+from .modes import ModeInputs, ModeMachine, ModeSettings
+from .pose_source import PoseKeeper
+from .reach import ReachEpisodes
+from .servo_faults import ServoFaultPolicy
+from .ticklog import TickLogWriter, TickRecord, TlogWriter
+from .trajectories import Sample
+
+__all__ = ["ServoPort", "LoopStats", "CompanionService"]
+
+log = logging.getLogger("companion.service")  # the loop's messages, as before
+Vec3 = tuple[float, float, float]
+
+
+class ServoPort(Protocol):
+    """What the loop needs from the servos (``drivers.dynamixel.arm.ArmServos``)."""
+
+    def start(self) -> None: ...
+
+    def tick(self, theta_goal_rad: Sequence[float]) -> Any: ...
+
+    def stop(self, policy: Any = None) -> None: ...
+
+
+# ------------------------------------------------------------------------------ loop stats
+
+
+@dataclass
+class LoopStats:
+    ticks: int = 0
+    overruns: int = 0
+    servo_errors: int = 0
+    consecutive_servo_errors: int = 0
+    nonfinite_goals: int = 0  # non-finite servo goals caught before the bus (should stay 0)
+    max_late_s: float = 0.0
+    compute_s: list[float] = field(default_factory=list)
+    pose_to_write_s: list[float] = field(default_factory=list)
+    keep: int = 20000
+
+    def add_compute(self, s: float) -> None:
+        if len(self.compute_s) < self.keep:
+            self.compute_s.append(s)
+
+    def add_latency(self, s: float) -> None:
+        if len(self.pose_to_write_s) < self.keep:
+            self.pose_to_write_s.append(s)
+
+
+# ------------------------------------------------------------------------------ the service
+
+
+class CompanionService:
+    """The control loop + the ArmCommandHandler the MAVLink component calls."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        servos: ServoPort,
+        *,
+        poll_samples: Callable[[float], list[Any]] | None = None,
+        wait_fds: Sequence[int] = (),
+        link: Any = None,
+        component: Any = None,
+        estimator: Any = None,
+        tick_log: TickLogWriter | None = None,
+        tlog: TlogWriter | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        pose_sync: bool = True,
+        log_events: collections.deque[str] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.servos = servos
+        self.geometry: Geometry = cfg.geometry
+        self.clock = clock
+        self.link = link
+        self.component = component
+        self.poll_samples = poll_samples
+        self.wait_fds = list(wait_fds)
+        self.tick_log = tick_log
+        self.tlog = tlog
+        # texts the log writers' threads report (disk full, records dropped): the loop turns
+        # each into one event (log line + STATUSTEXT) at its next tick
+        self.log_events: collections.deque[str] = (
+            log_events if log_events is not None else collections.deque(maxlen=64)
+        )
+        self.pose_sync = pose_sync
+        self.period_s = 1.0 / cfg.control.rate_hz
+        c = cfg.control
+        self.controller_kind = c.controller
+        ours = c.controller == "ours"
+        self.ctl = ControllerSettings(
+            geometry=cfg.geometry,
+            base_position_frd_m=cfg.mount.base_position_frd_m,
+            q_frd_from_base=cfg.mount.q_frd_from_base,
+            workspace_margin_m=c.workspace_margin_m,
+            max_speed_m_s=c.max_speed_m_s,
+            max_accel_m_s2=c.max_accel_m_s2,
+            joint_min_rad=cfg.servos.joint_min_rad,
+            joint_max_rad=cfg.servos.joint_max_rad,
+            feedforward=c.feedforward and ours,
+            motion_limit=c.controller != "thesis",  # the thesis's way has no limiter
+            **(_servo_model_ff(cfg) if ours else {}),
+        )
+        self.modes = ModeMachine(
+            ModeSettings(
+                stow_position_m=c.stow_position_m,
+                transition_speed_m_s=cfg.safety.transition_speed_m_s,
+                stow_after_stale_s=cfg.safety.stow_after_stale_s,
+                auto_stow_on_landed=cfg.safety.auto_stow_on_landed,
+                auto_stow_on_disarmed=cfg.safety.auto_stow_on_disarmed,
+                fault_policy=cfg.servos.fault_policy,
+            ),
+            start_mode=ArmMode[c.start_mode.upper()],
+        )
+        if c.goal_world_ned_m is not None:
+            self.modes.set_goal_world(c.goal_world_ned_m)
+        self.pose = PoseKeeper(
+            cfg.pose.source,
+            estimator if ours else None,
+            stale_s=cfg.safety.pose_stale_s,
+            imu_frame="imu" if cfg.imu.port else "frd",
+            q_frd_from_imu=tf.multiply(cfg.mount.q_frd_from_base, cfg.imu.q_base_from_imu),
+        )
+        self.estimator = estimator
+        self.reach = ReachEpisodes()  # goal out-of-reach episodes: told once each
+        self.working_pose_m = working_pose_of(c, cfg.geometry)  # hold-world from STOWED
+        self.stats = LoopStats()
+        self.faults = ServoFaultPolicy(self.stats, clock)  # when servo errors are a FAULT
+        self.commands = ArmCommands(self)  # the ArmCommandHandler (forwarded below)
+        self.ctl_state: ControllerState | None = None
+        self.last_cmd: Command | None = None
+        self.arm_state: Any = None
+        self.fk_base: Vec3 | None = None
+        self.theta_meas: Vec3 | None = None
+        self.body_pose: BodyPose | None = None
+        self.pose_fresh = False
+        self._off_frozen: Vec3 | None = None
+        self._torque_on = False
+        self._stop_requested = False
+        self._stopped = False
+        self._lead_s = c.lead_s if c.lead_s >= 0.0 else None
+        # a mount change (ARM_MNT_* parameters) waits here for the start of the next tick
+        self._pending_mount: tuple[Vec3, tuple[float, float, float, float]] | None = None
+        self._last_goal: Vec3 | None = None
+        self._last_tick_s: float | None = None
+        self._reconnects_seen = 0
+        self._lat_last_rx = -math.inf
+        self.t_start = clock()
+
+    # ------------------------------------------------------------ lifecycle
+
+    def start(self, *, attempts: int = 5) -> None:
+        """Servo start-up sequence, then one read of where the arm is (retried: a busy bus or
+        a slow simulator may miss a reply)."""
+        bus = getattr(self.servos, "bus", None)
+        loop_timeout = getattr(bus, "timeout_s", None)
+        if loop_timeout is not None:
+            bus.timeout_s = max(loop_timeout, 0.03)  # start-up is not time-critical
+        try:
+            for k in range(attempts):
+                try:
+                    self.servos.start()
+                    self._torque_on = True
+                    st = self.servos.tick(self._hold_goal_from_present())
+                    self._take_arm_state(st)
+                    break
+                except (ServoTimeoutError, CorruptPacketError):
+                    if k == attempts - 1:
+                        raise
+                    time.sleep(0.2)
+        finally:
+            bus = getattr(self.servos, "bus", None)  # a reconnect may have replaced it
+            if loop_timeout is not None and bus is not None:
+                bus.timeout_s = loop_timeout
+        th = self.theta_meas or kin.ik_least_travel(self.geometry, self.cfg.control.stow_position_m)
+        self.ctl_state = initial_state(self.ctl, th)
+        import gc
+
+        gc.collect()
+        gc.freeze()  # long-lived objects out of the collector's way: shorter GC pauses
+
+    def _hold_goal_from_present(self) -> Vec3:
+        # The servos' goal was set to their present position at start-up; re-sending it is a
+        # no-op move. Before the first read we do not know it: read via a zero-move tick.
+        if self.theta_meas is not None:
+            return self.theta_meas
+        start = getattr(self.servos, "present_theta_rad", None)
+        if callable(start):
+            return start()  # type: ignore[no-any-return]
+        bus = getattr(self.servos, "bus", None)
+        cal = getattr(self.servos, "calibration", None)
+        if bus is not None and cal is not None:
+            from drivers.dynamixel.control_table import XM430
+
+            th = [c.theta_rad(bus.read_field(c.servo_id, XM430.PRESENT_POSITION)) for c in cal]
+            return (th[0], th[1], th[2])
+        return kin.ik_least_travel(self.geometry, self.cfg.control.stow_position_m)
+
+    def request_stop(self) -> None:
+        """SIGINT/SIGTERM: stow, then torque off (the loop finishes the sequence)."""
+        self._stop_requested = True
+        self.modes.shutdown()
+
+    def close(self) -> None:
+        if self._stopped:
+            return
+        self._stopped = True
+        try:
+            self.servos.stop(
+                "torque_off" if self.cfg.servos.stop_policy == "torque_off" else "hold"
+            )
+        except Exception:  # noqa: BLE001
+            log.exception("servo stop failed")
+        self._close_logs()
+
+    def _close_logs(self) -> None:
+        for closer in (self.tick_log, self.tlog):
+            if closer is not None:
+                try:
+                    closer.close()
+                except Exception:  # noqa: BLE001
+                    pass
+
+    # ------------------------------------------------------------ the loop
+
+    def run(self, duration_s: float | None = None, *, shutdown_timeout_s: float = 6.0) -> int:
+        """Run ticks at the configured rate until stopped or duration_s; then stow (or give
+        up after shutdown_timeout_s) and torque off."""
+        if self.ctl_state is None:
+            self.start()
+        try:
+            self._run_window(duration_s)
+            if not self._stop_requested:
+                self.request_stop()
+            self._run_window(shutdown_timeout_s, until_stowed=True)
+        except BaseException:
+            # a broken loop cannot be trusted to hold: torque off whatever stop_policy says
+            log.exception("control loop failed: torque off")
+            self._torque_off()
+            self._stopped = True
+            self._close_logs()
+            raise
+        self.close()
+        return 0
+
+    def _run_window(self, duration_s: float | None, *, until_stowed: bool = False) -> None:
+        """The fixed-rate loop for duration_s (None: until request_stop)."""
+        clock = self.clock
+        period = self.period_s
+        t0 = clock()
+        next_t = t0 + period
+        stop_at = None if duration_s is None else t0 + duration_s
+        while True:
+            now = clock()
+            if stop_at is not None and now >= stop_at:
+                return
+            if until_stowed and self.modes.shutdown_complete(self.fk_base):
+                return
+            if not until_stowed and self._stop_requested:
+                return
+            # wait for the deadline in select (pose datagrams are decoded as they arrive)
+            fired_by_pose = self._wait_until(next_t)
+            now = clock()
+            late = now - next_t
+            if late > period:
+                self.stats.overruns += 1
+                next_t = now + period
+            else:
+                next_t = (now + period) if fired_by_pose else (next_t + period)
+            if late > self.stats.max_late_s:
+                self.stats.max_late_s = late
+            self.tick(now, late=max(0.0, late))
+
+    def _wait_until(self, deadline: float) -> bool:
+        """Block until the deadline, consuming samples; True if a new pose cut it short."""
+        fds = self.wait_fds
+        while True:
+            now = self.clock()
+            rem = deadline - now
+            self._ingest(now)
+            if self.pose_sync and self.pose.new_pose:
+                return True
+            if rem <= 0.0:
+                return False
+            if fds:
+                try:
+                    select.select(fds, [], [], rem)
+                except (OSError, ValueError):
+                    time.sleep(min(rem, 0.001))
+            else:
+                time.sleep(rem)
+
+    def _ingest(self, now: float) -> None:
+        if self.poll_samples is None:
+            return
+        try:
+            samples = self.poll_samples(now)
+        except Exception:  # noqa: BLE001 - link errors are logged, never fatal
+            log.exception("sample poll failed")
+            return
+        for s in samples:
+            self.pose.feed(s)
+
+    # ------------------------------------------------------------ one tick
+
+    def tick(self, now: float, *, late: float = 0.0) -> Command | None:
+        t_begin = self.clock()
+        if self._pending_mount is not None:  # ARM_MNT_* sets: all at once, between ticks
+            pos, q = self._pending_mount
+            self._pending_mount = None
+            self.ctl = dataclasses.replace(self.ctl, base_position_frd_m=pos, q_frd_from_base=q)
+        self._ingest(now)
+        self.pose.new_pose = False
+        dt = (
+            self.period_s
+            if self._last_tick_s is None
+            else min(max(now - self._last_tick_s, 1e-4), 0.1)
+        )
+        self._last_tick_s = now
+        if self.ctl_state is None:
+            return None
+        # 2. pose
+        lead = self._lead_s if self._lead_s is not None else self._measured_lead_s()
+        if self.controller_kind == "ours":
+            pose, fresh = self.pose.estimated_pose(now + lead, now)
+        else:
+            pose, fresh = self.pose.raw_pose(now)
+        self.body_pose, self.pose_fresh = pose, fresh
+        link_ok = True if self.link is None else not bool(getattr(self.link, "link_lost", False))
+        # 3. mode → target
+        world_target: Sample | None = None
+        goal_w = self.modes.goal_world_ned_m
+        if goal_w is not None and pose is not None and fresh:
+            mount_b, mount_q = self.ctl.base_position_frd_m, self.ctl.q_frd_from_base
+            if self.controller_kind == "off":
+                if self.modes.mode != ArmMode.HOLD_WORLD or self._off_frozen is None:
+                    self._off_frozen = base_from_world(goal_w, pose, mount_b, mount_q)
+                world_target = Sample(self._off_frozen, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            else:
+                g = base_from_world(goal_w, pose, mount_b, mount_q)
+                v = None
+                if self.controller_kind == "ours":
+                    v = base_velocity_from_world(goal_w, pose, mount_b, mount_q)
+                world_target = Sample(g, v or (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        out = self.modes.update(
+            ModeInputs(
+                now_s=now,
+                world_target=world_target,
+                measured_base_m=self.fk_base,
+                pose_fresh=fresh,
+                link_ok=link_ok,
+                landed=self.pose.landed,
+                armed=self.pose.armed,
+                servo_alarm=self.faults.alarm,
+                alarm_text=self.faults.text,
+            )
+        )
+        self.faults.alarm = False
+        for ev in out.events:
+            self._event(now, ev)
+        cmd: Command | None = None
+        flags = Flags.NONE
+        if out.target is None:
+            if self._torque_on:
+                self._torque_off()
+            goal = self.theta_meas or self.ctl_state.theta_rad
+            self.ctl_state = initial_state(self.ctl, goal)
+        else:
+            if not self._torque_on:
+                self._torque_on_again()
+            tgt = out.target
+            gv = tgt.v if self.controller_kind == "ours" else None
+            self.ctl_state, cmd = step(
+                self.ctl,
+                self.ctl_state,
+                tgt.p,
+                dt,
+                goal_v_base_m_s=gv,
+                gravity_base_m_s2=self._gravity_base(pose),
+            )
+            flags = cmd.flags
+            goal = cmd.theta_goal_rad
+        self._reach_tick(now, cmd)
+        if out.pose_stale:
+            flags |= Flags.POSE_STALE
+        if out.transition:
+            flags |= Flags.TRANSITION
+        self.last_cmd = cmd
+        # 4. servo transaction
+        t_write = self.clock()
+        self._servo_tick(goal)
+        if (
+            self.pose.last_rx_s > -math.inf
+            and cmd is not None
+            and self.pose.last_rx_s > (t_write - 0.5)
+        ):
+            if self.pose.last_rx_s >= self._lat_last_rx + 1e-9:
+                self.stats.add_latency(t_write - self.pose.last_rx_s)
+                self._lat_last_rx = self.pose.last_rx_s
+        self.stats.ticks += 1
+        self.stats.add_compute(t_write - t_begin)
+        # 5. telemetry and log
+        while self.log_events:
+            self._event(now, self.log_events.popleft())
+        if self.component is not None:
+            try:
+                self.component.service(now)
+            except Exception:  # noqa: BLE001
+                log.exception("component service failed")
+        if self.tick_log is not None:
+            self._log_tick(now, out.mode, flags, cmd, goal, dt, late)
+        return cmd
+
+    def _reach_tick(self, now: float, cmd: Command | None) -> None:
+        """Out-of-reach episodes: one STATUSTEXT when one begins, a log line when it ends."""
+        out_of_reach = (
+            cmd is not None
+            and self.modes.mode in (ArmMode.HOLD_WORLD, ArmMode.HOLD_BODY, ArmMode.TRACK)
+            and bool(cmd.flags & (Flags.CLAMPED_WORKSPACE | Flags.JOINT_LIMITED))
+        )
+        short = math.dist(cmd.goal_base_m, cmd.clamped_base_m) if out_of_reach and cmd else 0.0
+        start, end = self.reach.update(now, out_of_reach, short)
+        if start is not None:
+            self._event(now, start)
+        if end is not None:
+            log.info("%s", end)
+            if self.tick_log is not None:
+                self.tick_log.event(now, end)
+
+    def _gravity_base(self, pose: BodyPose | None) -> Vec3:
+        """Gravity in the base frame, R_base←frd R_frd←ned (0, 0, g); the drone level when
+        there is no attitude."""
+        g: Vec3 = (0.0, 0.0, 9.80665)
+        if pose is not None:
+            g = tf.rotate(tf.conjugate(pose.q_ned_from_frd), g)
+        return tf.rotate(tf.conjugate(self.ctl.q_frd_from_base), g)
+
+    def _measured_lead_s(self) -> float:
+        # loop latency: compute from tick start to the write, measured (median of recent)
+        cs = self.stats.compute_s
+        loop = sorted(cs[-50:])[len(cs[-50:]) // 2] if cs else 0.001
+        return loop + (0.0 if self.ctl.feedforward else self.cfg.control.servo_lag_s)
+
+    def _servo_tick(self, goal: Sequence[float]) -> None:
+        if not all(math.isfinite(float(g)) for g in goal):
+            # last line of defence: never a NaN/inf on the bus; keep the last finite goal
+            self.stats.nonfinite_goals += 1
+            if self.stats.nonfinite_goals == 1 or self.stats.nonfinite_goals % 1000 == 0:
+                log.error("non-finite servo goal %r replaced by the last one", tuple(goal))
+            goal = self._last_goal or self.theta_meas or self.ctl_state.theta_rad  # type: ignore[union-attr]
+            if not all(math.isfinite(float(g)) for g in goal):
+                return
+        self._last_goal = (float(goal[0]), float(goal[1]), float(goal[2]))
+        try:
+            st = self.servos.tick(goal)
+            self.faults.transaction_ok()
+            self._take_arm_state(st)
+            self._note_reconnect()
+        except HardwareAlarmError as e:
+            self.faults.hardware_alarm(e)
+            st = getattr(e, "state", None)
+            if st is not None:
+                self._take_arm_state(st)
+        except (DynamixelError, ValueError, OSError) as e:
+            self.faults.transaction_failed(e)
+
+    def _note_reconnect(self) -> None:
+        """The servo port came back (ArmServos reopened it and re-ran start-up: goal :=
+        present, torque on): the arm is held where it is, still in FAULT until cleared."""
+        n = int(getattr(self.servos, "reconnects", 0))
+        if n == self._reconnects_seen:
+            return
+        self._reconnects_seen = n
+        self._torque_on = True
+        self._event(self.clock(), "servo bus back: arm held; clear the fault to resume")
+
+    def _take_arm_state(self, st: Any) -> None:
+        if st is None:
+            return
+        self.arm_state = st
+        th = tuple(float(x) for x in st.theta_rad)
+        if all(math.isfinite(x) for x in th):
+            self.theta_meas = (th[0], th[1], th[2])
+            try:
+                self.fk_base = kin.fk(self.geometry, self.theta_meas)
+            except kin.KinematicsError:
+                self.fk_base = None
+
+    def _torque_off(self) -> None:
+        try:
+            self.servos.stop("torque_off")
+        except Exception:  # noqa: BLE001
+            log.exception("torque off failed")
+        self._torque_on = False
+
+    def _torque_on_again(self) -> None:
+        try:
+            self.servos.start()
+            self._torque_on = True
+            if self.theta_meas is not None:
+                self.ctl_state = initial_state(self.ctl, self.theta_meas)
+        except Exception as e:  # noqa: BLE001
+            self.faults.start_failed(e)
+
+    def _event(self, now: float, text: str) -> None:
+        log.info("%s", text)
+        if self.tick_log is not None:
+            self.tick_log.event(now, text)
+        if self.component is not None:
+            try:
+                self.component.statustext(text)  # prefixes "ARM: ", chunks long texts
+            except Exception:  # noqa: BLE001
+                pass
+
+    def _log_tick(
+        self,
+        now: float,
+        mode: ArmMode,
+        flags: Flags,
+        cmd: Command | None,
+        goal: Sequence[float],
+        dt: float,
+        late: float,
+    ) -> None:
+        pose = self.body_pose
+        ee_w = None
+        if pose is not None and self.fk_base is not None:
+            ee_w = world_from_base(
+                self.fk_base, pose, self.ctl.base_position_frd_m, self.ctl.q_frd_from_base
+            )
+        assert self.tick_log is not None
+        self.tick_log.write(
+            TickRecord(
+                t=now,
+                mode=mode.name,
+                flags=int(flags),
+                ctl=self.controller_kind,
+                goal_b=cmd.goal_base_m if cmd else (math.nan,) * 3,
+                lim_b=cmd.limited_base_m if cmd else (math.nan,) * 3,
+                th_cmd=(float(goal[0]), float(goal[1]), float(goal[2])),
+                th_meas=self.theta_meas,
+                fk_b=self.fk_base,
+                pose_t=pose.t_s if pose else None,
+                pos=pose.position_ned_m if pose else None,
+                q=pose.q_ned_from_frd if pose else None,
+                goal_w=self.modes.goal_world_ned_m,
+                ee_w=ee_w,
+                dt=dt,
+                late=late,
+                ovr=self.stats.overruns,
+                tm=getattr(self.arm_state, "t_s", None),
+            )
+        )
+
+    # ------------------------------------------------------------ ArmCommandHandler
+    # (the MAVLink component's handler is the service: these forward to svc.commands)
+
+    def set_mode(self, mode: ArmMode) -> CommandResult:
+        return self.commands.set_mode(mode)
+
+    def set_goal(self, frame: GoalFrame, xyz_m: Vec3) -> CommandResult:
+        return self.commands.set_goal(frame, xyz_m)
+
+    def hold_current(self) -> CommandResult:
+        return self.commands.hold_current()
+
+    def start_trajectory(
+        self, kind: TrajectoryKind, *, duration_s: float, amplitude_scale: float
+    ) -> CommandResult:
+        return self.commands.start_trajectory(
+            kind, duration_s=duration_s, amplitude_scale=amplitude_scale
+        )
+
+    def stop_trajectory(self) -> CommandResult:
+        return self.commands.stop_trajectory()
+
+    def clear_fault(self) -> CommandResult:
+        return self.commands.clear_fault()
+
+    def reboot_servos(self) -> CommandResult:
+        return self.commands.reboot_servos()
+
+    def state(self) -> ArmStateReport:
+        return self.commands.state()
+
+
+def _servo_model_ff(cfg: Config) -> dict[str, Any]:
+    """Feed-forward terms from the servo model: K = stiffness of the position loop,
+    τ₁ = b/K with b = τ_stall/ω_no_load (back-EMF), τ₂ = J/K (rotor inertia)."""
+    from .controller import servo_stiffness_nm_rad
+
+    s, c = cfg.servos, cfg.control
+    k = servo_stiffness_nm_rad(s.position_p_gain, s.stall_torque_nm)
+    if k <= 0.0:
+        return {
+            "servo_lag_s": max(c.servo_lag_s, 0.0),
+            "servo_accel_ff_s2": max(c.servo_accel_ff_s2, 0.0),
+        }
+    b = s.stall_torque_nm / (s.no_load_speed_rpm * 2.0 * math.pi / 60.0)
+    return {
+        "servo_lag_s": c.servo_lag_s if c.servo_lag_s >= 0.0 else b / k,
+        "servo_accel_ff_s2": (
+            c.servo_accel_ff_s2 if c.servo_accel_ff_s2 >= 0.0 else s.rotor_inertia_kg_m2 / k
+        ),
+        "servo_stiffness_nm_rad": k if c.load_feedforward else 0.0,
+        "friction_nm": s.friction_nm if c.load_feedforward else 0.0,
+    }

@@ -1,0 +1,181 @@
+"""The pose source: samples routed to the estimator, and the latest raw pose kept.
+
+:class:`PoseKeeper` takes every sample the link and the IMU deliver (tick step 1 of
+``companion.loop``) and feeds those of the configured pose source to the estimator made by
+:func:`make_estimator`; it keeps the latest pose as received (the thesis's way), the
+autopilot's armed and landed state, and the recent fresh estimates (for a capture).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
+
+from drivers.samples import (
+    AttitudeSample,
+    HeartbeatSample,
+    ImuSample,
+    LandedState,
+    LandedStateSample,
+    OdometrySample,
+    PositionSample,
+)
+from kinematics import transforms as tf
+
+from .config import Config
+from .controller import BodyPose
+
+__all__ = ["PoseKeeper", "make_estimator"]
+
+log = logging.getLogger("companion.service")  # the loop's messages, as before
+Vec3 = tuple[float, float, float]
+
+
+class PoseKeeper:
+    """Feeds samples to the estimator and keeps the latest raw pose (the thesis's way).
+
+    ``source``: "autopilot" (ATTITUDE_QUATERNION + LOCAL_POSITION_NED or ODOMETRY from the
+    autopilot), "mocap" (ODOMETRY/ATT_POS_MOCAP/VISION_POSITION_ESTIMATE from a relay), "imu"
+    (IMU only: attitude filter + high-passed inertial translation)."""
+
+    def __init__(
+        self,
+        source: str,
+        estimator: Any,
+        *,
+        stale_s: float,
+        imu_frame: str = "frd",
+        q_frd_from_imu: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
+    ) -> None:
+        self.source = source
+        # an external IMU's own orientation is q_ned_from_sensor: ⊗ q_imu_from_frd gives the
+        # drone's attitude (the thesis's way in IMU-only mode uses it as received)
+        self._q_imu_from_frd = tf.conjugate(tf.normalize(q_frd_from_imu))
+        self.imu_frame = imu_frame  # which IMU stream is the pose source (one only)
+        self.estimator = estimator
+        self.stale_s = stale_s
+        self.raw_q: tuple[float, float, float, float] | None = None
+        self.raw_q_t = -math.inf
+        self.raw_q_rx = -math.inf
+        self.raw_p: Vec3 | None = None
+        self.raw_p_t = -math.inf
+        self.raw_p_rx = -math.inf
+        self.last_rx_s = -math.inf  # arrival of the newest pose sample (latency bench)
+        self.new_pose = False
+        self.armed: bool | None = None
+        self.landed: bool | None = None
+        self.n_samples = 0
+        self._imu_has_q = False  # the IMU stream carries its own orientation
+        self.recent: deque[BodyPose] = deque(maxlen=64)  # fresh estimates, for a capture
+
+    def feed(self, s: Any) -> None:
+        if isinstance(s, HeartbeatSample):
+            self.armed = bool(s.armed)
+            return
+        if isinstance(s, LandedStateSample):
+            if s.landed_state in (LandedState.ON_GROUND,):
+                self.landed = True
+            elif s.landed_state in (LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING):
+                self.landed = False
+            return
+        src = self.source
+        use = False
+        if isinstance(s, OdometrySample):
+            want = "mocap" if src == "mocap" else "autopilot"
+            if s.source == want and src != "imu":
+                use = True
+                self.raw_q, self.raw_q_t, self.raw_q_rx = s.q_ned_from_frd, s.t_s, s.rx_t_s
+                self.raw_p, self.raw_p_t, self.raw_p_rx = s.position_ned_m, s.t_s, s.rx_t_s
+        elif isinstance(s, AttitudeSample):
+            # only the configured source's attitude: autopilot, the attitude of the pose;
+            # imu, the autopilot's attitude is that of its own IMU, the raw attitude the
+            # thesis's way uses while the IMU stream carries no orientation of its own (not
+            # fed to our IMU filter); mocap, never (the mocap sample carries the attitude)
+            if src == "autopilot" or (src == "imu" and not self._imu_has_q):
+                self.raw_q, self.raw_q_t, self.raw_q_rx = s.q_ned_from_frd, s.t_s, s.rx_t_s
+            use = src == "autopilot"
+        elif isinstance(s, PositionSample):
+            if src == "autopilot" and s.source == "autopilot":
+                use = True
+                self.raw_p, self.raw_p_t, self.raw_p_rx = s.position_ned_m, s.t_s, s.rx_t_s
+        elif isinstance(s, ImuSample):
+            if s.frame != self.imu_frame:
+                return  # a second IMU stream would feed the filter twice
+            if src == "imu":
+                use = True
+                if s.q_orientation is not None and all(math.isfinite(c) for c in s.q_orientation):
+                    self._imu_has_q = True  # from now on the IMU's own attitude only
+                    q = s.q_orientation
+                    if s.frame == "imu":
+                        q = tf.normalize(tf.multiply(q, self._q_imu_from_frd))
+                    self.raw_q, self.raw_q_t, self.raw_q_rx = q, s.t_s, s.rx_t_s
+                self.raw_p, self.raw_p_t, self.raw_p_rx = (0.0, 0.0, 0.0), s.t_s, s.rx_t_s
+            elif src == "autopilot":
+                use = True  # the pose filter is driven by the IMU between pose samples
+        if not use:
+            return
+        self.n_samples += 1
+        if not isinstance(s, ImuSample) or src == "imu":
+            self.last_rx_s = max(self.last_rx_s, s.rx_t_s)
+            self.new_pose = True
+        if self.estimator is not None:
+            try:
+                self.estimator.update(s)
+            except Exception:  # noqa: BLE001 - a filter must never stop the loop
+                log.exception("estimator update failed")
+
+    def raw_pose(self, now_s: float) -> tuple[BodyPose | None, bool]:
+        """The latest pose as received (thesis): (pose, fresh)."""
+        if self.raw_q is None or self.raw_p is None:
+            return None, False
+        t = min(self.raw_q_t, self.raw_p_t)
+        fresh = now_s - t <= self.stale_s
+        return BodyPose(t, self.raw_p, self.raw_q), fresh
+
+    def estimated_pose(self, t_s: float, now_s: float) -> tuple[BodyPose | None, bool]:
+        """The filter's pose at t_s (extrapolated): (pose, fresh)."""
+        if self.estimator is None:
+            return self.raw_pose(now_s)
+        try:
+            e = self.estimator.estimate_at(t_s)
+        except Exception:  # noqa: BLE001
+            log.exception("estimate_at failed")
+            return None, False
+        vals = (*e.position_ned_m, *e.q_ned_from_frd, *e.velocity_ned_m_s, *e.rates_frd_rad_s)
+        if not all(math.isfinite(v) for v in vals):
+            return None, False
+        fresh = (not e.stale) and e.healthy  # IMU only: healthy once the high-pass settled
+        if self.source != "imu" and e.position_kind == "none":
+            fresh = False
+        pose = BodyPose(
+            t_s, e.position_ned_m, e.q_ned_from_frd, e.velocity_ned_m_s, e.rates_frd_rad_s
+        )
+        if fresh:
+            self.recent.append(pose)
+        else:
+            self.recent.clear()
+        return pose, fresh
+
+
+def make_estimator(cfg: Config) -> Any:
+    """The filter for the configured pose source (estimators package)."""
+    if cfg.pose.source == "imu":
+        from estimators.imu_translation import ImuTranslation
+
+        # external IMU samples come in the sensor frame: FRD ← base ← IMU (mount, config)
+        q_frd_from_imu = tf.multiply(cfg.mount.q_frd_from_base, cfg.imu.q_base_from_imu)
+        est = ImuTranslation(
+            q_frd_from_sensor=q_frd_from_imu,
+            crossover_hz=cfg.pose.imu_crossover_hz,
+            dc_block_hz=cfg.pose.imu_crossover_hz / 5.0,
+            settle_s=cfg.pose.imu_settle_s,
+        )
+        est.set_stale_after_s(cfg.safety.pose_stale_s)  # what ARM_POSE_TMO_S shows
+        return est
+    from estimators.pose_filter import PoseFilter
+
+    sigma = 0.0005 if cfg.pose.source == "mocap" else 0.01
+    return PoseFilter(position_sigma_m=sigma, stale_after_s=cfg.safety.pose_stale_s)
