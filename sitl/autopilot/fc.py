@@ -35,7 +35,7 @@ import math
 import re
 import socket
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -43,10 +43,10 @@ from pymavlink.dialects.v20 import common as mavlink  # MAVLink 2 whatever MAVLI
 
 from kinematics.transforms import to_euler_zyx
 from sitl.autopilot.flavors import Flavor
-from sitl.vehicle.estimate import EstimateSettings
+from sitl.autopilot.params import Param, acceptable, apply_param, make_params
 from sitl.vehicle.multirotor import GRAVITY_M_S2, quat_to_matrix
 from sitl.vehicle.sim import FlightState, VehicleError, VehicleSim
-from sitl.vehicle.wind import WindError, WindSettings
+from sitl.vehicle.wind import WindError
 
 __all__ = [
     "UdpLink",
@@ -70,8 +70,11 @@ _MAGIC = re.compile(b"[\xfd\xfe]")
 # Mocap message choice (param SIM_MOC_MSG): ODOMETRY, ATT_POS_MOCAP, or both.
 MOCAP_MESSAGES = {"odometry": 0, "att_pos_mocap": 1, "both": 2}
 
-# MAV_RESULT
-ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+TEMP_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+DENIED = mavlink.MAV_RESULT_DENIED
+UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+FAILED = mavlink.MAV_RESULT_FAILED
 
 # SYS_STATUS sensor bits: gyro, accel, mag, abs pressure, GPS, motor outputs, AHRS, prearm.
 _SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x8000 | 0x200000 | 0x10000000
@@ -166,15 +169,8 @@ def open_udp_link(
     return UdpLink(name=name, sock=sock, default_streams_hz=dict(default_streams_hz))
 
 
-@dataclass(slots=True)
-class _Param:
-    value: float
-    lo: float
-    hi: float
-
-
 _MSG_IDS: dict[str, int] = {cls.msgname: mid for mid, cls in mavlink.mavlink_map.items()}
-_ON = _Param(1.0, 0.0, 1.0)
+_ON = Param(1.0, 0.0, 1.0)
 
 
 class FlightController:
@@ -212,14 +208,10 @@ class FlightController:
         self.boot_t_s = boot_t_s
         self.sysid = sysid
         self.compid = compid
-        ardu = flavor.name == "ardupilot"
-        self.home_lat_deg = (
-            home_lat_deg if home_lat_deg is not None else (-35.363261 if ardu else 47.397742)
-        )
-        self.home_lon_deg = (
-            home_lon_deg if home_lon_deg is not None else (149.165230 if ardu else 8.545594)
-        )
-        self.home_alt_m = home_alt_m if home_alt_m is not None else (584.0 if ardu else 488.0)
+        h_lat, h_lon, h_alt = flavor.home
+        self.home_lat_deg = home_lat_deg if home_lat_deg is not None else h_lat
+        self.home_lon_deg = home_lon_deg if home_lon_deg is not None else h_lon
+        self.home_alt_m = home_alt_m if home_alt_m is not None else h_alt
         self.mode = flavor.boot_mode
         self.truth_fn = truth_fn
         self.unknown_dropped = 0
@@ -239,8 +231,9 @@ class FlightController:
                 None, srcSystem=sysid, srcComponent=MOCAP_COMPONENT_ID
             )
             self._reset_streams(link, boot_t_s)
-        self.params: dict[str, _Param] = {}
-        self._init_params(mocap_hz, mocap_msg)
+        self.params: dict[str, Param] = make_params(
+            sim, flavor, n_links=len(links), sysid=sysid, mocap_hz=mocap_hz, mocap_msg=mocap_msg
+        )
         self._mocap_next_t_s = boot_t_s
         self._mocap_hb_next_t_s = boot_t_s
         self._builders: dict[str, Callable[[], Any]] = {
@@ -266,101 +259,25 @@ class FlightController:
         self._streamable = {_MSG_IDS[n]: n for n in self._builders if n != "AUTOPILOT_VERSION"}
         for name in flavor.unstreamable:  # SET_MESSAGE_INTERVAL answers DENIED for these
             self._streamable.pop(_MSG_IDS[name], None)
-        if flavor.name != "ardupilot":
+        if not flavor.streams_sim_state:
             self._streamable.pop(_MSG_IDS["SIM_STATE"], None)
         self._now = boot_t_s
         self._cache: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ params
-    def _init_params(self, mocap_hz: float, mocap_msg: int) -> None:
-        w = self.sim.wind.settings
-        e = self.sim.estimator.settings
-        p = self.params
-        p["SIM_WIND_SPD"] = _Param(w.speed_m_s, 0.0, 30.0)
-        p["SIM_WIND_DIR"] = _Param(w.direction_deg, -360.0, 360.0)
-        p["SIM_WIND_TURB"] = _Param(w.turbulence_m_s, 0.0, 10.0)
-        p["SIM_WIND_GUST"] = _Param(w.gust_m_s, 0.0, 20.0)
-        p["SIM_WIND_GRATE"] = _Param(w.gust_rate_hz, 0.0, 5.0)
-        p["SIM_WIND_GDUR"] = _Param(w.gust_duration_s, 0.1, 30.0)
-        p["SIM_EST_POS_NSE"] = _Param(e.pos_noise_m, 0.0, 1.0)
-        p["SIM_EST_POS_BIAS"] = _Param(e.pos_bias_m, 0.0, 5.0)
-        p["SIM_EST_VEL_NSE"] = _Param(e.vel_noise_m_s, 0.0, 1.0)
-        p["SIM_EST_ATT_NSE"] = _Param(e.att_noise_deg, 0.0, 5.0)
-        p["SIM_EST_ATT_BIAS"] = _Param(e.att_bias_deg, 0.0, 10.0)
-        p["SIM_EST_YAW_BIAS"] = _Param(e.yaw_bias_deg, 0.0, 20.0)
-        p["SIM_EST_GYR_NSE"] = _Param(e.gyro_noise_rad_s, 0.0, 1.0)
-        p["SIM_EST_ACC_NSE"] = _Param(e.accel_noise_m_s2, 0.0, 5.0)
-        p["SIM_EST_POS_LAT"] = _Param(e.pos_latency_s * 1e3, 0.0, 500.0)
-        p["SIM_EST_ATT_LAT"] = _Param(e.att_latency_s * 1e3, 0.0, 500.0)
-        p["SIM_MOC_HZ"] = _Param(float(mocap_hz), 0.0, 250.0)
-        p["SIM_MOC_MSG"] = _Param(float(mocap_msg), 0.0, 2.0)
-        p["SIM_MOC_POS_NSE"] = _Param(e.mocap_pos_noise_m, 0.0, 0.1)
-        p["SIM_MOC_ATT_NSE"] = _Param(e.mocap_att_noise_deg, 0.0, 5.0)
-        p["SIM_MOC_LAT"] = _Param(e.mocap_latency_s * 1e3, 0.0, 500.0)
-        if self.flavor.name == "px4":
-            p["MIS_TAKEOFF_ALT"] = _Param(self.sim.takeoff_alt_m, 0.3, 100.0)
-            # MAVLink instance n = link n (0 GCS, 1 companion): PX4 forwards a message only
-            # from an instance with forwarding on to another with forwarding on
-            for i in range(len(self.links)):
-                p[f"MAV_{i}_FORWARD"] = _Param(1.0, 0.0, 1.0)
-            p["MAV_SYS_ID"] = _Param(float(self.sysid), float(self.sysid), float(self.sysid))
-        else:
-            p["PILOT_TKOFF_ALT"] = _Param(self.sim.takeoff_alt_m * 100.0, 30.0, 10000.0)
-            p["SYSID_THISMAV"] = _Param(float(self.sysid), float(self.sysid), float(self.sysid))
-
     def set_param(self, name: str, value: float) -> bool:
         """Set a parameter and apply it; False (nothing changed) when out of range/unknown."""
-        param = self.params.get(name)
-        if param is None or not math.isfinite(value) or not param.lo <= value <= param.hi:
+        if not acceptable(self.params, name, value):
             return False
-        if name == "SIM_MOC_MSG" and value != round(value):
-            return False
+        param = self.params[name]
         old = param.value
         param.value = float(value)
         try:
-            self._apply_params(name)
+            apply_param(self.sim, self.flavor, self.params, name)
         except (WindError, ValueError):
             param.value = old
             return False
         return True
-
-    def _apply_params(self, name: str) -> None:
-        p = {k: v.value for k, v in self.params.items()}
-        if name.startswith("SIM_WIND"):
-            self.sim.set_wind(
-                WindSettings(
-                    speed_m_s=p["SIM_WIND_SPD"],
-                    direction_deg=p["SIM_WIND_DIR"],
-                    turbulence_m_s=p["SIM_WIND_TURB"],
-                    gust_m_s=p["SIM_WIND_GUST"],
-                    gust_rate_hz=p["SIM_WIND_GRATE"],
-                    gust_duration_s=p["SIM_WIND_GDUR"],
-                )
-            )
-        elif name.startswith(("SIM_EST", "SIM_MOC_")) and name not in ("SIM_MOC_HZ", "SIM_MOC_MSG"):
-            e: EstimateSettings = self.sim.estimator.settings
-            self.sim.set_estimate_settings(
-                replace(
-                    e,
-                    pos_noise_m=p["SIM_EST_POS_NSE"],
-                    pos_bias_m=p["SIM_EST_POS_BIAS"],
-                    vel_noise_m_s=p["SIM_EST_VEL_NSE"],
-                    att_noise_deg=p["SIM_EST_ATT_NSE"],
-                    att_bias_deg=p["SIM_EST_ATT_BIAS"],
-                    yaw_bias_deg=p["SIM_EST_YAW_BIAS"],
-                    gyro_noise_rad_s=p["SIM_EST_GYR_NSE"],
-                    accel_noise_m_s2=p["SIM_EST_ACC_NSE"],
-                    pos_latency_s=p["SIM_EST_POS_LAT"] / 1e3,
-                    att_latency_s=p["SIM_EST_ATT_LAT"] / 1e3,
-                    mocap_pos_noise_m=p["SIM_MOC_POS_NSE"],
-                    mocap_att_noise_deg=p["SIM_MOC_ATT_NSE"],
-                    mocap_latency_s=p["SIM_MOC_LAT"] / 1e3,
-                )
-            )
-        elif name == "MIS_TAKEOFF_ALT":
-            self.sim.takeoff_alt_m = p[name]
-        elif name == "PILOT_TKOFF_ALT":
-            self.sim.takeoff_alt_m = p[name] / 100.0
 
     def _param_value_msg(self, name: str) -> Any:
         names = list(self.params)
@@ -639,93 +556,109 @@ class FlightController:
         try:
             result = self._run_command(link, cmd, p)
         except VehicleError:
-            result = DENIED if self.flavor.name == "px4" else FAILED
+            result = self.flavor.refused_result
         ack = mavlink.MAVLink_command_ack_message(cmd, result, 0, 0, src[0], src[1])
         self._send_msg(link, ack)
 
     def _run_command(self, link: UdpLink, cmd: int, p: list[float]) -> int:
+        handler = _COMMANDS.get(cmd)
+        return UNSUPPORTED if handler is None else handler(self, link, cmd, p)
+
+    def _cmd_arm_disarm(self, link: UdpLink, cmd: int, p: list[float]) -> int:
         sim = self.sim
-        if cmd == 400:  # MAV_CMD_COMPONENT_ARM_DISARM
-            if p[0] == 1.0:
-                if sim.armed:
-                    return ACCEPTED
-                if self.mode in ("LAND", "RTL", "AUTO.LAND", "AUTO.RTL"):
-                    return DENIED if self.flavor.name == "px4" else FAILED
-                sim.arm()
+        if p[0] == 1.0:
+            if sim.armed:
                 return ACCEPTED
-            if p[0] == 0.0:
-                sim.disarm(force=p[1] == 21196.0)
-                return ACCEPTED
+            if self.mode in ("LAND", "RTL", "AUTO.LAND", "AUTO.RTL"):
+                return self.flavor.refused_result
+            sim.arm()
+            return ACCEPTED
+        if p[0] == 0.0:
+            sim.disarm(force=p[1] == 21196.0)  # the magic number of a forced disarm
+            return ACCEPTED
+        return DENIED
+
+    def _cmd_takeoff(self, link: UdpLink, cmd: int, p: list[float]) -> int:
+        sim = self.sim
+        need = self.flavor.takeoff_needs_mode
+        if need and self.mode not in need:
+            return FAILED
+        if not sim.armed:
+            return self.flavor.refused_result
+        alt = p[6]
+        if self.flavor.takeoff_alt_is_amsl:
+            alt_rel = (alt - self.home_alt_m) if math.isfinite(alt) else None
+        else:
+            alt_rel = alt if math.isfinite(alt) and alt > 0 else None
+        if sim.in_air and sim.flight_state is not FlightState.LAND:
+            return self.flavor.takeoff_in_air_result
+        sim.takeoff(alt_rel)
+        self.mode = self.flavor.takeoff_mode
+        return ACCEPTED
+
+    def _cmd_land_or_rtl(self, link: UdpLink, cmd: int, p: list[float]) -> int:
+        if not self.sim.armed:
             return DENIED
-        if cmd == 22:  # MAV_CMD_NAV_TAKEOFF
-            need = self.flavor.takeoff_needs_mode
-            if need and self.mode not in need:
-                return FAILED
-            if not sim.armed:
-                return DENIED if self.flavor.name == "px4" else FAILED
-            alt = p[6]
-            if self.flavor.takeoff_alt_is_amsl:
-                alt_rel = (alt - self.home_alt_m) if math.isfinite(alt) else None
-            else:
-                alt_rel = alt if math.isfinite(alt) and alt > 0 else None
-            if sim.in_air and sim.flight_state is not FlightState.LAND:
-                return ACCEPTED if self.flavor.name == "px4" else FAILED
-            sim.takeoff(alt_rel)
-            self.mode = self.flavor.takeoff_mode
-            return ACCEPTED
-        if cmd in (21, 20):  # MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH
-            if not sim.armed:
-                return DENIED
-            sim.land()
-            self.mode = (
-                self.flavor.land_mode
-                if cmd == 21
-                else ("RTL" if self.flavor.name == "ardupilot" else "AUTO.RTL")
-            )
-            return ACCEPTED
-        if cmd == 17:  # MAV_CMD_NAV_LOITER_UNLIM
-            sim.hold()
-            self.mode = "LOITER" if self.flavor.name == "ardupilot" else "AUTO.LOITER"
-            return ACCEPTED
-        if cmd == 176:  # MAV_CMD_DO_SET_MODE
-            if not all(math.isfinite(v) for v in p[:3]):
-                return DENIED
-            if self.flavor.name == "px4":
-                custom = (int(p[1]) << 16) | (int(p[2]) << 24)
-            else:
-                custom = int(p[1])
-            return ACCEPTED if self._set_mode_custom(int(p[0]), custom) else DENIED
-        if cmd == 192:  # MAV_CMD_DO_REPOSITION: lat, lon (deg), alt AMSL
-            if not (math.isfinite(p[4]) and math.isfinite(p[5])):
-                return DENIED
-            alt = p[6] if math.isfinite(p[6]) else self.home_alt_m - sim.estimate.position_ned_m[2]
-            ned = self._geodetic_to_ned(p[4], p[5], alt, 0)
-            self._goto(ned, math.radians(p[3]) if math.isfinite(p[3]) else None)
-            return ACCEPTED
-        if cmd == 511:  # MAV_CMD_SET_MESSAGE_INTERVAL
-            if not math.isfinite(p[0]):
-                return DENIED
-            return self.set_message_interval(link, int(p[0]), p[1])
-        if cmd == 510:  # MAV_CMD_GET_MESSAGE_INTERVAL
+        self.sim.land()
+        land = cmd == mavlink.MAV_CMD_NAV_LAND
+        self.mode = self.flavor.land_mode if land else self.flavor.rtl_mode
+        return ACCEPTED
+
+    def _cmd_loiter_unlim(self, link: UdpLink, cmd: int, p: list[float]) -> int:
+        self.sim.hold()
+        self.mode = self.flavor.loiter_mode
+        return ACCEPTED
+
+    def _cmd_do_set_mode(self, link: UdpLink, cmd: int, p: list[float]) -> int:
+        if not all(math.isfinite(v) for v in p[:3]):
+            return DENIED
+        if self.flavor.px4_custom_mode:
+            custom = (int(p[1]) << 16) | (int(p[2]) << 24)
+        else:
+            custom = int(p[1])
+        return ACCEPTED if self._set_mode_custom(int(p[0]), custom) else DENIED
+
+    def _cmd_do_reposition(self, link: UdpLink, cmd: int, p: list[float]) -> int:
+        """lat, lon (deg), alt AMSL."""
+        if not (math.isfinite(p[4]) and math.isfinite(p[5])):
+            return DENIED
+        alt = p[6] if math.isfinite(p[6]) else self.home_alt_m - self.sim.estimate.position_ned_m[2]
+        ned = self._geodetic_to_ned(p[4], p[5], alt, 0)
+        self._goto(ned, math.radians(p[3]) if math.isfinite(p[3]) else None)
+        return ACCEPTED
+
+    def _cmd_set_message_interval(self, link: UdpLink, cmd: int, p: list[float]) -> int:
+        if not math.isfinite(p[0]):
+            return DENIED
+        return self.set_message_interval(link, int(p[0]), p[1])
+
+    def _cmd_get_message_interval(self, link: UdpLink, cmd: int, p: list[float]) -> int:
+        mid = int(p[0]) if math.isfinite(p[0]) else -1
+        if mid not in self._streamable:
+            return DENIED
+        s = link.streams.get(mid)
+        us = min(int(round(s.interval_s * 1e6)), _MAX_INTERVAL_US) if s else -1
+        self._send_msg(link, mavlink.MAVLink_message_interval_message(mid, us))
+        return ACCEPTED
+
+    def _cmd_request_message(self, link: UdpLink, cmd: int, p: list[float]) -> int:
+        """REQUEST_MESSAGE (param1: the id), REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION."""
+        if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
             mid = int(p[0]) if math.isfinite(p[0]) else -1
-            if mid not in self._streamable:
-                return DENIED
-            s = link.streams.get(mid)
-            us = min(int(round(s.interval_s * 1e6)), _MAX_INTERVAL_US) if s else -1
-            self._send_msg(link, mavlink.MAVLink_message_interval_message(mid, us))
-            return ACCEPTED
-        if cmd in (512, 520, 410):  # REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME
-            mid = int(p[0]) if cmd == 512 and math.isfinite(p[0]) else (148 if cmd == 520 else 242)
-            name = mavlink.mavlink_map[mid].msgname if mid in mavlink.mavlink_map else None
-            if name not in self._builders:
-                return UNSUPPORTED
-            if name == "SIM_STATE" and self.flavor.name != "ardupilot":
-                return UNSUPPORTED
-            self._send_msg(link, self._builders[name]())
-            return ACCEPTED
-        if cmd == 246:  # PREFLIGHT_REBOOT_SHUTDOWN
-            return DENIED
-        return UNSUPPORTED
+        elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            mid = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+        else:
+            mid = mavlink.MAVLINK_MSG_ID_HOME_POSITION
+        name = mavlink.mavlink_map[mid].msgname if mid in mavlink.mavlink_map else None
+        if name not in self._builders:
+            return UNSUPPORTED
+        if name == "SIM_STATE" and not self.flavor.streams_sim_state:
+            return UNSUPPORTED
+        self._send_msg(link, self._builders[name]())
+        return ACCEPTED
+
+    def _cmd_denied(self, link: UdpLink, cmd: int, p: list[float]) -> int:
+        return DENIED
 
     def _set_mode_custom(self, base_mode: int, custom_mode: int) -> bool:
         if not base_mode & 1:  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -750,8 +683,8 @@ class FlightController:
             self.sim.hold(ned, yaw)
         except VehicleError:
             return
-        if self.flavor.name == "px4" and self.mode not in ("OFFBOARD",):
-            self.mode = "AUTO.LOITER"
+        if self.flavor.reposition_mode is not None and self.mode not in ("OFFBOARD",):
+            self.mode = self.flavor.reposition_mode
 
     def _follow_flight_state(self) -> None:
         st = self.sim.flight_state
@@ -759,8 +692,8 @@ class FlightController:
             return
         if self._last_flight_state is FlightState.TAKEOFF and st is FlightState.HOLD:
             self.mode = self.flavor.after_takeoff_mode
-        elif st is FlightState.DISARMED and self.flavor.name == "px4":
-            self.mode = "AUTO.LOITER"  # PX4 leaves Land for Hold once disarmed on the ground
+        elif st is FlightState.DISARMED and self.flavor.disarmed_mode is not None:
+            self.mode = self.flavor.disarmed_mode  # PX4: Land → Hold once disarmed on the ground
         self._last_flight_state = st
 
     # ------------------------------------------------------------------ geodesy
@@ -806,10 +739,14 @@ class FlightController:
 
     def _heartbeat(self) -> Any:
         sim = self.sim
-        base = 1 | 16 | 8  # custom mode, stabilize, guided enabled
+        base = (
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        )
         if sim.armed:
-            base |= 128
-        state = 4 if sim.armed else 3  # MAV_STATE_ACTIVE / STANDBY
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        state = mavlink.MAV_STATE_ACTIVE if sim.armed else mavlink.MAV_STATE_STANDBY
         return mavlink.MAVLink_heartbeat_message(
             self.flavor.mav_type,
             self.flavor.autopilot,
@@ -820,9 +757,7 @@ class FlightController:
         )
 
     def _sys_status(self) -> Any:
-        # ArduPilot reports the geofence "healthy" (no breach) even with no fence present;
-        # MAVProxy's fence module says "fence breach" when that bit is clear.
-        health = _SENSORS | (_GEOFENCE if self.flavor.name == "ardupilot" else 0)
+        health = _SENSORS | (_GEOFENCE if self.flavor.geofence_healthy else 0)
         return mavlink.MAVLink_sys_status_message(
             _SENSORS,
             _SENSORS,
@@ -962,8 +897,8 @@ class FlightController:
             [0] * 8,
             [0] * 8,
             [0] * 8,
-            0x1209 if self.flavor.name == "ardupilot" else 0x26AC,
-            0x5740 if self.flavor.name == "ardupilot" else 0x0011,
+            self.flavor.usb_ids[0],
+            self.flavor.usb_ids[1],
             0x53494D4C0001,
         )
 
@@ -1019,7 +954,7 @@ class FlightController:
         PX4 streams it at 10 Hz on an onboard link, ArduPilot every 10 s on every link
         (its ts1 carries the sysid in the last digits). Answers give ``timesync_rtts_s``."""
         ts1 = int(self.fc_time_s(self._now) * 1e9) // 1000 * 1000
-        if self.flavor.name == "ardupilot":
+        if self.flavor.timesync_ts1_sysid:
             ts1 += self.sysid
         self._ts_sent[ts1] = self.clock()
         if len(self._ts_sent) > 64:
@@ -1037,9 +972,6 @@ class FlightController:
             self.sim.estimator.settings.pos_noise_m,
             8,
         )
-
-    def _mocap_odometry(self) -> Any:
-        return self._mocap_messages(0)[0]
 
     def _mocap_messages(self, which: int | None = None) -> list[Any]:
         """One mocap sample as ODOMETRY (estimator_type MOCAP) and/or ATT_POS_MOCAP
@@ -1154,3 +1086,21 @@ def _param_name(raw: Any) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", "replace")
     return str(raw).split("\x00", 1)[0]
+
+
+# The command table: MAV_CMD → handler(fc, link, command, params 1..7) → MAV_RESULT.
+_COMMANDS: dict[int, Callable[[FlightController, UdpLink, int, list[float]], int]] = {
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: FlightController._cmd_arm_disarm,
+    mavlink.MAV_CMD_NAV_TAKEOFF: FlightController._cmd_takeoff,
+    mavlink.MAV_CMD_NAV_LAND: FlightController._cmd_land_or_rtl,
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: FlightController._cmd_land_or_rtl,
+    mavlink.MAV_CMD_NAV_LOITER_UNLIM: FlightController._cmd_loiter_unlim,
+    mavlink.MAV_CMD_DO_SET_MODE: FlightController._cmd_do_set_mode,
+    mavlink.MAV_CMD_DO_REPOSITION: FlightController._cmd_do_reposition,
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: FlightController._cmd_set_message_interval,
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: FlightController._cmd_get_message_interval,
+    mavlink.MAV_CMD_REQUEST_MESSAGE: FlightController._cmd_request_message,
+    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: FlightController._cmd_request_message,
+    mavlink.MAV_CMD_GET_HOME_POSITION: FlightController._cmd_request_message,
+    mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: FlightController._cmd_denied,
+}

@@ -69,6 +69,27 @@ class Flavor:
     max_interval_hz: float = 0.0
     # a requested stream goes out on this grid (PX4 SIH: its 250 Hz sample updates; 0: none)
     stream_quantum_s: float = 0.0
+    # ---- behaviour that differs (data, not ``name ==`` tests in the FC) ----
+    home: tuple[float, float, float] = (
+        0.0,
+        0.0,
+        0.0,
+    )  # SITL's default home: lat, lon (deg), alt AMSL (m)
+    refused_result: int = 4  # MAV_RESULT of a command refused in this state (4 FAILED, 2 DENIED)
+    takeoff_in_air_result: int = 4  # MAV_RESULT of NAV_TAKEOFF while already flying
+    rtl_mode: str = "RTL"
+    loiter_mode: str = "LOITER"  # MAV_CMD_NAV_LOITER_UNLIM
+    reposition_mode: str | None = None  # mode after a position target (None: unchanged)
+    disarmed_mode: str | None = None  # mode once disarmed on the ground (None: unchanged)
+    px4_custom_mode: bool = False  # DO_SET_MODE param2/3 are PX4's main/sub mode
+    streams_sim_state: bool = False  # SIM_STATE (ArduPilot's SITL truth) is available
+    geofence_healthy: bool = False  # SYS_STATUS reports the geofence bit healthy
+    usb_ids: tuple[int, int] = (0, 0)  # AUTOPILOT_VERSION vendor_id, product_id
+    timesync_ts1_sysid: bool = False  # a TIMESYNC request's ts1 ends in the sysid
+    # the takeoff altitude parameter: name, its units per m (100: cm), range in its units
+    takeoff_alt_param: tuple[str, float, float, float] = ("", 1.0, 0.0, 0.0)
+    sysid_param: str = ""
+    forward_params: bool = False  # MAV_n_FORWARD per link (PX4)
 
     def mode_name(self, custom_mode: int) -> str | None:
         for name, value in self.modes.items():
@@ -119,6 +140,17 @@ ARDUPILOT = Flavor(
     imu_messages=("RAW_IMU", "SCALED_IMU"),
     unstreamable=("ODOMETRY",),  # ArduCopter 4.6.3 answers DENIED for ODOMETRY
     max_interval_hz=250.0,  # the limit between the two measured rates: an assumption
+    home=(-35.363261, 149.165230, 584.0),  # CMAC, ArduPilot SITL's default
+    rtl_mode="RTL",
+    loiter_mode="LOITER",
+    streams_sim_state=True,
+    # ArduPilot reports the geofence "healthy" (no breach) even with no fence present;
+    # MAVProxy's fence module says "fence breach" when that bit is clear.
+    geofence_healthy=True,
+    usb_ids=(0x1209, 0x5740),
+    timesync_ts1_sysid=True,  # its ts1 carries the sysid in the last digits
+    takeoff_alt_param=("PILOT_TKOFF_ALT", 100.0, 30.0, 10000.0),
+    sysid_param="SYSID_THISMAV",
 )
 
 PX4 = Flavor(
@@ -177,6 +209,18 @@ PX4 = Flavor(
     flight_sw_version=(1 << 24) | (15 << 16) | (0 << 8) | 255,  # v1.15.0 official
     imu_messages=("HIGHRES_IMU",),
     stream_quantum_s=0.004,  # SIH publishes at 250 Hz: 200 Hz asked arrives at ~123 Hz
+    home=(47.397742, 8.545594, 488.0),  # Zurich, PX4 SITL's default
+    refused_result=2,  # DENIED
+    takeoff_in_air_result=0,  # ACCEPTED
+    rtl_mode="AUTO.RTL",
+    loiter_mode="AUTO.LOITER",
+    reposition_mode="AUTO.LOITER",  # unless in OFFBOARD
+    disarmed_mode="AUTO.LOITER",  # PX4 leaves Land for Hold once disarmed on the ground
+    px4_custom_mode=True,
+    usb_ids=(0x26AC, 0x0011),
+    takeoff_alt_param=("MIS_TAKEOFF_ALT", 1.0, 0.3, 100.0),
+    sysid_param="MAV_SYS_ID",
+    forward_params=True,
 )
 
 FLAVORS: dict[str, Flavor] = {"ardupilot": ARDUPILOT, "px4": PX4}
