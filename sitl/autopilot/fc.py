@@ -1,11 +1,15 @@
-"""The simulated flight controller on the wire: MAVLink 2 over UDP, routing, streams, commands.
+"""The simulated flight controller on the wire: routing, streams, commands, flight modes.
+
+The parts it is made of, one job a module: ``transport`` (UDP links, peers, encoders),
+``params`` (the SIM_* table and the flavour's parameters), ``telemetry`` (one builder per
+message), ``flavors`` (what differs between ArduPilot and PX4, as data). Here: routing,
+the streams' scheduling, the command table (``_COMMANDS``, keyed by MAV_CMD) and the
+flight modes over ``VehicleSim``.
 
 Links
-    Each ``UdpLink`` is a UDP socket bound on loopback (as ArduPilot SITL's ``--serial`` UDP
-    servers); clients reach it with pymavlink ``udpout:127.0.0.1:PORT`` or MAVSDK
-    ``udpout://127.0.0.1:PORT``. A link answers every peer address it has heard from (up to
-    8), so a client must send first (MAVSDK and MAVProxy send HEARTBEATs by themselves; a
-    bare pymavlink script sends one HEARTBEAT before waiting for the vehicle's).
+    See ``sitl.autopilot.transport``: a client must send first (MAVSDK and MAVProxy send
+    HEARTBEATs by themselves; a bare pymavlink script sends one HEARTBEAT before waiting
+    for the vehicle's).
 
 Routing (the MAVLink routing rules, as ArduPilot's MAVLink_routing; PX4 flavour: only
 between links whose MAV_n_FORWARD is 1, n the link's index: 0 GCS, 1 companion, as PX4
@@ -33,18 +37,16 @@ from __future__ import annotations
 
 import math
 import re
-import socket
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink  # MAVLink 2 whatever MAVLINK20 says
 
-from kinematics.transforms import to_euler_zyx
 from sitl.autopilot.flavors import Flavor
 from sitl.autopilot.params import Param, acceptable, apply_param, make_params
-from sitl.vehicle.multirotor import GRAVITY_M_S2, quat_to_matrix
+from sitl.autopilot.telemetry import Telemetry
+from sitl.autopilot.transport import AutopilotError, Stream, UdpLink, open_udp_link, pack
 from sitl.vehicle.sim import FlightState, VehicleError, VehicleSim
 from sitl.vehicle.wind import WindError
 
@@ -76,97 +78,10 @@ DENIED = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 FAILED = mavlink.MAV_RESULT_FAILED
 
-# SYS_STATUS sensor bits: gyro, accel, mag, abs pressure, GPS, motor outputs, AHRS, prearm.
-_SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x8000 | 0x200000 | 0x10000000
-_GEOFENCE = 0x100000
 _MAX_INTERVAL_US = 2**31 - 1
-# AUTOPILOT_VERSION capabilities: MISSION_FLOAT, PARAM_FLOAT, MISSION_INT, COMMAND_INT,
-# SET_POSITION_TARGET_LOCAL_NED, SET_POSITION_TARGET_GLOBAL_INT, SET_ATTITUDE_TARGET,
-# MAVLINK2, MISSION_FENCE, MISSION_RALLY.
-_CAPABILITIES = 1 | 2 | 4 | 8 | 128 | 256 | 64 | 8192 | 16384 | 32768
 
 # Earth model for the geodetic fields (flat earth around home is plenty for a hover).
 _EARTH_R_M = 6378137.0
-# Magnetic field in NED (gauss), roughly mid-latitude.
-_MAG_NED_GAUSS = np.array([0.21, 0.01, 0.43])
-
-
-def _pack(msg: Any, encoder: Any) -> bytes:
-    """One frame of ``msg`` from ``encoder``'s ids, advancing its sequence number as
-    ``MAVLink.send`` does (a real autopilot numbers its frames; receivers count loss by it)."""
-    data: bytes = msg.pack(encoder)
-    encoder.seq = (encoder.seq + 1) % 256
-    return data
-
-
-class AutopilotError(RuntimeError):
-    """Setup error of the simulated autopilot (bad port, bad flavour)."""
-
-
-@dataclass(slots=True)
-class _Stream:
-    interval_s: float
-    next_t_s: float
-    # PX4's scheduling (quantum_s > 0): checked only at its sample updates (every quantum_s
-    # after boot), sent once more than interval − 0.3 ms has passed since last_s; then
-    # last_s advances by one interval (fixed rate) unless more than 1.5 intervals passed
-    # (MavlinkStream::update). 200 Hz on a 4 ms grid: 8 ms, 125 Hz; 100 Hz: 12/8 ms, 100 Hz.
-    quantum_s: float = 0.0
-    last_s: float = -math.inf
-
-
-@dataclass(slots=True)
-class UdpLink:
-    """One MAVLink channel: a bound UDP socket, its peers, parser, encoders and streams."""
-
-    name: str
-    sock: socket.socket
-    default_streams_hz: dict[str, float]
-    peers: list[tuple[str, int]] = field(default_factory=list)
-    seen: set[tuple[int, int]] = field(default_factory=set)
-    streams: dict[int, _Stream] = field(default_factory=dict)
-    # earliest next_t_s of the streams (tick skips a link with nothing due); -inf after any
-    # change to ``streams`` (FlightController._set_stream), recomputed by the next tick
-    next_due_s: float = -math.inf
-    parser: Any = None
-    encoder: Any = None
-    mocap_encoder: Any = None
-    rx_bytes: int = 0
-    tx_msgs: int = 0
-    dropped: int = 0
-    fixed_url: str | None = None  # set when the link also sends to a fixed address
-
-    @property
-    def port(self) -> int:
-        return int(self.sock.getsockname()[1])
-
-    @property
-    def url(self) -> str:
-        """The string a client passes to pymavlink's ``mavlink_connection``."""
-        return self.fixed_url or f"udpout:127.0.0.1:{self.port}"
-
-    def send(self, data: bytes) -> None:
-        for peer in self.peers:
-            try:
-                self.sock.sendto(data, peer)
-            except OSError:
-                self.dropped += 1
-        self.tx_msgs += 1
-
-
-def open_udp_link(
-    name: str, port: int = 0, *, host: str = "127.0.0.1", default_streams_hz: dict[str, float]
-) -> UdpLink:
-    """Bind a UDP link on host:port (0 = a free port)."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        sock.bind((host, port))
-    except OSError as exc:
-        sock.close()
-        raise AutopilotError(f"cannot bind the {name} link on {host}:{port}: {exc}") from exc
-    sock.setblocking(False)
-    return UdpLink(name=name, sock=sock, default_streams_hz=dict(default_streams_hz))
 
 
 _MSG_IDS: dict[str, int] = {cls.msgname: mid for mid, cls in mavlink.mavlink_map.items()}
@@ -236,26 +151,8 @@ class FlightController:
         )
         self._mocap_next_t_s = boot_t_s
         self._mocap_hb_next_t_s = boot_t_s
-        self._builders: dict[str, Callable[[], Any]] = {
-            "HEARTBEAT": self._heartbeat,
-            "SYS_STATUS": self._sys_status,
-            "EXTENDED_SYS_STATE": self._extended_sys_state,
-            "ATTITUDE": self._attitude,
-            "ATTITUDE_QUATERNION": self._attitude_quaternion,
-            "LOCAL_POSITION_NED": self._local_position_ned,
-            "GLOBAL_POSITION_INT": self._global_position_int,
-            "GPS_RAW_INT": self._gps_raw_int,
-            "HOME_POSITION": self._home_position,
-            "VFR_HUD": self._vfr_hud,
-            "SYSTEM_TIME": self._system_time,
-            "AUTOPILOT_VERSION": self._autopilot_version,
-            "HIGHRES_IMU": self._highres_imu,
-            "SCALED_IMU": self._scaled_imu,
-            "RAW_IMU": self._raw_imu,
-            "ODOMETRY": self._odometry,
-            "SIM_STATE": self._sim_state,
-            "TIMESYNC": self._timesync_request,
-        }
+        self.telemetry = Telemetry(self)
+        self._builders: dict[str, Callable[[], Any]] = self.telemetry.builders()
         self._streamable = {_MSG_IDS[n]: n for n in self._builders if n != "AUTOPILOT_VERSION"}
         for name in flavor.unstreamable:  # SET_MESSAGE_INTERVAL answers DENIED for these
             self._streamable.pop(_MSG_IDS[name], None)
@@ -286,7 +183,7 @@ class FlightController:
         )
 
     # ------------------------------------------------------------------ streams
-    def _set_stream(self, link: UdpLink, msg_id: int, stream: _Stream | None) -> None:
+    def _set_stream(self, link: UdpLink, msg_id: int, stream: Stream | None) -> None:
         """Start (or re-time) one stream of a link, or stop it (None)."""
         if stream is None:
             link.streams.pop(msg_id, None)
@@ -299,7 +196,7 @@ class FlightController:
         link.next_due_s = -math.inf
         for name, hz in link.default_streams_hz.items():
             if hz > 0 and name in _MSG_IDS:
-                self._set_stream(link, _MSG_IDS[name], _Stream(1.0 / hz, t_s))
+                self._set_stream(link, _MSG_IDS[name], Stream(1.0 / hz, t_s))
 
     def set_message_interval(self, link: UdpLink, msg_id: int, interval_us: float) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL on one link; returns the MAV_RESULT."""
@@ -310,7 +207,7 @@ class FlightController:
             return ACCEPTED
         if interval_us == 0:
             hz = link.default_streams_hz.get(self._streamable[msg_id], 0.0)
-            self._set_stream(link, msg_id, _Stream(1.0 / hz, self._now) if hz > 0 else None)
+            self._set_stream(link, msg_id, Stream(1.0 / hz, self._now) if hz > 0 else None)
             return ACCEPTED
         if interval_us < 0 or interval_us > _MAX_INTERVAL_US:
             return DENIED  # MESSAGE_INTERVAL.interval_us is an int32
@@ -318,7 +215,7 @@ class FlightController:
             return DENIED  # ArduCopter 4.6.3 SITL refused 400 Hz (accepted 200 Hz)
         # Capped at the loop rate (the physics step), as ArduPilot caps at its loop rate.
         interval_s = max(interval_us * 1e-6, self.sim.dt_s)
-        self._set_stream(link, msg_id, _Stream(interval_s, self._now, self.flavor.stream_quantum_s))
+        self._set_stream(link, msg_id, Stream(interval_s, self._now, self.flavor.stream_quantum_s))
         return ACCEPTED
 
     def tick(self, t_s: float) -> None:
@@ -347,19 +244,26 @@ class FlightController:
             self._mocap_next_t_s += 1.0 / mocap_hz
             if self._mocap_next_t_s < t_s:
                 self._mocap_next_t_s = t_s + 1.0 / mocap_hz
-            msgs = self._mocap_messages()
+            msgs = self.telemetry.mocap_messages()
             for link in self.links:
                 if link.peers:
                     for msg in msgs:
-                        link.send(_pack(msg, link.mocap_encoder))
+                        link.send(pack(msg, link.mocap_encoder))
             if t_s >= self._mocap_hb_next_t_s:
                 self._mocap_hb_next_t_s = t_s + 1.0
-                hb = mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)
+                hb = mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                    mavlink.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mavlink.MAV_STATE_ACTIVE,
+                    3,  # MAVLink version
+                )
                 for link in self.links:
                     if link.peers:
-                        link.send(_pack(hb, link.mocap_encoder))
+                        link.send(pack(hb, link.mocap_encoder))
 
-    def _px4_reschedule(self, stream: _Stream, t_s: float) -> None:
+    def _px4_reschedule(self, stream: Stream, t_s: float) -> None:
         """After a send at t_s: PX4's next send time on its sample-update grid."""
         iv, q = stream.interval_s, stream.quantum_s
         fixed_rate = t_s - stream.last_s < 1.5 * iv
@@ -372,10 +276,10 @@ class FlightController:
         if msg is None:
             msg = self._builders[name]()
             self._cache[name] = msg
-        link.send(_pack(msg, link.encoder))
+        link.send(pack(msg, link.encoder))
 
     def _send_msg(self, link: UdpLink, msg: Any) -> None:
-        link.send(_pack(msg, link.encoder))
+        link.send(pack(msg, link.encoder))
 
     # ------------------------------------------------------------------ receive
     def handle_readable(self, link: UdpLink) -> None:
@@ -542,7 +446,7 @@ class FlightController:
         for n in names:
             mid = _MSG_IDS[n]
             on = msg.start_stop and rate > 0
-            stream = _Stream(1.0 / min(rate, 1.0 / self.sim.dt_s), self._now) if on else None
+            stream = Stream(1.0 / min(rate, 1.0 / self.sim.dt_s), self._now) if on else None
             self._set_stream(link, mid, stream)
 
     # ------------------------------------------------------------------ commands
@@ -697,7 +601,7 @@ class FlightController:
         self._last_flight_state = st
 
     # ------------------------------------------------------------------ geodesy
-    def _ned_to_geodetic(self, ned: np.ndarray) -> tuple[float, float, float]:
+    def ned_to_geodetic(self, ned: np.ndarray) -> tuple[float, float, float]:
         lat = self.home_lat_deg + math.degrees(ned[0] / _EARTH_R_M)
         lon = self.home_lon_deg + math.degrees(
             ned[1] / (_EARTH_R_M * math.cos(math.radians(self.home_lat_deg)))
@@ -730,345 +634,6 @@ class FlightController:
         """Per link: does it take part in forwarding (PX4 MAV_n_FORWARD; ArduPilot: all)."""
         p = self.params
         return [p.get(f"MAV_{i}_FORWARD", _ON).value != 0 for i in range(len(self.links))]
-
-    def _boot_ms(self) -> int:
-        return int(self.fc_time_s(self._now) * 1e3) & 0xFFFFFFFF
-
-    def _boot_us(self) -> int:
-        return int(self.fc_time_s(self._now) * 1e6)
-
-    def _heartbeat(self) -> Any:
-        sim = self.sim
-        base = (
-            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-            | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-        )
-        if sim.armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        state = mavlink.MAV_STATE_ACTIVE if sim.armed else mavlink.MAV_STATE_STANDBY
-        return mavlink.MAVLink_heartbeat_message(
-            self.flavor.mav_type,
-            self.flavor.autopilot,
-            base,
-            self.flavor.modes[self.mode],
-            state,
-            3,
-        )
-
-    def _sys_status(self) -> Any:
-        health = _SENSORS | (_GEOFENCE if self.flavor.geofence_healthy else 0)
-        return mavlink.MAVLink_sys_status_message(
-            _SENSORS,
-            _SENSORS,
-            health,
-            200,
-            16000,
-            1200 if self.sim.armed else 50,
-            80,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-        )
-
-    def _extended_sys_state(self) -> Any:
-        st = self.sim.flight_state
-        if not self.sim.in_air:
-            landed = 1
-        elif st is FlightState.TAKEOFF:
-            landed = 3
-        elif st is FlightState.LAND:
-            landed = 4
-        else:
-            landed = 2
-        return mavlink.MAVLink_extended_sys_state_message(0, landed)
-
-    def _euler(self) -> tuple[float, float, float]:
-        return to_euler_zyx(self.sim.estimate.q_ned_from_frd)
-
-    def _attitude(self) -> Any:
-        r, p, y = self._euler()
-        w = self.sim.estimate.rates_frd_rad_s
-        return mavlink.MAVLink_attitude_message(self._boot_ms(), r, p, y, w[0], w[1], w[2])
-
-    def _attitude_quaternion(self) -> Any:
-        q = self.sim.estimate.q_ned_from_frd
-        w = self.sim.estimate.rates_frd_rad_s
-        return mavlink.MAVLink_attitude_quaternion_message(
-            self._boot_ms(), q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0, 0.0, 0.0, 0.0]
-        )
-
-    def _local_position_ned(self) -> Any:
-        p = self.sim.estimate.position_ned_m
-        v = self.sim.estimate.velocity_ned_m_s
-        return mavlink.MAVLink_local_position_ned_message(
-            self._boot_ms(), p[0], p[1], p[2], v[0], v[1], v[2]
-        )
-
-    def _global_position_int(self) -> Any:
-        p = self.sim.estimate.position_ned_m
-        v = self.sim.estimate.velocity_ned_m_s
-        lat, lon, alt = self._ned_to_geodetic(p)
-        hdg = int(math.degrees(self._euler()[2]) % 360.0 * 100) % 36000
-        return mavlink.MAVLink_global_position_int_message(
-            self._boot_ms(),
-            int(round(lat * 1e7)),
-            int(round(lon * 1e7)),
-            int(round(alt * 1e3)),
-            int(round(-p[2] * 1e3)),
-            int(round(v[0] * 100)),
-            int(round(v[1] * 100)),
-            int(round(v[2] * 100)),
-            hdg,
-        )
-
-    def _gps_raw_int(self) -> Any:
-        p = self.sim.body.state.position_ned_m
-        lat, lon, alt = self._ned_to_geodetic(p)
-        v = self.sim.body.state.velocity_ned_m_s
-        gs = math.hypot(v[0], v[1])
-        cog = int(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100) % 36000
-        return mavlink.MAVLink_gps_raw_int_message(
-            self._boot_us(),
-            6,
-            int(lat * 1e7),
-            int(lon * 1e7),
-            int(alt * 1e3),
-            70,
-            90,
-            int(gs * 100),
-            cog,
-            18,
-            int(alt * 1e3),
-            20,
-            30,
-            10,
-            0,
-            0,
-        )
-
-    def _home_position(self) -> Any:
-        return mavlink.MAVLink_home_position_message(
-            int(self.home_lat_deg * 1e7),
-            int(self.home_lon_deg * 1e7),
-            int(self.home_alt_m * 1e3),
-            0.0,
-            0.0,
-            0.0,
-            [1.0, 0.0, 0.0, 0.0],
-            0.0,
-            0.0,
-            0.0,
-            self._boot_us(),
-        )
-
-    def _vfr_hud(self) -> Any:
-        e = self.sim.estimate
-        v = e.velocity_ned_m_s
-        hdg = int(math.degrees(self._euler()[2]) % 360.0)
-        thr = float(np.sum(self.sim.body.state.motor_thrust_n)) / (
-            6 * self.sim.config.params.motor_max_thrust_n
-        )
-        air = self.sim.body.state.velocity_ned_m_s - self.sim.wind.wind_ned_m_s
-        return mavlink.MAVLink_vfr_hud_message(
-            float(math.hypot(air[0], air[1])),
-            float(math.hypot(v[0], v[1])),
-            hdg,
-            int(thr * 100),
-            float(self.home_alt_m - e.position_ned_m[2]),
-            float(-v[2]),
-        )
-
-    def _system_time(self) -> Any:
-        import time
-
-        return mavlink.MAVLink_system_time_message(int(time.time() * 1e6), self._boot_ms())
-
-    def _autopilot_version(self) -> Any:
-        return mavlink.MAVLink_autopilot_version_message(
-            _CAPABILITIES,
-            self.flavor.flight_sw_version,
-            0,
-            0,
-            0,
-            [0] * 8,
-            [0] * 8,
-            [0] * 8,
-            self.flavor.usb_ids[0],
-            self.flavor.usb_ids[1],
-            0x53494D4C0001,
-        )
-
-    def _mag_frd(self) -> np.ndarray:
-        r = quat_to_matrix(self.sim.body.state.q_ned_from_frd)
-        return r.T @ _MAG_NED_GAUSS
-
-    def _pressure_hpa(self) -> float:
-        alt = self.home_alt_m - self.sim.body.state.position_ned_m[2]
-        return 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
-
-    def _highres_imu(self) -> Any:
-        e = self.sim.estimate
-        a, g, m = e.accel_frd_m_s2, e.gyro_frd_rad_s, self._mag_frd()
-        pa = self._pressure_hpa()
-        return mavlink.MAVLink_highres_imu_message(
-            self._boot_us(),
-            a[0],
-            a[1],
-            a[2],
-            g[0],
-            g[1],
-            g[2],
-            m[0],
-            m[1],
-            m[2],
-            pa,
-            0.0,
-            float(self.home_alt_m - self.sim.body.state.position_ned_m[2]),
-            35.0,
-            0x1FFF,
-            0,
-        )
-
-    def _imu_ints(self) -> tuple[list[int], list[int], list[int]]:
-        e = self.sim.estimate
-        acc = [int(round(v * 1000.0 / GRAVITY_M_S2)) for v in e.accel_frd_m_s2]
-        gyr = [int(round(v * 1000.0)) for v in e.gyro_frd_rad_s]
-        mag = [int(round(v * 1000.0)) for v in self._mag_frd()]
-        clip = lambda v: max(-32768, min(32767, v))  # noqa: E731
-        return [clip(v) for v in acc], [clip(v) for v in gyr], [clip(v) for v in mag]
-
-    def _scaled_imu(self) -> Any:
-        a, g, m = self._imu_ints()
-        return mavlink.MAVLink_scaled_imu_message(self._boot_ms(), *a, *g, *m, 3500)
-
-    def _raw_imu(self) -> Any:
-        a, g, m = self._imu_ints()
-        return mavlink.MAVLink_raw_imu_message(self._boot_us(), *a, *g, *m, 0, 3500)
-
-    def _timesync_request(self) -> Any:
-        """TIMESYNC request (tc1 = 0, ts1 = our boot time in ns), as both autopilots send:
-        PX4 streams it at 10 Hz on an onboard link, ArduPilot every 10 s on every link
-        (its ts1 carries the sysid in the last digits). Answers give ``timesync_rtts_s``."""
-        ts1 = int(self.fc_time_s(self._now) * 1e9) // 1000 * 1000
-        if self.flavor.timesync_ts1_sysid:
-            ts1 += self.sysid
-        self._ts_sent[ts1] = self.clock()
-        if len(self._ts_sent) > 64:
-            self._ts_sent.pop(next(iter(self._ts_sent)))
-        return mavlink.MAVLink_timesync_message(0, ts1)
-
-    def _odometry(self) -> Any:
-        e = self.sim.estimate
-        return _odometry_msg(
-            self._boot_us(),
-            e.position_ned_m,
-            e.q_ned_from_frd,
-            e.velocity_ned_m_s,
-            e.rates_frd_rad_s,
-            self.sim.estimator.settings.pos_noise_m,
-            8,
-        )
-
-    def _mocap_messages(self, which: int | None = None) -> list[Any]:
-        """One mocap sample as ODOMETRY (estimator_type MOCAP) and/or ATT_POS_MOCAP
-        (param SIM_MOC_MSG: 0 ODOMETRY, 1 ATT_POS_MOCAP, 2 both), from compid 197."""
-        est = self.sim.estimator
-        pos, q, vel, rates = est.mocap()
-        kind = int(self.params["SIM_MOC_MSG"].value) if which is None else which
-        t_us = self._boot_us()
-        out = []
-        if kind in (0, 2):
-            sigma = est.settings.mocap_pos_noise_m
-            out.append(_odometry_msg(t_us, pos, q, vel, rates, sigma, 6))
-        if kind in (1, 2):
-            pv = max(est.settings.mocap_pos_noise_m, 1e-4) ** 2
-            av = max(math.radians(est.settings.mocap_att_noise_deg), 1e-4) ** 2
-            cov = [float("nan")] * 21
-            for i, val in zip((0, 6, 11, 15, 18, 20), (pv, pv, pv, av, av, av), strict=True):
-                cov[i] = val
-            out.append(
-                mavlink.MAVLink_att_pos_mocap_message(
-                    t_us, [q[0], q[1], q[2], q[3]], pos[0], pos[1], pos[2], cov
-                )
-            )
-        return out
-
-    def _sim_state(self) -> Any:
-        s = self.sim.body.state
-        q = s.q_ned_from_frd
-        roll, pitch, yaw = to_euler_zyx(q)
-        lat, lon, alt = self._ned_to_geodetic(s.position_ned_m)
-        f, g, v = s.specific_force_frd_m_s2, s.rates_frd_rad_s, s.velocity_ned_m_s
-        return mavlink.MAVLink_sim_state_message(
-            q[0],
-            q[1],
-            q[2],
-            q[3],
-            roll,
-            pitch,
-            yaw,
-            f[0],
-            f[1],
-            f[2],
-            g[0],
-            g[1],
-            g[2],
-            lat,
-            lon,
-            alt,
-            0.0,
-            0.0,
-            v[0],
-            v[1],
-            v[2],
-            int(lat * 1e7),
-            int(lon * 1e7),
-        )
-
-
-def _odometry_msg(
-    t_us: int,
-    p: np.ndarray,
-    q: np.ndarray,
-    v_ned: np.ndarray,
-    w: np.ndarray,
-    pos_sigma_m: float,
-    estimator_type: int,
-) -> Any:
-    # Velocity in the child frame (body FRD), as PX4 sends it.
-    v_frd = quat_to_matrix(q).T @ v_ned
-    pv = max(pos_sigma_m, 1e-4) ** 2
-    av = math.radians(0.1) ** 2
-    cov = [float("nan")] * 21
-    for i, val in zip((0, 6, 11, 15, 18, 20), (pv, pv, pv, av, av, av), strict=True):
-        cov[i] = val
-    vcov = [float("nan")] * 21
-    for i in (0, 6, 11, 15, 18, 20):
-        vcov[i] = 1e-4
-    return mavlink.MAVLink_odometry_message(
-        t_us,
-        1,
-        12,
-        p[0],
-        p[1],
-        p[2],
-        [q[0], q[1], q[2], q[3]],
-        v_frd[0],
-        v_frd[1],
-        v_frd[2],
-        w[0],
-        w[1],
-        w[2],
-        cov,
-        vcov,
-        0,
-        estimator_type,
-        100,
-    )
 
 
 def _timesync_target(frame: bytes) -> tuple[int, int]:
