@@ -8,12 +8,6 @@ import sys
 import pytest
 
 
-def _kept_pace(entry):
-    h = entry.get("health", {})
-    lag = h.get("world_pace_lag_p99_ms")
-    return lag is not None and lag < 10.0 and (h.get("companion_servo_errors") or 0) < 20
-
-
 @pytest.mark.slow
 def test_demo_json_contract_and_hold_world(tmp_path):
     env = dict(os.environ, HOME=str(tmp_path), MAVLINK20="1")
@@ -54,31 +48,29 @@ def test_demo_json_contract_and_hold_world(tmp_path):
         assert sorted(hw[c]["band_rmse_m"]) == ["0p5_5_hz", "gt_5_hz", "lt_0p5_hz"]
         assert len(hw[c]["tilt_part_rmse_m"]) == 3 and len(hw[c]["window_5s_rmse_m"]) == 3
         assert 0.0 <= hw[c]["rate_limited_fraction"] <= 1.0
-    if not all(_kept_pace(hw[c]) for c in ("off", "thesis", "ours")):
-        # scored on a world that fell behind real time: the JSON contract holds (above), the
-        # controllers cannot be judged (its health block says how far behind)
-        pytest.skip(f"the simulated world did not keep pace: {hw['ours'].get('health')}")
+    # The demo scores only the ticks at which the simulated world kept real time (it drops
+    # ±50 ms around every late step, and refuses to score, above, when nothing is left): what
+    # it scored is judged, and a miss fails. Each message carries the run's health block so a
+    # reader sees how loaded the machine was.
+    why = {c: hw[c].get("health") for c in ("off", "thesis", "ours")}
     # the thesis's way has no limiter (issue 14); ours' does not engage on noise in a hold
-    assert hw["thesis"]["rate_limited_fraction"] == 0.0
-    assert max(hw["thesis"]["limited_minus_wanted_rms_m"]) == 0.0
-    if _kept_pace(hw["ours"]):
-        assert hw["ours"]["rate_limited_fraction"] < 0.01
-        assert max(hw["ours"]["limited_minus_wanted_rms_m"]) <= 0.0001
+    assert hw["thesis"]["rate_limited_fraction"] == 0.0, why
+    assert max(hw["thesis"]["limited_minus_wanted_rms_m"]) == 0.0, why
+    assert hw["ours"]["rate_limited_fraction"] < 0.01, why
+    assert max(hw["ours"]["limited_minus_wanted_rms_m"]) <= 0.0001, why
     # the drone really moved, and compensation removed most of it (same load for all three)
-    assert min(hw["off"]["disturbance_rms_m"][:2]) > 0.003
+    assert min(hw["off"]["disturbance_rms_m"][:2]) > 0.003, why
     for k in range(3):
-        assert hw["ours"]["rmse_m"][k] < 0.3 * hw["off"]["rmse_m"][k]
-        assert hw["ours"]["rmse_m"][k] < hw["thesis"]["rmse_m"][k]
+        assert hw["ours"]["rmse_m"][k] < 0.3 * hw["off"]["rmse_m"][k], why
+        assert hw["ours"]["rmse_m"][k] < hw["thesis"]["rmse_m"][k], why
     tr = s["tracking"]
+    why_tr = {c: tr[c].get("health") for c in ("thesis", "ours")}
     for k in range(3):
-        assert tr["ours"]["rmse_m"][k] < tr["thesis"]["rmse_m"][k]
-    # the absolute goals hold when the simulated world kept real time (a 2-core machine
-    # shared with other test runs may not: the health block says so)
-    if _kept_pace(hw["ours"]):
-        assert max(hw["ours"]["rmse_m"]) < 0.002
-    if _kept_pace(tr["ours"]):
-        thesis = tr["thesis_table_6_1_rmse_m"]
-        assert all(tr["ours"]["rmse_m"][k] <= 0.5 * thesis[k] for k in range(3))
+        assert tr["ours"]["rmse_m"][k] < tr["thesis"]["rmse_m"][k], why_tr
+    # the absolute goals (README): hold within 2 mm; track within half the thesis's Table 6.1
+    assert max(hw["ours"]["rmse_m"]) < 0.002, why
+    thesis = tr["thesis_table_6_1_rmse_m"]
+    assert all(tr["ours"]["rmse_m"][k] <= 0.5 * thesis[k] for k in range(3)), why_tr
     assert (tmp_path / "demo" / "summary.json").exists()
     assert list((tmp_path / "demo").glob("hold-mocap-ours/*.tlog"))
 
