@@ -14,18 +14,13 @@ import pytest
 from companion.config import AutopilotConfig, parse_config
 from companion.link_policy import is_loopback, link_policy_messages, listen_host
 
-chain_mod = pytest.importorskip("sitl.servos.chain")
 KEY = bytes(range(32))
 ROLL_25 = (math.cos(math.radians(12.5)), math.sin(math.radians(12.5)), 0.0, 0.0)
 
 
 @pytest.fixture(scope="module")
-def chain():
-    c = chain_mod.SimulatedServoChain((1, 2, 3)).start()
-    try:
-        yield c
-    finally:
-        c.close()
+def chain(servo_chain_module):
+    return servo_chain_module((1, 2, 3))
 
 
 def _peer(key):

@@ -18,7 +18,6 @@ from companion.config import parse_config
 from companion.service import CompanionService, _servos_from_config
 from companion.ticklog import TickLogWriter, read_ticks
 
-chain_mod = pytest.importorskip("sitl.servos.chain")
 dyn = pytest.importorskip("kinematics.dynamics")
 
 from kinematics.geometry import THESIS_GEOMETRY as G  # noqa: E402
@@ -45,14 +44,8 @@ def _load(pos, vel, acc):
 
 
 @pytest.fixture
-def chain():
-    c = chain_mod.SimulatedServoChain(
-        (1, 2, 3), load_torque_fn=_load, initial_positions_rad=[math.pi - 0.4] * 3
-    ).start()
-    try:
-        yield c
-    finally:
-        c.close()
+def chain(servo_chain):
+    return servo_chain((1, 2, 3), load_torque_fn=_load, initial_positions_rad=[math.pi - 0.4] * 3)
 
 
 def _service(chain, tmp_path, **control):

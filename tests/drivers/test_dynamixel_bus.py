@@ -7,7 +7,7 @@ import math
 import os
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import pytest
 
@@ -31,12 +31,8 @@ IDS = (1, 2, 3)
 
 
 @pytest.fixture
-def chain() -> Iterator[SimulatedServoChain]:
-    c = SimulatedServoChain(IDS, baudrate=BAUD).start()
-    try:
-        yield c
-    finally:
-        c.close()
+def chain(servo_chain: Callable[..., SimulatedServoChain]) -> SimulatedServoChain:
+    return servo_chain(IDS, baudrate=BAUD)
 
 
 def make_bus(chain: SimulatedServoChain, timeout_s: float = 0.25) -> DynamixelBus:

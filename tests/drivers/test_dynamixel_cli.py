@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -19,12 +19,8 @@ BAUD = 1_000_000
 
 
 @pytest.fixture
-def chain() -> Iterator[SimulatedServoChain]:
-    c = SimulatedServoChain([1, 2], baudrate=BAUD).start()
-    try:
-        yield c
-    finally:
-        c.close()
+def chain(servo_chain: Callable[..., SimulatedServoChain]) -> SimulatedServoChain:
+    return servo_chain([1, 2], baudrate=BAUD)
 
 
 def servos(chain: SimulatedServoChain, *args: str) -> subprocess.CompletedProcess[str]:

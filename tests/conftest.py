@@ -1,0 +1,103 @@
+"""Fixtures shared by the whole suite.
+
+- ``servo_chain``: start simulated XM430 chains on a real pty, closed when the test ends
+  (``servo_chain_module``: the same, closed when the module ends).
+- ``fake_clock``: a clock the test advances by hand, for code that takes ``clock=`` or a
+  ``now`` argument (no real sleeps where nothing real has to run).
+- ``companion_toml``: a companion config file written from sections given as dicts (the
+  service's TOML, as a user writes it).
+
+The fast subset is ``python -m pytest -m "not slow"``; ``slow`` marks real-process,
+closed-loop and long tests (README, "Tests").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import tomli_w
+
+from sitl.servos import SimulatedServoChain
+
+
+class ChainFactory:
+    """``factory(ids, **SimulatedServoChain kwargs, run_physics=…, serve=…)`` starts a chain on
+    a new pty and returns it; every chain it started is closed by ``close_all``."""
+
+    def __init__(self) -> None:
+        self.chains: list[SimulatedServoChain] = []
+
+    def __call__(
+        self,
+        ids: tuple[int, ...] | list[int] = (1, 2, 3),
+        *,
+        run_physics: bool = True,
+        serve: bool = True,
+        **kwargs: Any,
+    ) -> SimulatedServoChain:
+        chain = SimulatedServoChain(ids, **kwargs).start(run_physics=run_physics, serve=serve)
+        self.chains.append(chain)
+        return chain
+
+    def close_all(self) -> None:
+        for chain in reversed(self.chains):
+            chain.close()  # idempotent: a test may have closed it already
+        self.chains.clear()
+
+
+@pytest.fixture
+def servo_chain() -> Iterator[ChainFactory]:
+    factory = ChainFactory()
+    try:
+        yield factory
+    finally:
+        factory.close_all()
+
+
+@pytest.fixture(scope="module")
+def servo_chain_module() -> Iterator[ChainFactory]:
+    factory = ChainFactory()
+    try:
+        yield factory
+    finally:
+        factory.close_all()
+
+
+class FakeClock:
+    """A monotonic clock in seconds that moves only when the test says so."""
+
+    def __init__(self, t0_s: float = 1000.0) -> None:
+        self.t_s = t0_s
+
+    def __call__(self) -> float:
+        return self.t_s
+
+    def advance(self, dt_s: float) -> float:
+        self.t_s += dt_s
+        return self.t_s
+
+    sleep = advance  # for code that takes a ``sleep=`` beside its ``clock=``
+
+
+@pytest.fixture
+def fake_clock() -> FakeClock:
+    return FakeClock()
+
+
+def write_companion_toml(path: Path, **sections: dict[str, Any]) -> Path:
+    """``path`` with one TOML table per keyword (``servos={"port": …}``, ``log={…}``)."""
+    path.write_text(tomli_w.dumps(sections))
+    return path
+
+
+@pytest.fixture
+def companion_toml(tmp_path: Path) -> Callable[..., Path]:
+    """``companion_toml(**sections)`` → ``tmp_path/c.toml`` (``name=`` for another file)."""
+
+    def write(name: str = "c.toml", **sections: dict[str, Any]) -> Path:
+        return write_companion_toml(tmp_path / name, **sections)
+
+    return write
