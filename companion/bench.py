@@ -27,6 +27,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sitl.results import add_out_option, write_out
+
 __all__ = ["register", "bench_loop"]
 
 
@@ -180,6 +182,7 @@ def _handler(args: argparse.Namespace) -> int:
     except Exception as e:  # noqa: BLE001
         print(f"delta-companion bench loop: {e}", file=sys.stderr)
         return 1
+    write_out(args, res)
     if args.json:
         print(json.dumps(res))
     else:
@@ -193,6 +196,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "loop", help="the control loop with everything running: latency, overruns, CPU"
     )
     p.add_argument("--json", action="store_true")
+    add_out_option(p)
     p.add_argument("--seconds", type=float, default=4.0, help="measured seconds per phase")
     p.add_argument("--seed", type=int, default=1)
     p.set_defaults(handler=_handler)

@@ -46,6 +46,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sitl.results import add_out_option, write_out
+
 __all__ = ["register", "bench_fuzz"]
 
 
@@ -363,6 +365,7 @@ def _handler(args: argparse.Namespace) -> int:
     except Exception as e:  # noqa: BLE001
         print(f"delta-companion bench fuzz: {e}", file=sys.stderr)
         return 1
+    write_out(args, res)
     if args.json:
         print(json.dumps(res))
     else:
@@ -376,6 +379,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "fuzz", help="junk datagrams at the companion's socket while it holds: gaps, losses"
     )
     p.add_argument("--json", action="store_true")
+    add_out_option(p)
     p.add_argument("--datagrams", type=int, default=10_000, help="junk datagrams to send")
     p.add_argument("--rate", type=float, default=7000.0, help="junk datagrams per second")
     p.add_argument("--hold", type=float, default=3.0, help="seconds of the baseline hold")

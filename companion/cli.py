@@ -33,6 +33,7 @@ COMMAND_MODULES: tuple[tuple[str | None, str], ...] = (
     ("bench", "companion.bench"),  # bench loop
     ("bench", "companion.soak"),  # bench soak
     ("bench", "companion.bench_fuzz"),  # bench fuzz
+    ("bench", "sitl.results"),  # bench table (the README's figures from docs/results)
 )
 
 GROUP_HELP = {

@@ -33,6 +33,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sitl.results import add_out_option, write_out
+
 __all__ = ["register", "bench_soak"]
 
 _POSE_TYPES = frozenset(
@@ -359,6 +361,7 @@ def _handler(args: argparse.Namespace) -> int:
     except Exception as e:  # noqa: BLE001
         print(f"delta-companion bench soak: {e}", file=sys.stderr)
         return 1
+    write_out(args, res)
     if args.json:
         print(json.dumps(res))
     else:
@@ -374,6 +377,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "soak with no flood: overruns, tick gaps, RSS growth, poses lost, CPU",
     )
     p.add_argument("--json", action="store_true")
+    add_out_option(p)
     p.add_argument(
         "--duration", type=_positive("--duration", 1.0, 86400.0), default=300.0, help="s"
     )

@@ -29,6 +29,8 @@ import json
 import sys
 import time
 
+from sitl.results import add_out_option, write_out
+
 __all__ = ["register", "run_bench"]
 
 
@@ -181,6 +183,7 @@ def _handler(args: argparse.Namespace) -> int:
     res = run_bench(ticks=args.ticks, seed=args.seed)
     if args.goals:
         res.update(run_goals(attitude_seeds=args.goal_seeds))
+    write_out(args, res)
     if args.json:
         json.dump(res, sys.stdout, indent=2, sort_keys=True)
         sys.stdout.write("\n")
@@ -195,6 +198,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "estimators", help="filter cost per update and per 200 Hz tick (and --goals accuracy)"
     )
     p.add_argument("--json", action="store_true", help="print JSON")
+    add_out_option(p)
     p.add_argument("--ticks", type=int, default=4000, help="200 Hz ticks to simulate (4000)")
     p.add_argument("--seed", type=int, default=11)
     p.add_argument("--goals", action="store_true", help="also measure the accuracy goals")

@@ -16,6 +16,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from sitl.results import add_out_option, write_out
+
 __all__ = ["register", "run_benchmark"]
 
 
@@ -98,6 +100,7 @@ def _handler(args: argparse.Namespace) -> int:
         print("delta-companion: --points must be >= 1000 and --repeat >= 1", file=sys.stderr)
         return 2
     r = run_benchmark(points=args.points, repeat=args.repeat)
+    write_out(args, r)
     if args.json:
         print(json.dumps(r))
     else:
@@ -113,4 +116,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--points", type=int, default=1_000_000, help="batch size (1,000,000)")
     p.add_argument("--repeat", type=int, default=7, help="timed repetitions (median)")
     p.add_argument("--json", action="store_true", help="print JSON")
+    add_out_option(p)
     p.set_defaults(handler=_handler)

@@ -17,6 +17,8 @@ import sys
 import time
 from typing import Any
 
+from sitl.results import add_out_option, write_out
+
 __all__ = ["register", "run_bench"]
 
 
@@ -138,6 +140,7 @@ def _run(args: argparse.Namespace) -> int:
                 )
         return 0
     res = run_bench(ticks=args.ticks, blocks=args.blocks, baud=args.baud)
+    write_out(args, res)
     if args.json:
         print(json.dumps(res))
     else:
@@ -152,6 +155,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         help="servo control tick over a pty vs dynamixel-sdk (sim in a separate process)",
     )
     sp.add_argument("--json", action="store_true", help="one JSON line")
+    add_out_option(sp)
     sp.add_argument("--ticks", type=int, default=2000, help="ticks per client (default 2000)")
     sp.add_argument("--blocks", type=int, default=6, help="alternating blocks (default 6)")
     sp.add_argument("--baud", type=int, default=4_000_000)

@@ -39,6 +39,8 @@ import sys
 import time
 from typing import Any
 
+from sitl.results import add_out_option, write_out
+
 __all__ = ["register", "run_bench"]
 
 
@@ -355,6 +357,7 @@ def run_bench(
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = subparsers.add_parser("mavlink", help="pose ingest latency and flood, vs mavutil")
     p.add_argument("--json", action="store_true")
+    add_out_option(p)
     p.add_argument("--pose-hz", type=float, default=250.0)
     p.add_argument("--flood-rate", type=float, default=5000.0, help="unrelated messages/s")
     p.add_argument("--duration", type=float, default=2.0, help="s per run (4 runs a round)")
@@ -369,6 +372,7 @@ def _handler(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         repeat=max(1, args.repeat),
     )
+    write_out(args, r)
     if args.json:
         print(json.dumps(r, indent=2))
     else:

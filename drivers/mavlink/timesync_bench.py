@@ -34,6 +34,8 @@ import time
 from collections import deque
 from typing import Any
 
+from sitl.results import add_out_option, write_out
+
 __all__ = ["register", "run_bench", "MinRttEstimator", "CASES"]
 
 # (name, ppm, lockstep fraction)
@@ -171,6 +173,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "timesync", help="TIMESYNC sample-age error vs the simulator's truth clock, vs min-RTT"
     )
     p.add_argument("--json", action="store_true")
+    add_out_option(p)
     p.add_argument("--duration", type=float, default=20.0, help="s measured per case")
     p.add_argument(
         "--warmup", type=float, default=5.0, help="s after the autopilot is found, not measured"
@@ -186,6 +189,7 @@ def _handler(args: argparse.Namespace) -> int:
         print("delta-companion: --warmup must be in [0, 600] s", file=sys.stderr)
         return 2
     r = run_bench(duration_s=args.duration, warmup_s=args.warmup)
+    write_out(args, r)
     if args.json:
         print(json.dumps(r, indent=2))
     else:
