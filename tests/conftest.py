@@ -48,8 +48,7 @@ class ChainFactory:
         self.chains.clear()
 
 
-@pytest.fixture
-def servo_chain() -> Iterator[ChainFactory]:
+def _chains() -> Iterator[ChainFactory]:
     factory = ChainFactory()
     try:
         yield factory
@@ -57,13 +56,8 @@ def servo_chain() -> Iterator[ChainFactory]:
         factory.close_all()
 
 
-@pytest.fixture(scope="module")
-def servo_chain_module() -> Iterator[ChainFactory]:
-    factory = ChainFactory()
-    try:
-        yield factory
-    finally:
-        factory.close_all()
+servo_chain = pytest.fixture(_chains, name="servo_chain")
+servo_chain_module = pytest.fixture(_chains, scope="module", name="servo_chain_module")
 
 
 class FakeClock:
