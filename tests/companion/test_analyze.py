@@ -51,6 +51,7 @@ def _write_log(path, n=400, crash=False):
             fh.write('{"t": 1.0, "mode": "TRA')  # torn last line
 
 
+@pytest.mark.slow
 def test_tick_log_round_trip_and_torn_line(tmp_path):
     p = tmp_path / "ticks.jsonl"
     _write_log(p, crash=True)
@@ -66,6 +67,7 @@ def test_tick_log_round_trip_and_torn_line(tmp_path):
     assert hw.rmse_m[2] == pytest.approx(0.01)
 
 
+@pytest.mark.slow
 def test_analyze_cli_prints_tables_and_plots(tmp_path):
     p = tmp_path / "ticks.jsonl"
     _write_log(p)

@@ -183,6 +183,7 @@ def test_allow_list_denies_other_systems():
         x.close()
 
 
+@pytest.mark.slow
 def test_heartbeat_and_state_messages(arm):
     a, h, c = arm
     _long(c, ArmCommand.SET_MODE, 3)
@@ -355,6 +356,7 @@ def test_statustext_prefix_is_not_doubled(arm):
     assert not any(t.startswith("ARM: ARM: ") for t in got)
 
 
+@pytest.mark.slow
 def test_shared_link_does_not_send_a_second_contradicting_heartbeat():
     """Before the autopilot is found, the link's hello HEARTBEAT (status 0, mode 0) must not
     interleave with the arm's own (STOWED → STANDBY) on the same ids."""

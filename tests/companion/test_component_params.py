@@ -50,6 +50,7 @@ def setup(tmp_path):
     a.conn.close()
 
 
+@pytest.mark.slow
 def test_list_has_every_param_with_types(setup):
     a, c, store, _, _ = setup
     for target_comp in (25, 0):  # to us, and to all components (QGC)

@@ -89,6 +89,7 @@ def test_signing_key_file(tmp_path):
     assert parse_config({}).signing_key() is None
 
 
+@pytest.mark.slow
 def test_run_with_invalid_config_exits_2_and_names_fields(tmp_path):
     p = tmp_path / "bad.toml"
     p.write_text('[servos]\nbaud = 7\nport = "/nonexistent/tty"\n[control]\nrate_hz = -1\n')
@@ -102,6 +103,7 @@ def test_run_with_invalid_config_exits_2_and_names_fields(tmp_path):
     assert "servos.baud" in r.stderr and "control.rate_hz" in r.stderr
 
 
+@pytest.mark.slow
 def test_run_with_unreadable_or_broken_toml_exits_2(tmp_path):
     p = tmp_path / "broken.toml"
     p.write_text("[servos\n")

@@ -69,6 +69,7 @@ def _nothing_opened(chain, ap):
         ap.recv(65536)  # the autopilot link was never opened (no HEARTBEAT)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["missing", "directory", "31 bytes"])
 def test_bad_signing_key_file_exits_2_before_opening_anything(
     tmp_path, chain, autopilot_socket, case
@@ -82,6 +83,7 @@ def test_bad_signing_key_file_exits_2_before_opening_anything(
     _nothing_opened(chain, autopilot_socket)
 
 
+@pytest.mark.slow
 def test_unknown_rate_message_exits_2_before_opening_anything(tmp_path, chain, autopilot_socket):
     r = _run(tmp_path, chain, autopilot_socket, "[autopilot.rates_hz]\nATTITUDE_QUATERNON = 100\n")
     assert r.returncode == 2, r.stderr

@@ -403,6 +403,7 @@ _bad = st.one_of(
     ),
     dt=st.sampled_from([0.002, 0.005]),
 )
+@pytest.mark.slow
 def test_no_goal_sequence_leaves_the_controller_unable_to_reach_a_reachable_goal(seq, final, dt):
     """Issue 12 item 1: whatever came before (NaN, far out, at or above the base plane, the
     knee ring, beyond the joint limits, jumps or drifts), the next reachable goal is reached

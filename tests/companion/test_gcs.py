@@ -189,6 +189,7 @@ def test_signed_gcs_path(tmp_path):
     a.conn.close()
 
 
+@pytest.mark.slow
 def test_no_arm_is_exit_3(tmp_path):
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))

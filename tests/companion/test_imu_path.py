@@ -37,6 +37,7 @@ def _samples(cfg, yaw_rad, n, t0=0.0):
         yield ImuSample(t, t, f_imu, (0.0, 0.0, 0.0), "imu", "xsens", q_ned_from_imu)
 
 
+@pytest.mark.slow
 def test_device_orientation_reaches_the_filter_through_the_mounting():
     cfg = _cfg()
     est = make_estimator(cfg)

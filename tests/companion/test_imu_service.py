@@ -60,6 +60,7 @@ def _error_lines(stderr: str) -> list[str]:
     return [ln for ln in stderr.splitlines() if ln.startswith("delta-companion run:")]
 
 
+@pytest.mark.slow
 def test_an_imu_that_does_not_answer_stops_the_start_before_the_servos(tmp_path) -> None:  # type: ignore[no-untyped-def]
     s_master, s_slave, servo_port = _pty()
     i_master, i_slave, imu_port = _pty()

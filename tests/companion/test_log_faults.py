@@ -104,6 +104,7 @@ def _in_small_tmpfs(folder, size="48k", ro=False):
     return ["unshare", "-m", "bash", "-c", script, "bash"]
 
 
+@pytest.mark.slow
 @needs_mount_ns
 def test_full_log_disk_keeps_the_loop_ticking_and_tells_the_gcs(tmp_path):
     """The log folder on a 48 kB tmpfs: it fills in well under a second at 200 Hz; the service
@@ -132,6 +133,7 @@ def test_full_log_disk_keeps_the_loop_ticking_and_tells_the_gcs(tmp_path):
     assert len(full) == len(set(full)) <= 2  # once per log (tick log, .tlog), not a tick
 
 
+@pytest.mark.slow
 def test_unwritable_log_folder_is_exit_2_one_line_before_any_port(tmp_path):
     """In /proc, a path that is a file, a read-only filesystem: each its own process, run
     side by side. The servo port does not exist: reaching it would be exit 1."""

@@ -49,6 +49,7 @@ def _ticks(n: int, t0: float = 100.0, seed: int = 3) -> list[TickRecord]:
     return out
 
 
+@pytest.mark.slow
 def test_mcap_reads_back_what_the_jsonl_log_holds(tmp_path):
     recs = _ticks(600)
     j = TickLogWriter(tmp_path / "a.jsonl", HEADER)
@@ -117,6 +118,7 @@ def test_standard_reader_sees_foxglove_topics_and_the_frames_compose(tmp_path):
         }
 
 
+@pytest.mark.slow
 def test_rotated_files_each_read_on_their_own(tmp_path):
     from companion.log_writer import LogWriter
 
@@ -138,6 +140,7 @@ def test_rotated_files_each_read_on_their_own(tmp_path):
     assert ts == pytest.approx([r.t for r in recs[len(recs) - len(ts) :]], abs=1e-9)
 
 
+@pytest.mark.slow
 def test_a_log_cut_mid_chunk_reads_to_the_last_complete_chunk(tmp_path):
     p = tmp_path / "a.mcap"
     s = McapSink(p, HEADER, chunk_bytes=8 * 1024)
@@ -192,6 +195,7 @@ def _bad_files(tmp_path):
     return out
 
 
+@pytest.mark.slow
 def test_bad_logs_get_one_line_and_exit_2(tmp_path, capsys):
     for name, path in _bad_files(tmp_path).items():
         for cmd in (["analyze", str(path)], ["export", str(path), str(tmp_path / "o.mcap")]):
@@ -204,6 +208,7 @@ def test_bad_logs_get_one_line_and_exit_2(tmp_path, capsys):
                 assert "version 0" in err and "version 1" in err
 
 
+@pytest.mark.slow
 def test_bad_log_in_a_real_process_is_one_line(tmp_path):
     p = _bad_files(tmp_path)["old_version"]
     r = subprocess.run([sys.executable, "-m", "companion", "analyze", str(p)],
@@ -243,6 +248,7 @@ def test_view_address_is_loopback_unless_asked():
             parse_addr(bad)
 
 
+@pytest.mark.slow
 def test_view_command_follows_a_growing_jsonl_log(tmp_path):
     """`delta-companion view LOG` in a real process: the page's /state shows the newest tick
     appended to the log, and the server answers nothing but GET."""
@@ -288,6 +294,7 @@ def test_view_command_follows_a_growing_jsonl_log(tmp_path):
         stop_process(p)
 
 
+@pytest.mark.slow
 def test_truth_exported_into_mcap_gives_analyze_the_same_tables(tmp_path, capsys):
     from sitl.truth import TRUTH_COLUMNS, TruthLogger
 

@@ -64,6 +64,7 @@ def _service(chain, tmp_path, **control):
     return svc, tl
 
 
+@pytest.mark.slow
 def test_tracking_sinusoid_beats_half_the_thesis(chain, tmp_path):
     svc, tl = _service(chain, tmp_path)
     assert svc.start_trajectory(TrajectoryKind.SINUSOID, duration_s=0, amplitude_scale=1).ok
@@ -101,6 +102,7 @@ def test_commands_and_refusals(chain, tmp_path):
     assert all(chain.field(i, "torque_enable") == 0 for i in (1, 2, 3))
 
 
+@pytest.mark.slow
 def test_servo_alarm_faults_and_recovers(chain, tmp_path):
     svc, tl = _service(chain, tmp_path)
     now = time.monotonic()
@@ -276,6 +278,7 @@ def test_no_nan_reaches_a_servo(chain, tmp_path, monkeypatch):
     assert svc.stats.nonfinite_goals == 40
 
 
+@pytest.mark.slow
 def test_invalid_config_exits_2_one_line_per_problem_servos_untouched(chain, tmp_path):
     cfgp = tmp_path / "bad.toml"
     cfgp.write_text(
@@ -298,6 +301,7 @@ def test_invalid_config_exits_2_one_line_per_problem_servos_untouched(chain, tmp
     assert chain.packets_served == 0  # not one byte to the servos
 
 
+@pytest.mark.slow
 def test_hold_current_holds_what_was_commanded_not_the_sagged_plate(chain, tmp_path):
     """`off` (and every controller): HOLD_CURRENT takes the commanded plate, so the plate does
     not drop by its sag under load once more (issue 13: 1.1 mm in z)."""

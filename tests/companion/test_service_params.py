@@ -201,6 +201,7 @@ def _set(gcs, name, value, ptype=9):
     gcs.mav.param_set_send(1, 25, name.encode(), float(value), ptype)
 
 
+@pytest.mark.slow
 def test_state_rate_param_changes_the_telemetry_rate(wired):
     svc, comp, gcs, pump, _ = wired
     assert comp.state_rate_hz == pytest.approx(5.0)  # the config's
@@ -218,6 +219,7 @@ def test_state_rate_param_changes_the_telemetry_rate(wired):
     assert slow <= 7 and fast >= 25 and fast >= 4 * slow, (slow, fast)
 
 
+@pytest.mark.slow
 def test_link_timeout_param_changes_when_the_link_is_lost(wired):
     from companion.commands import ArmFault
 
@@ -243,6 +245,7 @@ def _odometry(t_s):
     )
 
 
+@pytest.mark.slow
 def test_pose_timeout_param_reaches_the_filter(wired):
     # controller "ours": the pose is the filter's, so its own staleness limit is the one that
     # counts; a PARAM_SET must change it (it used to change only the raw pose's)

@@ -33,6 +33,7 @@ def _events(tl):
     return [e["event"] for e in read_ticks(tl.path, events=True) if "event" in e]
 
 
+@pytest.mark.slow
 def test_poses_at_the_stale_edge_make_one_transition_not_one_per_pose(chain, tmp_path):  # noqa: F811
     """Issue 12 item 9: poses arriving right at the pose timeout flapped stale/fresh (92 log
     lines in 1.5 s); now at most a few transitions (stale, perhaps fresh again or stowed)."""
@@ -85,6 +86,7 @@ def test_first_statustext_says_a_restart_does_not_restore_the_mode(chain, tmp_pa
     assert comp.texts and "STOWED" in comp.texts[0] and "restart" in comp.texts[0]
 
 
+@pytest.mark.slow
 def test_goal_leaving_the_workspace_is_clamped_told_once_and_resumed_exactly(chain, tmp_path):  # noqa: F811
     """Issue 14, at the edge: a scripted drift of the drone takes the held world point out
     of the workspace and back; the goal is clamped to the nearest reachable point, the
@@ -151,6 +153,7 @@ def test_goal_leaving_the_workspace_is_clamped_told_once_and_resumed_exactly(cha
     assert any("back in reach" in e for e in _events(tl))
 
 
+@pytest.mark.slow
 def test_a_geometry_that_cannot_reach_the_stow_pose_is_refused_at_load(chain, tmp_path):  # noqa: F811
     """Issue 12 item 7 (geometry): L 0.02, l 0.03 passed validation and wrote 60 packets to
     the servos; now exit 2, the field named, not a byte to the servos."""
@@ -188,6 +191,7 @@ def _hover(svc, poses, t0, duration_s, dt=0.005):
     return t
 
 
+@pytest.mark.slow
 def test_hold_world_from_stowed_moves_to_the_working_pose_first(chain, tmp_path):  # noqa: F811
     """Issue 12 item 1: hold-world entered from STOWED took the stow point, near the top of
     the workspace; now it moves to the working pose (default: the workspace centre) and
@@ -209,6 +213,7 @@ def test_hold_world_from_stowed_moves_to_the_working_pose_first(chain, tmp_path)
     assert math.dist(svc.last_cmd.goal_base_m, centre) < 1e-6
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("then", ["shutdown", "pose_lost"])
 def test_a_hold_drifting_into_the_base_plane_then_stows(chain, tmp_path, then):  # noqa: F811
     """Issue 12 item 1, as seen in flight: a held world point drifting toward the base

@@ -12,6 +12,8 @@ import json
 import signal
 import time
 
+import pytest
+
 from companion.ticklog import read_ticks
 from tests.companion._run_proc import (
     Gcs,
@@ -25,6 +27,7 @@ from tests.companion._run_proc import (
 RATE_HZ = 200
 
 
+@pytest.mark.slow
 def test_unplugged_adapter_faults_at_once_keeps_the_loop_and_comes_back_held(tmp_path):
     link = tmp_path / "servo-bus"
     chain, port = start_chain(tmp_path, link=link)

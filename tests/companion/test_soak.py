@@ -8,7 +8,10 @@ import os
 import subprocess
 import sys
 
+import pytest
 
+
+@pytest.mark.slow
 def test_bench_soak_json_keys_and_ranges(tmp_path):
     env = dict(os.environ, HOME=str(tmp_path))
     r = subprocess.run(

@@ -34,6 +34,9 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 RUN = "import sys; from companion.cli import main; sys.exit(main())"
 GOALS_BASE_M = ((0.04, 0.0, -0.22), (-0.03, 0.035, -0.27))
 
+# every test here starts real processes or runs a closed loop for seconds
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import pytest
+
 from drivers.dynamixel.bench import run_bench
 
 
+@pytest.mark.slow
 def test_bench_servos_reports_both_clients() -> None:
     res = run_bench(ticks=120, blocks=2, baud=4_000_000)
     for key in ("tick_ms_p50", "tick_ms_p99", "cpu_us_per_tick", "sdk_cpu_us_per_tick"):

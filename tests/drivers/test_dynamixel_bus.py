@@ -168,6 +168,7 @@ def test_start_up_sequence_configures_servos(chain: SimulatedServoChain, bus: Dy
     assert all(chain.field(i, "torque_enable") == 0 for i in IDS)
 
 
+@pytest.mark.slow
 def test_ticks_track_goals_in_thesis_angles(chain: SimulatedServoChain, bus: DynamixelBus) -> None:
     with ArmServos(bus, CAL) as arm:
         goal = (0.3, 0.6, -0.2)
@@ -234,6 +235,7 @@ def test_exit_on_exception_leaves_torque_off_or_hold(
         assert abs(g - pos) <= 2 and abs(g - cal.ticks(0.5)) > 20
 
 
+@pytest.mark.slow
 def test_watchdog_stop_is_rearmed(chain: SimulatedServoChain, bus: DynamixelBus) -> None:
     with ArmServos(bus, CAL, ServoGains(bus_watchdog_s=0.04)) as arm:
         arm.tick((0.0, 0.0, 0.0))
@@ -324,6 +326,7 @@ def test_world_mode_caller_steps_physics() -> None:
         chain.close()
 
 
+@pytest.mark.slow
 def test_physics_catch_up_does_not_hold_up_replies() -> None:
     # A physics step that catches up after the thread was starved (here 100 ms of substeps,
     # each made CPU-bound, 0.5 ms, by the load model) must not stall the packet server: a
@@ -395,6 +398,7 @@ def test_replug_behind_a_stable_link_reconnects_and_reruns_start_up(tmp_path) ->
     assert not os.path.lexists(link)
 
 
+@pytest.mark.slow
 def test_killed_companion_leaves_servos_stopped_by_the_watchdog(tmp_path) -> None:  # type: ignore[no-untyped-def]
     # the worst exit: the process is SIGKILLed mid-motion (no finally, no torque off); the
     # Bus Watchdog start-up armed stops the servos by themselves: never left driving

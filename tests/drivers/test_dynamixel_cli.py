@@ -17,6 +17,9 @@ from sitl.servos import SimulatedServoChain
 ROOT = Path(__file__).resolve().parents[2]
 BAUD = 1_000_000
 
+# every test here starts real processes or runs a closed loop for seconds
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture
 def chain(servo_chain: Callable[..., SimulatedServoChain]) -> SimulatedServoChain:

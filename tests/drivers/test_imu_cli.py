@@ -16,6 +16,9 @@ from companion.cli import main
 from drivers.imu.mti import OutputItem, output_configuration
 from sitl.imu import NOISELESS, SimulatedImu
 
+# every test here starts real processes or runs a closed loop for seconds
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture
 def sim():  # type: ignore[no-untyped-def]

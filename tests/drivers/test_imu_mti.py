@@ -188,6 +188,7 @@ def test_a_device_that_streams_but_ignores_commands_is_no_answer(sim_port) -> No
         th.join()
 
 
+@pytest.mark.slow
 def test_stop_measuring_error_then_recovery_end_to_end(sim_port) -> None:  # type: ignore[no-untyped-def]
     sim, ser = sim_port(rate_hz=200.0)
     stop = threading.Event()

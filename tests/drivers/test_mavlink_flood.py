@@ -78,6 +78,7 @@ def test_each_kind_of_junk_costs_bounded_work_per_poll_and_poses_get_through(lin
     assert all(x.q_ned_from_frd == pytest.approx((1.0, 0.0, 0.0, 0.0)) for x in poses)
 
 
+@pytest.mark.slow
 def test_the_autopilot_is_heard_by_its_streams_when_heartbeats_are_dropped():
     """A flood that fills the socket makes the kernel drop most datagrams: losing two 1 Hz
     heartbeats in a row must not be a link loss (a stow) while the pose still arrives."""

@@ -161,6 +161,7 @@ def _run(link, seconds, until=None):
     return out
 
 
+@pytest.mark.slow
 def test_finds_px4_requests_rates_and_decodes(link_and_ap):
     link, ap, _ = link_and_ap
     samples = _run(link, 3.0, until=lambda s: sum(type(x) is AttitudeSample for x in s) > 60)
@@ -182,6 +183,7 @@ def test_finds_px4_requests_rates_and_decodes(link_and_ap):
     assert st["ATTITUDE_QUATERNION"].measured_hz > 20
 
 
+@pytest.mark.slow
 def test_timesync_maps_autopilot_stamps_to_local_clock(link_and_ap):
     link, ap, _ = link_and_ap
     samples = _run(link, 3.0, until=lambda s: sum(type(x) is AttitudeSample for x in s) > 80)
@@ -443,6 +445,7 @@ def test_serial_stream_drops_mavlink1_frames():
         os.close(slave)
 
 
+@pytest.mark.slow
 def test_tcp_waits_for_an_autopilot_that_listens_later(caplog):
     """`tcp:` to an autopilot not listening yet: retried with back-off and logged, not given
     up after two refusals (a companion often boots before the autopilot). The listener

@@ -14,6 +14,9 @@ from drivers.mavlink.link import AutopilotLink, open_connection
 from drivers.samples import AttitudeSample, ImuSample, OdometrySample, PositionSample
 from tests._proc import stop_process
 
+# every test here starts real processes or runs a closed loop for seconds
+pytestmark = pytest.mark.slow
+
 
 def _start_sitl(flavor: str, *extra: str) -> tuple[subprocess.Popen, dict]:
     p = subprocess.Popen(

@@ -127,6 +127,7 @@ def test_slope_rests_on_the_whole_window_not_an_early_burst():
     assert abs(est.remote_to_local_ns(OFFSET_NS + t_true * rate) - t_true) < 500_000
 
 
+@pytest.mark.slow
 def test_bench_timesync_bad_duration_is_one_line_exit_2():
     import subprocess
     import sys

@@ -45,6 +45,7 @@ def _ahrs_down_error_deg(Q: np.ndarray, q_true: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(np.sum(down_frd * gt, axis=1), -1.0, 1.0)))
 
 
+@pytest.mark.slow
 def test_cross_check_with_ahrs_package() -> None:
     from ahrs.filters import Mahony
 
@@ -77,6 +78,7 @@ def test_cross_check_with_ahrs_package() -> None:
     assert errs["noiseless"][1] < errs["noiseless"][0]
 
 
+@pytest.mark.slow
 def test_fast_path_matches_filterpy_reference() -> None:
     tr = gusty_hover(seed=2, duration_s=3.0, rate_hz=200.0)
     samples, _ = imu_samples(tr, MTI_630_LIKE, 3)

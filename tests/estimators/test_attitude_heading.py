@@ -37,6 +37,7 @@ def _yaw_deg(ekf: AttitudeEkf) -> float:
     return math.degrees(to_euler_zyx(ekf.q)[2])
 
 
+@pytest.mark.slow
 def test_heading_holds_yaw_and_estimates_vertical_bias() -> None:
     # level, still drone, true yaw 30°, vertical gyro bias 0.2 °/s (the IMU-only yaw drift)
     bz = math.radians(0.2)
@@ -57,6 +58,7 @@ def test_heading_holds_yaw_and_estimates_vertical_bias() -> None:
     assert abs(r) < 1e-6 and abs(p) < 1e-6
 
 
+@pytest.mark.slow
 def test_heading_gate_rejects_a_disturbance_then_realigns_when_it_persists() -> None:
     ekf = AttitudeEkf(heading_realign_after=30)  # 30 × 0.1 s = 3 s of rejections in a row
     t = 0.0

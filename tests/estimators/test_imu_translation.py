@@ -23,6 +23,7 @@ def _imu(t: float, acc=(0.0, 0.0, -9.80665)) -> ImuSample:  # type: ignore[no-un
     return ImuSample(t, t, acc, (0.0, 0.0, 0.0), "frd", "t")
 
 
+@pytest.mark.slow
 def test_constant_accel_error_gives_no_offset() -> None:
     # a vertical accelerometer bias (tilt cannot explain a wrong |a|): 0.05 m/s² along D
     it = ImuTranslation()
@@ -37,6 +38,7 @@ def test_constant_accel_error_gives_no_offset() -> None:
     assert abs(it.estimate_at(t).position_ned_m[2]) < 0.1 * peak  # ... and it dies out
 
 
+@pytest.mark.slow
 def test_sinusoid_in_band_followed() -> None:
     it = ImuTranslation()
     f, amp = 2.0, 0.01

@@ -16,6 +16,7 @@ from estimators.pose_filter import PoseFilter
 from kinematics.transforms import from_axis_angle, multiply
 
 
+@pytest.mark.slow
 def test_goal_prediction_30ms_latency_half_metre_per_second() -> None:
     r = prediction_goal(seed=3, duration_s=20.0, latency_s=0.030, drift_speed_m_s=0.5)
     assert r["max_speed_m_s"] >= 0.5

@@ -6,6 +6,11 @@ import os
 import subprocess
 import sys
 
+import pytest
+
+# every test here starts real processes or runs a closed loop for seconds
+pytestmark = pytest.mark.slow
+
 
 def _run(args: list[str], **env: str) -> subprocess.CompletedProcess[str]:
     e = {k: v for k, v in os.environ.items() if k not in ("DELTA_ARDUPILOT_BIN", "DELTA_PX4_DIR")}

@@ -24,6 +24,7 @@ def run(*args, timeout=120):
     )
 
 
+@pytest.mark.slow
 def test_ik_json_and_negative_positionals():
     r = run("ik", "-0.05", "0.02", "-0.24", "--json")
     assert r.returncode == 0, r.stderr
@@ -37,6 +38,7 @@ def test_ik_json_and_negative_positionals():
     assert math.dist(fk(G, ik(G, (0, 0, -0.24))), (0, 0, -0.24)) < 1e-12
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("point", [("0.5", "0", "-0.24"), ("0", "nan", "-0.2")])
 def test_ik_unreachable_exit_2_one_line(point):
     r = run("ik", *point, "--json")
@@ -46,6 +48,7 @@ def test_ik_unreachable_exit_2_one_line(point):
     assert point[0] in lines[0] and "-0.24" in lines[0] or "nan" in lines[0]
 
 
+@pytest.mark.slow
 def test_fk_json_deg_and_infeasible():
     r = run("fk", "30", "30", "30", "--deg", "--json")
     assert r.returncode == 0, r.stderr
@@ -55,6 +58,7 @@ def test_fk_json_deg_and_infeasible():
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_geometry_file(tmp_path):
     f = tmp_path / "g.toml"
     f.write_text("[geometry]\nL_m = 0.1\nl_m = 0.3\nR_m = 0.1\nr_m = 0.02\n")
@@ -67,6 +71,7 @@ def test_geometry_file(tmp_path):
     assert r.returncode == 2 and "l_m" in r.stderr
 
 
+@pytest.mark.slow
 def test_sizing_cli_json_within_15_percent_of_the_thesis():
     r = run("sizing", "--json")
     assert r.returncode == 0, r.stderr
@@ -87,6 +92,7 @@ def test_sizing_report_physics():
     assert full.grid_points_outside > 0  # the grown cube's top face pokes out (README)
 
 
+@pytest.mark.slow
 def test_workspace_plot(tmp_path):
     out = tmp_path / "ws.png"
     r = run("workspace", "--plot", str(out), "--json", "--grid", "61")
@@ -97,6 +103,7 @@ def test_workspace_plot(tmp_path):
     assert d["deepest_axis_point_m"][2] == pytest.approx(-math.sqrt(G.l_m**2 - G.Rbar_m**2))
 
 
+@pytest.mark.slow
 def test_workspace_plot_and_sizing_bad_arguments_exit_2_one_line(tmp_path):
     for args in (
         ("workspace", "--grid", "1"),
@@ -110,6 +117,7 @@ def test_workspace_plot_and_sizing_bad_arguments_exit_2_one_line(tmp_path):
         assert ("grid" in lines[0]) or ("ws.png" in lines[0])
 
 
+@pytest.mark.slow
 def test_bench_kinematics_json():
     r = run("bench", "kinematics", "--json", "--points", "20000", "--repeat", "1")
     assert r.returncode == 0, r.stderr

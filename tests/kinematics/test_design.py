@@ -167,6 +167,7 @@ def test_thesis_design_feasible_with_centre_reading_only() -> None:
 # ------------------------------------------------------------------ solver
 
 
+@pytest.mark.slow
 def test_solver_beats_thesis_by_half_feasibly_and_fast() -> None:
     prob = thesis_problem()
     thesis_f = evaluate(prob, THESIS_DESIGN).objective_m4
@@ -334,6 +335,7 @@ def _cli(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
+@pytest.mark.slow
 def test_cli_thesis_json_and_plot(tmp_path: Path) -> None:
     png = tmp_path / "ws.png"
     r = _cli("--problem", "thesis", "--seed", "3", "--json", "--plot", str(png))
@@ -348,6 +350,7 @@ def test_cli_thesis_json_and_plot(tmp_path: Path) -> None:
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_cli_impossible_volume_exits_2(tmp_path: Path) -> None:
     path = tmp_path / "big.toml"
     path.write_text('name = "big"\n[volume]\nbox_size_m = [0.6, 0.6, 0.1]\n')
@@ -358,6 +361,7 @@ def test_cli_impossible_volume_exits_2(tmp_path: Path) -> None:
     assert r.stdout == ""  # no silent (or any) design printed
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args", [("--seed", "-1"), ("--seed", str(2**32))])
 def test_cli_bad_seed_exits_2_one_line(args: tuple[str, str]) -> None:
     r = _cli("--problem", "thesis", "--no-progress", *args)
@@ -388,6 +392,7 @@ def test_write_problem_template_reads_back(tmp_path: Path) -> None:
     assert args.handler(args) == 2
 
 
+@pytest.mark.slow
 def test_corners_inside_do_not_mean_the_box_is_and_grid_fixes_it() -> None:
     import dataclasses
 

@@ -71,6 +71,7 @@ def check_round_trip(p):
         assert math.dist(q, mirror) < 1e-9 and q[2] < p[2]
 
 
+@pytest.mark.slow
 @settings(max_examples=500, deadline=None, suppress_health_check=SLOW_OK)
 @given(coord, coord, st.floats(-0.45, 0.3))
 def test_fk_of_ik_over_the_whole_workspace(x, y, z):
@@ -79,6 +80,7 @@ def test_fk_of_ik_over_the_whole_workspace(x, y, z):
     check_round_trip(p)
 
 
+@pytest.mark.slow
 @settings(max_examples=400, deadline=None, suppress_health_check=SLOW_OK)
 @given(st.tuples(*[st.floats(-1.0, 1.0)] * 3), st.sampled_from([1e-3, 1e-5, 1e-7, 1e-9, 0.0]))
 def test_fk_of_ik_at_the_rim(direction, inset_m):
@@ -123,6 +125,7 @@ def test_ik_of_fk_returns_theta_with_least_travel(t1, t2, t3):
     assert np.allclose(ik(G, p, near), theta, atol=1e-6)
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None, suppress_health_check=SLOW_OK)
 @given(coord, coord, depth, st.tuples(*[st.floats(-3.0, 3.0)] * 3))
 def test_least_travel_matches_the_8_combinations_of_the_thesis(x, y, z, current):

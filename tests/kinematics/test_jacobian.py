@@ -52,6 +52,7 @@ def test_jacobian_matches_finite_differences(t1, t2, t3):
     assert np.allclose(m @ j, v, atol=1e-12)  # M J = V (eq. 3.61)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(angle, angle, angle, rate, rate, rate, st.floats(-50, 50), st.floats(-50, 50))
 def test_acceleration_matches_second_differences(t1, t2, t3, w1, w2, w3, a1, a2):

@@ -74,6 +74,7 @@ def ball_has_no_better_point(p, d, margin):
     return bool((workspace_margin_batch_m(G, ball) < margin + 1e-9).all())
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None, suppress_health_check=SLOW_OK)
 @given(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-0.5, 0.1), st.floats(0, 0.03))
 def test_nearest_reachable_is_inside_and_nearest(x, y, z, margin):

@@ -19,6 +19,9 @@ from pymavlink import mavutil  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 
+# every test here starts real processes or runs a closed loop for seconds
+pytestmark = pytest.mark.slow
+
 
 def _start(tmp_path: Path, *args: str) -> tuple[subprocess.Popen[str], dict[str, str]]:
     env = dict(os.environ, PYTHONPATH=str(REPO), MAVLINK20="1", HOME=str(tmp_path))

@@ -66,6 +66,7 @@ def test_push_mode_end_to_end_values(sim_and_port) -> None:  # type: ignore[no-u
     assert np.sum(np.abs(dts - 0.005) > 1e-4) <= 2
 
 
+@pytest.mark.slow
 def test_thread_mode_with_faults_resyncs(sim_and_port) -> None:  # type: ignore[no-untyped-def]
     faults = ImuFaults(
         garbage_probability=0.3, corrupt_probability=0.1, dropout_probability=0.01, dropout_s=0.05

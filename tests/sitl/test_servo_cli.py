@@ -15,6 +15,9 @@ from tests._proc import stop_process
 
 ROOT = Path(__file__).resolve().parents[2]
 
+# every test here starts real processes or runs a closed loop for seconds
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture
 def sim_process():  # type: ignore[no-untyped-def]

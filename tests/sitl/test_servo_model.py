@@ -94,6 +94,7 @@ def test_step_response_like_a_real_xm430() -> None:
     assert loaded.settling_2pct_s < 0.5
 
 
+@pytest.mark.slow
 def test_step_response_report_command() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "companion.cli", "bench", "servos", "--step-response", "--json"],

@@ -60,6 +60,7 @@ def test_moderate_hover_within_documented_envelope(seed: int) -> None:
     assert np.linalg.norm(sim.body.state.position_ned_m - sim.position_sp_ned_m) < 0.15
 
 
+@pytest.mark.slow
 def test_wind_presets_order_the_disturbance() -> None:
     calm, _, tilt_calm, _ = _hover("calm", 3, settle_s=3.0, window_s=12.0)
     gusty, _, tilt_gusty, _ = _hover("gusty", 3, settle_s=3.0, window_s=12.0)
@@ -99,6 +100,7 @@ def test_wind_settings_reject_out_of_range() -> None:
         WindSettings(turbulence_m_s=float("nan"))
 
 
+@pytest.mark.slow
 def test_arm_takeoff_hold_land_disarm() -> None:
     sim = VehicleSim(SimConfig(seed=0, wind=WIND_PRESETS["calm"]))
     with pytest.raises(VehicleError):
@@ -137,6 +139,7 @@ def test_estimate_is_delayed_truth_when_noise_is_off() -> None:
     assert np.linalg.norm(sim.estimate.position_ned_m - hist[-1]) > 1e-6
 
 
+@pytest.mark.slow
 def test_estimate_error_matches_documented_figures() -> None:
     sim = VehicleSim(SimConfig(seed=4, wind=WIND_PRESETS["calm"]))
     sim.start_airborne(3.0)

@@ -226,6 +226,7 @@ def test_the_moving_arm_pushes_the_vehicle_back() -> None:
         (["--duration", "-1"], "--duration"),
     ],
 )
+@pytest.mark.slow
 def test_bad_world_options_get_a_message_not_a_traceback(
     tmp_path: Path, args: list[str], says: str
 ) -> None:
