@@ -63,7 +63,7 @@ servo_chain_module = pytest.fixture(_chains, scope="module", name="servo_chain_m
 class FakeClock:
     """A monotonic clock in seconds that moves only when the test says so."""
 
-    def __init__(self, t0_s: float = 1000.0) -> None:
+    def __init__(self, t0_s: float = 0.0) -> None:
         self.t_s = t0_s
 
     def __call__(self) -> float:

@@ -296,10 +296,9 @@ class _Port:
         return len(data)
 
 
-def test_error_messages_reported_and_stop_measuring_is_a_pose_fault(caplog) -> None:  # type: ignore[no-untyped-def]
-    now = [0.0]
+def test_error_messages_reported_and_stop_measuring_is_a_pose_fault(caplog, fake_clock) -> None:  # type: ignore[no-untyped-def]
     port = _Port()
-    r = XsensImuReader(port, clock=lambda: now[0], recover_interval_s=1.0)
+    r = XsensImuReader(port, clock=fake_clock, recover_interval_s=1.0)
     data = _frame((0x4024, struct.pack(">3f", *_V)), (0x8024, struct.pack(">3f", *_V)))
     with caplog.at_level("WARNING", logger="drivers.imu.xsens"):
         # data overflow: reported, samples go on
@@ -314,7 +313,7 @@ def test_error_messages_reported_and_stop_measuring_is_a_pose_fault(caplog) -> N
     r.poll()
     r.poll()
     assert port.written == [bytes.fromhex("faff1000f1")]
-    now[0] = 1.5
+    fake_clock.advance(1.5)
     r.poll()
     assert len(port.written) == 2
     # the acknowledgement clears the fault

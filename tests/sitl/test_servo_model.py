@@ -164,26 +164,25 @@ def test_quantisation_and_eeprom_lock() -> None:
     assert s.write(64, b"\x00") == 0 and s.write(11, b"\x01") == 0
 
 
-def test_chain_step_with_arm_load_and_watchdog() -> None:
-    now = [0.0]
+def test_chain_step_with_arm_load_and_watchdog(fake_clock) -> None:  # type: ignore[no-untyped-def]
     calls = []
 
     def load(pos, vel, acc):  # type: ignore[no-untyped-def]
         calls.append(len(pos))
         return [0.4 * math.cos(p - math.pi) for p in pos]  # a hanging link's weight
 
-    chain = SimulatedServoChain([1, 2, 3], clock=lambda: now[0], load_torque_fn=load)
+    chain = SimulatedServoChain([1, 2, 3], clock=fake_clock, load_torque_fn=load)
     for s in chain.servos.values():
         assert s.write(98, b"\x02") == 0  # Bus Watchdog 40 ms
         assert s.write(64, b"\x01") == 0
     chain._last_rx_s = 0.0
     for _ in range(30):  # 30 ms of silence: still driving
-        now[0] += 0.001
+        fake_clock.advance(0.001)
         chain.step(0.001)
     sag = [x / RAD_PER_TICK - 2048 for x in chain.true_positions_rad()]
     assert all(-30 < d < -5 for d in sag) and calls and calls[0] == 3
     for _ in range(20):
-        now[0] += 0.001
+        fake_clock.advance(0.001)
         chain.step(0.001)
     s1 = chain.servos[1]
     assert chain.field(1, "bus_watchdog") == -1
