@@ -4,8 +4,8 @@
   (``servo_chain_module``: the same, closed when the module ends).
 - ``fake_clock``: a clock the test advances by hand, for code that takes ``clock=`` or a
   ``now`` argument (no real sleeps where nothing real has to run).
-- ``companion_toml``: a companion config file written from sections given as dicts (the
-  service's TOML, as a user writes it).
+
+A companion config written from dicts is ``tests._toml.write_companion_toml``.
 
 The fast subset is ``python -m pytest -m "not slow"``; ``slow`` marks real-process,
 closed-loop and long tests (README, "Tests").
@@ -13,12 +13,10 @@ closed-loop and long tests (README, "Tests").
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from pathlib import Path
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
-import tomli_w
 
 from sitl.servos import SimulatedServoChain
 
@@ -79,19 +77,3 @@ class FakeClock:
 @pytest.fixture
 def fake_clock() -> FakeClock:
     return FakeClock()
-
-
-def write_companion_toml(path: Path, **sections: dict[str, Any]) -> Path:
-    """``path`` with one TOML table per keyword (``servos={"port": …}``, ``log={…}``)."""
-    path.write_text(tomli_w.dumps(sections))
-    return path
-
-
-@pytest.fixture
-def companion_toml(tmp_path: Path) -> Callable[..., Path]:
-    """``companion_toml(**sections)`` → ``tmp_path/c.toml`` (``name=`` for another file)."""
-
-    def write(name: str = "c.toml", **sections: dict[str, Any]) -> Path:
-        return write_companion_toml(tmp_path / name, **sections)
-
-    return write

@@ -16,6 +16,7 @@ import pytest
 
 from drivers.imu.mti import OutputItem, output_configuration
 from sitl.imu import NOISELESS, SimulatedImu
+from tests._toml import write_companion_toml
 
 
 def _pty() -> tuple[int, int, str]:
@@ -38,15 +39,20 @@ def _drain(fd: int) -> bytes:
         out += chunk
 
 
-def _run(tmp_path, servo_port: str, imu_port: str, extra: str = "", timeout: float = 30.0):  # type: ignore[no-untyped-def]
-    cfg = tmp_path / "c.toml"
-    cfg.write_text(
-        f'[servos]\nport = "{servo_port}"\nbaud = 1000000\n'
-        '[autopilot]\nurl = "udpin:127.0.0.1:0"\n'
-        '[pose]\nsource = "imu"\n'
-        f'[imu]\nport = "{imu_port}"\n{extra}'
-        f'[log]\nfolder = "{tmp_path}"\ntlog = false\n'
+def _imu_config(tmp_path, servo_port: str, imu_port: str, log=(), **imu):  # type: ignore[no-untyped-def]
+    """The IMU-only config both tests here start from; ``imu`` adds [imu] keys."""
+    return write_companion_toml(
+        tmp_path / "c.toml",
+        servos={"port": servo_port, "baud": 1000000},
+        autopilot={"url": "udpin:127.0.0.1:0"},
+        pose={"source": "imu"},
+        imu={"port": imu_port, **imu},
+        log={"folder": str(tmp_path), "tlog": False, **dict(log)},
     )
+
+
+def _run(tmp_path, servo_port: str, imu_port: str, timeout: float = 30.0):  # type: ignore[no-untyped-def]
+    cfg = _imu_config(tmp_path, servo_port, imu_port)
     return subprocess.run(
         [sys.executable, "-m", "companion", "run", "--config", str(cfg), "--duration", "1"],
         capture_output=True,
@@ -102,18 +108,10 @@ def streaming_sim():  # type: ignore[no-untyped-def]
         sim.close()
 
 
-def _config(tmp_path, servo_port: str, imu_port: str, extra: str = ""):  # type: ignore[no-untyped-def]
+def _config(tmp_path, servo_port: str, imu_port: str, **imu):  # type: ignore[no-untyped-def]
     from companion.config import load_config
 
-    cfg = tmp_path / "c.toml"
-    cfg.write_text(
-        f'[servos]\nport = "{servo_port}"\nbaud = 1000000\n'
-        '[autopilot]\nurl = "udpin:127.0.0.1:0"\n'
-        '[pose]\nsource = "imu"\n'
-        f'[imu]\nport = "{imu_port}"\n{extra}'
-        f'[log]\nfolder = "{tmp_path}"\ntlog = false\ntick_log = false\n'
-    )
-    return load_config(cfg)
+    return load_config(_imu_config(tmp_path, servo_port, imu_port, {"tick_log": False}, **imu))
 
 
 def test_verify_mode_refuses_another_output_and_configure_mode_sets_it(
@@ -126,10 +124,10 @@ def test_verify_mode_refuses_another_output_and_configure_mode_sets_it(
     s_master, s_slave, servo_port = _pty()
     try:
         with pytest.raises(ServiceError, match=r"imu configure --rate 200"):
-            build_service(_config(tmp_path, servo_port, sim.port, "configure = false\n"))
+            build_service(_config(tmp_path, servo_port, sim.port, configure=False))
         assert sim.output == (OutputItem(0x2013, 100),)  # verify mode changes nothing
         assert sim.state == "measurement"
-        svc = build_service(_config(tmp_path, servo_port, sim.port, "rate_hz = 100\n"))
+        svc = build_service(_config(tmp_path, servo_port, sim.port, rate_hz=100))
         try:
             assert sim.output == output_configuration(100)
             assert sim.state == "measurement"
