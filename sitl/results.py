@@ -50,9 +50,19 @@ def add_out_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out",
         metavar="FILE",
+        type=_OutFile,
         help="also write the JSON (with the command and the machine's load) to FILE, "
         "e.g. docs/results/<bench>.json",
     )
+
+
+class _OutFile:
+    """``--out``'s value: the path, and the load average when the command line was parsed
+    (the start of the run; the machine block's ``loadavg`` is taken at its end)."""
+
+    def __init__(self, text: str) -> None:
+        self.path = Path(text)
+        self.loadavg_start = [round(x, 2) for x in os.getloadavg()]
 
 
 def machine_block() -> dict[str, Any]:
@@ -67,16 +77,14 @@ def machine_block() -> dict[str, Any]:
 
 def write_out(args: argparse.Namespace, result: dict[str, Any]) -> None:
     """With ``--out FILE``: FILE ← the result, its command line and :func:`machine_block`."""
-    path = getattr(args, "out", None)
-    if not path:
+    out = getattr(args, "out", None)
+    if not out:
         return
-    doc = {
-        "command": " ".join(["delta-companion", *sys.argv[1:]]),
-        "machine": machine_block(),
-        **result,
-    }
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(doc, indent=2, sort_keys=True, allow_nan=True) + "\n")
+    out = out if isinstance(out, _OutFile) else _OutFile(str(out))
+    machine = {"loadavg_start": out.loadavg_start, **machine_block()}
+    doc = {"command": " ".join(["delta-companion", *sys.argv[1:]]), "machine": machine, **result}
+    out.path.parent.mkdir(parents=True, exist_ok=True)
+    out.path.write_text(json.dumps(doc, indent=2, sort_keys=True, allow_nan=True) + "\n")
 
 
 # ------------------------------------------------------------------ the table
@@ -279,9 +287,11 @@ def render_table(results: dict[str, dict[str, Any]]) -> str:
             continue
         m = data.get("machine", {})
         load = "/".join(f"{x:g}" for x in m.get("loadavg", []))
+        start = "/".join(f"{x:g}" for x in m.get("loadavg_start", []))
         lines.append(
             f"- `{bench}`: [docs/results/{bench}.json](docs/results/{bench}.json), "
-            f"{m.get('date_utc', '?')}, load {load or '?'} on {m.get('nproc', '?')} CPUs, "
+            f"{m.get('date_utc', '?')}, load (1/5/15 min) {start or '?'} at the start, "
+            f"{load or '?'} at the end, on {m.get('nproc', '?')} CPUs, "
             f"Python {m.get('python', '?')}"
         )
     return "\n".join(lines) + "\n"

@@ -35,6 +35,7 @@ def test_write_out_adds_command_and_machine(tmp_path: Path) -> None:
     assert doc["ik_scalar_us"] == 0.9
     assert doc["command"].startswith("delta-companion")
     assert len(doc["machine"]["loadavg"]) == 3 and doc["machine"]["nproc"] >= 1
+    assert len(doc["machine"]["loadavg_start"]) == 3
     assert doc["machine"]["python"] and doc["machine"]["date_utc"].endswith("Z")
     results.write_out(argparse.Namespace(out=None), {"x": 1})  # no --out: nothing written
 
@@ -70,7 +71,7 @@ def test_table_not_measured_then_measured(tmp_path: Path) -> None:
     )
     batch = next(ln for ln in text.splitlines() if ln.startswith("| batch IK"))
     assert "| not measured | — | — |" in batch  # a key the file lacks
-    assert "load 1/1.5/1.7 on 2 CPUs" in text
+    assert "load (1/5/15 min) ? at the start, 1/1.5/1.7 at the end, on 2 CPUs" in text
     assert results.update_readme(readme, rdir, check=True)
 
 
