@@ -34,6 +34,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sitl.results import add_out_option, write_out
+
 __all__ = ["register", "bench_soak"]
 
 
@@ -333,6 +335,7 @@ def _handler(args: argparse.Namespace) -> int:
     except Exception as e:  # noqa: BLE001
         print(f"delta-companion bench soak: {e}", file=sys.stderr)
         return 1
+    write_out(args, res)
     if args.json:
         print(json.dumps(res))
     else:
@@ -348,6 +351,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "soak with no flood: overruns, tick gaps, RSS growth, poses lost, CPU",
     )
     p.add_argument("--json", action="store_true")
+    add_out_option(p)
     p.add_argument(
         "--duration", type=_positive("--duration", 1.0, 86400.0), default=300.0, help="s"
     )

@@ -18,7 +18,6 @@ from companion.config import parse_config
 from companion.service import CompanionService, _servos_from_config
 from companion.ticklog import TickLogWriter, read_ticks
 
-chain_mod = pytest.importorskip("sitl.servos.chain")
 dyn = pytest.importorskip("kinematics.dynamics")
 
 from kinematics.geometry import THESIS_GEOMETRY as G  # noqa: E402
@@ -45,14 +44,8 @@ def _load(pos, vel, acc):
 
 
 @pytest.fixture
-def chain():
-    c = chain_mod.SimulatedServoChain(
-        (1, 2, 3), load_torque_fn=_load, initial_positions_rad=[math.pi - 0.4] * 3
-    ).start()
-    try:
-        yield c
-    finally:
-        c.close()
+def chain(servo_chain):
+    return servo_chain((1, 2, 3), load_torque_fn=_load, initial_positions_rad=[math.pi - 0.4] * 3)
 
 
 def _service(chain, tmp_path, **control):
@@ -71,6 +64,7 @@ def _service(chain, tmp_path, **control):
     return svc, tl
 
 
+@pytest.mark.slow
 def test_tracking_sinusoid_beats_half_the_thesis(chain, tmp_path):
     svc, tl = _service(chain, tmp_path)
     assert svc.start_trajectory(TrajectoryKind.SINUSOID, duration_s=0, amplitude_scale=1).ok
@@ -108,6 +102,7 @@ def test_commands_and_refusals(chain, tmp_path):
     assert all(chain.field(i, "torque_enable") == 0 for i in (1, 2, 3))
 
 
+@pytest.mark.slow
 def test_servo_alarm_faults_and_recovers(chain, tmp_path):
     svc, tl = _service(chain, tmp_path)
     now = time.monotonic()
@@ -283,6 +278,7 @@ def test_no_nan_reaches_a_servo(chain, tmp_path, monkeypatch):
     assert svc.stats.nonfinite_goals == 40
 
 
+@pytest.mark.slow
 def test_invalid_config_exits_2_one_line_per_problem_servos_untouched(chain, tmp_path):
     cfgp = tmp_path / "bad.toml"
     cfgp.write_text(
@@ -305,6 +301,7 @@ def test_invalid_config_exits_2_one_line_per_problem_servos_untouched(chain, tmp
     assert chain.packets_served == 0  # not one byte to the servos
 
 
+@pytest.mark.slow
 def test_hold_current_holds_what_was_commanded_not_the_sagged_plate(chain, tmp_path):
     """`off` (and every controller): HOLD_CURRENT takes the commanded plate, so the plate does
     not drop by its sag under load once more (issue 13: 1.1 mm in z)."""
