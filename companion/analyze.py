@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 
 from kinematics import transforms as tf
 
-from .mcap_log import LogFormatError, read_log, truth_from_log
+from .mcap_log import LogFormatError, read_log
 
 __all__ = [
     "ErrorStats",
@@ -193,9 +193,9 @@ class Truth:
 
 
 def load_truth(path: str | Path, q_frd_from_base: Sequence[float] = (0.0, 1.0, 0.0, 0.0)) -> Truth:
-    """Read a `sitl world --truth-log` CSV (``sitl.truth.read_truth``); the true end effector
+    """Read a `sitl world --truth-log` CSV (``companion.truth.read_truth``); the true end effector
     in the base frame is ee_base = R_base_from_frd · R_frd_from_ned · (ee − base_origin)."""
-    from sitl.truth import read_truth
+    from companion.truth import read_truth
 
     cols = read_truth(path)
 
@@ -505,3 +505,19 @@ def analyze_cli(args: argparse.Namespace) -> int:
             print(f"  plot: {p}")
         print()
     return 0
+
+
+def truth_from_log(rows: list[dict[str, Any]], q_frd_from_base: Any) -> Any:
+    """``Truth`` from an MCAP log's /sim/truth rows (as ``load_truth`` builds it from the
+    CSV), or None when there are none."""
+    if not rows:
+        return None
+
+    def col(k: str, n: int) -> Any:
+        return np.array([r.get(k) or [math.nan] * n for r in rows], dtype=float)
+
+    t = np.array([r["t"] for r in rows], dtype=float)
+    ee, base, body, q = col("ee_ned_m", 3), col("base_ned_m", 3), col("body_ned_m", 3), None
+    q = col("q_ned_from_frd", 4)
+    lag = np.array([r.get("pace_lag_s", 0.0) or 0.0 for r in rows], dtype=float)
+    return Truth(t, ee, ee_in_base(ee, base, q, q_frd_from_base), body, q, base, lag)

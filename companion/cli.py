@@ -1,44 +1,54 @@
 """The `delta-companion` command: one parser, subcommands contributed by each package.
 
-Each entry of COMMAND_MODULES names a module with ``register(subparsers) -> None`` that adds
-its own subparsers and sets ``handler=<callable(args) -> int>`` on each. Modules keep heavy
-imports (pymavlink, matplotlib, mavsdk) inside their handlers so that `--help` stays fast.
+Each runtime module of RUNTIME_COMMANDS has ``register(subparsers) -> None`` that adds its own
+subparsers and sets ``handler=<callable(args) -> int>`` on each. Commands that run the
+simulators or benchmarks (`demo`, `sitl …`, `bench …`) are not imported from here: the
+``sitl`` package contributes them through the entry-point group ``delta_companion.commands``
+(pyproject.toml), read with importlib.metadata, so the runtime packages never import the
+simulators. Modules keep heavy imports (pymavlink, matplotlib, mavsdk) inside their handlers
+so that `--help` stays fast.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from importlib.metadata import entry_points
 
-__all__ = ["main", "build_parser"]
+from drivers.dynamixel import cli as servos_cli
+from drivers.imu import cli as imu_cli
+from kinematics import cli as kinematics_cli
+from kinematics import design_cli
 
-# (group, module): group None registers top-level commands; "sitl"/"bench" are nested groups.
-COMMAND_MODULES: tuple[tuple[str | None, str], ...] = (
-    (None, "kinematics.cli"),  # ik, fk, sizing, workspace
-    (None, "kinematics.design_cli"),  # design
-    (None, "drivers.dynamixel.cli"),  # servos scan|ping|read|write
-    (None, "drivers.imu.cli"),  # imu info|configure|read
-    (None, "companion.gcs"),  # gcs mode|goal|hold|status
-    (None, "companion.service_cli"),  # run, demo, analyze
-    (None, "companion.log_cli"),  # export, view
-    ("sitl", "sitl.servos.cli"),  # sitl servos
-    ("sitl", "sitl.cli"),  # sitl world, sitl autopilot
-    ("bench", "kinematics.bench"),  # bench kinematics
-    ("bench", "drivers.dynamixel.bench"),  # bench servos
-    ("bench", "drivers.mavlink.bench"),  # bench mavlink
-    ("bench", "drivers.mavlink.timesync_bench"),  # bench timesync
-    ("bench", "estimators.bench"),  # bench estimators
-    ("bench", "companion.bench"),  # bench loop
-    ("bench", "companion.soak"),  # bench soak
-    ("bench", "companion.bench_fuzz"),  # bench fuzz
+from . import gcs, log_cli, service_cli
+
+__all__ = ["main", "build_parser", "add_group", "COMMANDS_ENTRY_POINT_GROUP"]
+
+Register = Callable[["argparse._SubParsersAction[argparse.ArgumentParser]"], None]
+
+RUNTIME_COMMANDS: tuple[Register, ...] = (
+    kinematics_cli.register,  # ik, fk, sizing, workspace
+    design_cli.register,  # design
+    servos_cli.register,  # servos scan|ping|read|write
+    imu_cli.register,  # imu info|configure|read
+    gcs.register,  # gcs mode|goal|hold|status
+    service_cli.register,  # run, analyze
+    log_cli.register,  # export, view
 )
 
-GROUP_HELP = {
-    "sitl": "simulators: servo chain, autopilot, the whole world",
-    "bench": "benchmarks, each against its baseline in the same run (JSON with --json)",
-}
+# Packages above the runtime (sitl: demo, sitl …, bench …) add their commands here.
+COMMANDS_ENTRY_POINT_GROUP = "delta_companion.commands"
+
+
+def add_group(
+    subparsers: argparse._SubParsersAction[argparse.ArgumentParser], name: str, help_text: str
+) -> argparse._SubParsersAction[argparse.ArgumentParser]:
+    """A nested command group (`delta-companion NAME SUBCOMMAND`); bare NAME prints its usage."""
+    gp = subparsers.add_parser(name, help=help_text)
+    group = gp.add_subparsers(dest=f"{name}_command", metavar="NAME")
+    gp.set_defaults(handler=_group_usage(gp))
+    return group
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,21 +57,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="Hold a drone-mounted Delta arm's end effector still in the world.",
     )
     top = parser.add_subparsers(dest="command", metavar="COMMAND")
-    groups: dict[str, argparse._SubParsersAction[argparse.ArgumentParser]] = {}
-    for group, module_name in COMMAND_MODULES:
-        if group is None:
-            target = top
-        else:
-            if group not in groups:
-                gp = top.add_parser(group, help=GROUP_HELP[group])
-                groups[group] = gp.add_subparsers(dest=f"{group}_command", metavar="NAME")
-                gp.set_defaults(handler=_group_usage(gp))
-            target = groups[group]
-        importlib.import_module(module_name).register(target)
+    for register in RUNTIME_COMMANDS:
+        register(top)
+    for ep in entry_points(group=COMMANDS_ENTRY_POINT_GROUP):
+        ep.load()(top)
     return parser
 
 
-def _group_usage(gp: argparse.ArgumentParser):  # type: ignore[no-untyped-def]
+def _group_usage(gp: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
     def handler(_args: argparse.Namespace) -> int:
         gp.print_help(sys.stderr)
         return 2

@@ -64,7 +64,7 @@ def export_log(src: str | Path, dst: str | Path, truth: str | Path | None = None
 
 
 def _truth_rows(path: str | Path) -> list[dict[str, Any]]:
-    from sitl.truth import TruthLogError, read_truth
+    from companion.truth import TruthLogError, read_truth
 
     from .mcap_log import LogFormatError
 

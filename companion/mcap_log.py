@@ -65,7 +65,6 @@ __all__ = [
     "QueuedTickLog",
     "open_mcap_tick_log",
     "TOPICS",
-    "truth_from_log",
 ]
 
 LOG_VERSION = 1
@@ -871,22 +870,3 @@ def read_log(path: str | Path) -> LogContents:
     if head[:1] not in (b"{", b"\n", b" ", b"\r") and head:
         raise LogFormatError(f"{p}: not a tick log (neither JSONL nor MCAP)")
     return read_jsonl(p)
-
-
-def truth_from_log(rows: list[dict[str, Any]], q_frd_from_base: Any) -> Any:
-    """``analyze.Truth`` from a log's /sim/truth rows (as ``analyze.load_truth`` builds it
-    from the CSV), or None when there are none."""
-    if not rows:
-        return None
-    import numpy as np
-
-    from .analyze import Truth, ee_in_base
-
-    def col(k: str, n: int) -> Any:
-        return np.array([r.get(k) or [math.nan] * n for r in rows], dtype=float)
-
-    t = np.array([r["t"] for r in rows], dtype=float)
-    ee, base, body, q = col("ee_ned_m", 3), col("base_ned_m", 3), col("body_ned_m", 3), None
-    q = col("q_ned_from_frd", 4)
-    lag = np.array([r.get("pace_lag_s", 0.0) or 0.0 for r in rows], dtype=float)
-    return Truth(t, ee, ee_in_base(ee, base, q, q_frd_from_base), body, q, base, lag)

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.truth import TruthLogger
 from kinematics.fk import fk
 from kinematics.geometry import THESIS_GEOMETRY, Geometry
 from kinematics.transforms import (
@@ -46,7 +47,6 @@ from kinematics.transforms import (
 )
 from sitl.autopilot.fc import FlightController, UdpLink
 from sitl.servos.arm_load import THETA_STOP_RAD, joint_stop_torque_nm
-from sitl.truth import TruthLogger
 from sitl.vehicle.arm import ArmMassModel, arm_mass_model
 from sitl.vehicle.multirotor import GRAVITY_M_S2, _floats, quat_to_matrix, rotation_floats
 from sitl.vehicle.sim import VehicleSim

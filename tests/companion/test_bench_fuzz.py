@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from companion.fuzz_junk import KINDS, MARK_POSITION_M, junk_datagrams
+from sitl.bench.fuzz_junk import KINDS, MARK_POSITION_M, junk_datagrams
 
 
 @pytest.mark.slow

@@ -87,7 +87,7 @@ def test_demo_json_contract_and_hold_world(tmp_path):
 
 
 def test_parallel_setting_from_env(monkeypatch):
-    from companion import demo
+    from sitl import demo
 
     monkeypatch.delenv("DELTA_DEMO_PARALLEL", raising=False)
     # 1.5 worlds (with their companions) per core, at most 3
@@ -105,7 +105,7 @@ def test_run_plan_runs_at_most_parallel_at_once(monkeypatch, tmp_path, parallel)
     import threading
     import time
 
-    from companion import demo
+    from sitl import demo
 
     lock = threading.Lock()
     live = [0]
@@ -140,7 +140,7 @@ def test_run_plan_runs_at_most_parallel_at_once(monkeypatch, tmp_path, parallel)
 
 
 def test_run_plan_reports_every_failed_run(monkeypatch, tmp_path):
-    from companion import demo
+    from sitl import demo
 
     def fake_run_one(spec, out, *, verbose=False, start_gate=None):
         if spec.controller != "ours":
@@ -155,7 +155,7 @@ def test_run_plan_reports_every_failed_run(monkeypatch, tmp_path):
 
 
 def test_disturbance_goal_flag():
-    from companion.demo import disturbance_below_goal
+    from sitl.demo import disturbance_below_goal
 
     moderate = {"wind": "moderate"}
     assert disturbance_below_goal(moderate, {"disturbance_rms_m": [0.012, 0.009, 0.02]})
@@ -165,7 +165,7 @@ def test_disturbance_goal_flag():
 
 
 def test_limiter_figures_of_a_run_leave_the_workspace_clamp_out():
-    from companion import demo
+    from sitl import demo
 
     def tick(goal, lim, flags):
         return {"goal_b": goal, "lim_b": lim, "flags": flags}

@@ -289,7 +289,7 @@ def test_view_command_follows_a_growing_jsonl_log(tmp_path):
 
 
 def test_truth_exported_into_mcap_gives_analyze_the_same_tables(tmp_path, capsys):
-    from sitl.truth import TRUTH_COLUMNS, TruthLogger
+    from companion.truth import TRUTH_COLUMNS, TruthLogger
 
     recs = _ticks(400)
     j = TickLogWriter(tmp_path / "a.jsonl", HEADER)
@@ -334,7 +334,7 @@ def test_truth_exported_into_mcap_gives_analyze_the_same_tables(tmp_path, capsys
 
 
 def test_demo_view_reaches_every_run_one_at_a_time(monkeypatch, tmp_path, capsys):
-    from companion import demo
+    from sitl import demo
 
     seen = []
 

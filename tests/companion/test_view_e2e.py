@@ -23,10 +23,10 @@ import pytest
 
 from companion.cli import main
 from companion.commands import ArmCommand, ArmMode, GoalFrame
-from companion.demo import GcsClient, _popen, _read_json_line
 from companion.mcap_log import read_log
 from kinematics import transforms as tf
 from kinematics.geometry import LEG_ANGLES_RAD
+from sitl.demo import GcsClient, _popen, _read_json_line
 from tests._proc import stop_process
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from drivers.dynamixel.bench import run_bench
+from sitl.bench.servos import run_bench
 
 
 def test_bench_servos_reports_both_clients() -> None:

@@ -108,7 +108,7 @@ def test_lever_arm_on_a_rigid_body_in_gusts() -> None:
     import numpy as np
 
     from drivers.imu.convert import LeverArm
-    from estimators.scenario import _rotmats, gusty_hover
+    from sitl.scenario import _rotmats, gusty_hover
 
     rate = 1000.0
     tr = gusty_hover(seed=4, duration_s=4.0, rate_hz=rate, tilt_deg=12.0)

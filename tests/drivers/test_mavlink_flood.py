@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-from companion.fuzz_junk import KINDS, junk_datagrams
 from drivers.mavlink.link import AutopilotLink, open_connection
+from sitl.bench.fuzz_junk import KINDS, junk_datagrams
 
 
 @pytest.fixture

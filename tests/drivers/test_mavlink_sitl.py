@@ -70,7 +70,7 @@ def test_timesync_targets_the_autopilot_and_tracks_a_lockstep_clock():
     within 2 ms of the truth (the minimum-RTT estimator was off by tens of ms within
     seconds), and the link's TIMESYNC requests carry the autopilot as target, so the FC
     does not forward them to the GCS link (PX4 forwarded ~11/s there)."""
-    from drivers.mavlink.timesync_bench import MinRttEstimator
+    from sitl.bench.timesync import MinRttEstimator
 
     p, urls = _start_sitl("px4", "--lockstep", "0.99", "--wind", "calm")
     conn = open_connection(urls["companion"], source_system=1, source_component=25)

@@ -11,10 +11,10 @@ import pytest
 from drivers.samples import ImuSample
 from estimators.attitude_ekf import AttitudeEkf
 from estimators.common import UpdateStatus
-from estimators.evaluate import attitude_goal, imu_samples
-from estimators.scenario import _rotmats, gusty_hover, tilt_error_rad
 from kinematics.transforms import from_axis_angle, rotate
+from sitl.evaluate import attitude_goal, imu_samples
 from sitl.imu.noise import MTI_630_LIKE, NOISELESS
+from sitl.scenario import _rotmats, gusty_hover, tilt_error_rad
 
 GOAL_SEEDS = (1, 3, 10)  # 3 and 10: the worst cold starts mid-gust (0.50°, 0.49°)
 

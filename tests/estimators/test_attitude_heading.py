@@ -11,8 +11,6 @@ import pytest
 from drivers.samples import ImuSample
 from estimators.attitude_ekf import AttitudeEkf
 from estimators.common import UpdateStatus
-from estimators.evaluate import imu_samples
-from estimators.scenario import gusty_hover, tilt_error_rad
 from kinematics.transforms import (
     conjugate,
     from_axis_angle,
@@ -21,7 +19,9 @@ from kinematics.transforms import (
     rotate,
     to_euler_zyx,
 )
+from sitl.evaluate import imu_samples
 from sitl.imu.noise import MTI_630_LIKE, OrientationErrorModel
+from sitl.scenario import gusty_hover, tilt_error_rad
 
 G = 9.80665
 RATE = 200.0

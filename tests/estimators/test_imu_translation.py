@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from drivers.samples import ImuSample
-from estimators.evaluate import translation_goal
 from estimators.imu_translation import ImuTranslation
-from estimators.scenario import band_recovery
+from sitl.evaluate import translation_goal
+from sitl.scenario import band_recovery
 
 
 @pytest.mark.slow

@@ -10,10 +10,10 @@ import pytest
 from drivers.samples import AttitudeSample, ImuSample, OdometrySample, PositionSample
 from estimators.attitude_ekf import AttitudeEkf
 from estimators.common import EstimatorConfigError, UpdateStatus
-from estimators.evaluate import prediction_goal
 from estimators.imu_translation import ImuTranslation
 from estimators.pose_filter import PoseFilter
 from kinematics.transforms import from_axis_angle, multiply
+from sitl.evaluate import prediction_goal
 
 
 def test_goal_prediction_30ms_latency_half_metre_per_second() -> None:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimators.scenario import gusty_hover
 from kinematics.transforms import conjugate, multiply
+from sitl.scenario import gusty_hover
 
 
 def test_ground_takeoff_truth_is_consistent_and_hover_unchanged() -> None:

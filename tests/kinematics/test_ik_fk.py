@@ -7,7 +7,6 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from kinematics.baseline import fk_baseline, ik_baseline, ik_numpy_per_point
 from kinematics.errors import InfeasibleJointsError, KinematicsError, UnreachableError
 from kinematics.fk import below_knee_plane, fk, fk_batch, fk_or_none, knees_base_m
 from kinematics.geometry import THESIS_GEOMETRY as G
@@ -19,6 +18,7 @@ from kinematics.workspace import (
     workspace_margin_batch_m,
     workspace_margin_m,
 )
+from sitl.bench.kinematics_baseline import fk_baseline, ik_baseline, ik_numpy_per_point
 
 # generation filters with assume(); on a loaded CI box it can be slow: not a failure
 SLOW_OK = [HealthCheck.too_slow, HealthCheck.filter_too_much]

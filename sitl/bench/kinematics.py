@@ -1,6 +1,6 @@
 """``delta-companion bench kinematics``: IK/FK timings beside their baselines, one run.
 
-Baseline: ``kinematics.baseline``, the thesis's equations written plainly, one point at a
+Baseline: ``sitl.bench.kinematics_baseline``, the thesis's equations written plainly, one point at a
 time (pure Python, tangent half-angle, a loop over the legs and the 8 combinations); also
 the same per point with small numpy arrays. All figures are medians of repeated timings
 (``time.perf_counter``); the points are uniform in the 20 cm design cube (all reachable).
@@ -33,10 +33,16 @@ def run_benchmark(points: int = 1_000_000, repeat: int = 7, seed: int = 1) -> di
     """Run the kinematics benchmark; returns the JSON-able figures."""
     import numpy as np
 
-    from kinematics.baseline import fk_baseline, fk_loop, ik_baseline, ik_loop, ik_numpy_per_point
     from kinematics.fk import fk, fk_batch
     from kinematics.geometry import THESIS_GEOMETRY as g
     from kinematics.ik import ik, ik_batch
+    from sitl.bench.kinematics_baseline import (
+        fk_baseline,
+        fk_loop,
+        ik_baseline,
+        ik_loop,
+        ik_numpy_per_point,
+    )
 
     rng = np.random.default_rng(seed)
     pts = rng.uniform((-0.1, -0.1, -0.29), (0.1, 0.1, -0.1), size=(points, 3))

@@ -41,8 +41,14 @@ def _start_sim(baud: int) -> tuple[subprocess.Popen[str], str]:
 def run_bench(*, ticks: int = 2000, blocks: int = 6, baud: int = 4_000_000) -> dict[str, Any]:
     from dynamixel_sdk import GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
 
-    from .arm import _INDIRECT_DATA_1, _STATE_LEN, ArmServos, JointCalibration, ServoGains
-    from .bus import DynamixelBus, open_transport
+    from drivers.dynamixel.arm import (
+        _INDIRECT_DATA_1,
+        _STATE_LEN,
+        ArmServos,
+        JointCalibration,
+        ServoGains,
+    )
+    from drivers.dynamixel.bus import DynamixelBus, open_transport
 
     proc, port = _start_sim(baud)
     try:

@@ -356,7 +356,7 @@ def run_one(
     ``start_gate`` (a lock shared by runs going on at the same time): held from the world's
     start until the arm's heartbeat reaches the GCS, so that two start-ups (imports, the
     servo scan) never load the CPU together while another run is being scored."""
-    from .commands import ArmCommand, ArmMode, GoalFrame, TrajectoryKind
+    from companion.commands import ArmCommand, ArmMode, GoalFrame, TrajectoryKind
 
     folder = out / f"{spec.scenario}-{spec.pose_source}-{spec.controller}"
     folder.mkdir(parents=True, exist_ok=True)
@@ -476,7 +476,7 @@ def _health(r: RunResult) -> dict[str, Any]:
 
 
 def _ticks_in(path: Path, t0: float, t1: float, mode: str) -> list[dict[str, Any]]:
-    from .ticklog import read_ticks
+    from companion.ticklog import read_ticks
 
     return [t for t in read_ticks(path) if t0 <= t["t"] <= t1 and t.get("mode") == mode]
 
@@ -491,7 +491,7 @@ def _arr(ticks: list[dict[str, Any]], key: str) -> np.ndarray:
 
 
 def _stats(err: np.ndarray) -> dict[str, Any]:
-    from .analyze import error_stats
+    from companion.analyze import error_stats
 
     s = error_stats(err)
     return {"rmse_m": list(s.rmse_m), "mean_m": list(s.mean_m), "std_m": list(s.std_m), "n": s.n}
@@ -515,7 +515,7 @@ def _spectral(
     was at the capture) split into frequency bands, its tilt-induced part (with the attitude
     each tick used; "off" uses none), and short holds (5 s windows each scored against its
     own start)."""
-    from .analyze import band_rmse, tilt_part, window_rmse
+    from companion.analyze import band_rmse, tilt_part, window_rmse
 
     w = truth.window(t[0], t[-1])
     if len(w.t_s) < 4:  # too little truth to split (a run scored on a few ticks): say so
@@ -557,7 +557,7 @@ def _hold_capture_t(r: RunResult) -> float:
 
 def _hold_capture_tick(r: RunResult) -> dict[str, Any]:
     """The first HOLD_WORLD tick after the GCS's HOLD_CURRENT."""
-    from .ticklog import read_ticks
+    from companion.ticklog import read_ticks
 
     if r.t_hold is None:
         raise DemoError(f"{r.folder.name}: HOLD_CURRENT was never acknowledged (acks {r.acks})")
@@ -568,7 +568,7 @@ def _hold_capture_tick(r: RunResult) -> dict[str, Any]:
 
 
 def score_hold(r: RunResult) -> dict[str, Any]:
-    from .analyze import load_truth
+    from companion.analyze import load_truth
 
     truth = load_truth(r.truth_log, Q_FRD_FROM_BASE)
     ticks = _ticks_in(r.tick_log, *r.t_score, "HOLD_WORLD")
@@ -613,7 +613,7 @@ def score_hold(r: RunResult) -> dict[str, Any]:
 
 
 def score_tracking(r: RunResult) -> dict[str, Any]:
-    from .analyze import load_truth
+    from companion.analyze import load_truth
 
     ticks = _ticks_in(r.tick_log, *r.t_score, "TRACK")
     if len(ticks) < 10:
@@ -635,10 +635,9 @@ def score_tracking(r: RunResult) -> dict[str, Any]:
 def score_fk_vs_truth(r: RunResult, seed: int) -> dict[str, Any]:
     """FK of reported angles vs the true plate (base frame) under the injected errors; then
     least-squares calibration on the first half, scored on the second half."""
+    from companion.analyze import load_truth
+    from companion.calibration import ArmParameters, calibrate, fk_batch
     from kinematics.geometry import Geometry
-
-    from .analyze import load_truth
-    from .calibration import ArmParameters, calibrate, fk_batch
 
     truth = load_truth(r.truth_log, Q_FRD_FROM_BASE)
     ticks = _ticks_in(r.tick_log, *r.t_score, "TRACK")
@@ -740,7 +739,7 @@ def run_demo(
     parallel: int = 1,
     view: str | None = None,
 ) -> dict[str, Any]:
-    from .analyze import THESIS_TABLES
+    from companion.analyze import THESIS_TABLES
 
     t_start = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
@@ -851,8 +850,8 @@ def _band_ratios(sec: dict[str, Any]) -> None:
 
 
 def _plots(results: dict[str, RunResult], out: Path) -> list[str]:
-    from .analyze import hold_world_series, load_truth, plot_series, tracking_series
-    from .ticklog import read_ticks
+    from companion.analyze import hold_world_series, load_truth, plot_series, tracking_series
+    from companion.ticklog import read_ticks
 
     paths: list[str] = []
     try:
@@ -999,7 +998,7 @@ def run_demo_cli(args: argparse.Namespace) -> int:
 
     view = getattr(args, "view", None)
     if view is not None:
-        from .view.server import ViewAddressError, parse_addr
+        from companion.view.server import ViewAddressError, parse_addr
 
         try:
             host, port = parse_addr(view)

@@ -40,9 +40,9 @@ def _pct(xs: list[float], q: float) -> float | None:
 def _phase(cfg_text: str, folder: Path, seconds: float, pose_sync: bool) -> dict[str, Any]:
     import tomllib
 
-    from .commands import ArmMode, GoalFrame
-    from .config import parse_config
-    from .service import build_service
+    from companion.commands import ArmMode, GoalFrame
+    from companion.config import parse_config
+    from companion.service import build_service
 
     cfg = parse_config(tomllib.loads(cfg_text))
     svc = build_service(cfg, log_dir=str(folder))
@@ -93,7 +93,7 @@ def _phase(cfg_text: str, folder: Path, seconds: float, pose_sync: bool) -> dict
 def bench_loop(seconds: float = 4.0, seed: int = 1) -> dict[str, Any]:
     import tempfile
 
-    from .demo import MOUNT_FRD_M, Q_FRD_FROM_BASE, _popen, _read_json_line, _stop
+    from sitl.demo import MOUNT_FRD_M, Q_FRD_FROM_BASE, _popen, _read_json_line, _stop
 
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:

@@ -9,7 +9,7 @@ holds it in the world (HOLD_WORLD), then runs the real loop (``_run_window``) tw
 - baseline: the hold, nothing else on the socket;
 - fuzz: the same hold while a sender process (its own interpreter) sends ``--datagrams``
   junk datagrams at ``--rate`` per second to the companion's socket, the eight kinds of
-  ``companion.fuzz_junk`` in turn (random bytes up to 64 KiB, truncated, bit-flipped, bad
+  ``sitl.bench.fuzz_junk`` in turn (random bytes up to 64 KiB, truncated, bit-flipped, bad
   CRC, unknown ids, valid frames from the wrong source or to the wrong target, bad length
   bytes, MAVLink 1 and 64 KiB datagrams packed with small frames). The sender runs at
   nice 19 (an attacker's CPU is not the companion's; on loopback the kernel's delivery of
@@ -55,7 +55,7 @@ def _sender(port: int, n: int, rate: float, seed: int, ready: Any, go: Any, done
         os.nice(19)
     except OSError:
         pass
-    from companion.fuzz_junk import junk_datagrams
+    from sitl.bench.fuzz_junk import junk_datagrams
 
     junk = junk_datagrams(random.Random(seed), n)
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -84,8 +84,8 @@ class _Watch:
     """Wraps the service's tick and pose intake to record gaps, link state and bad poses."""
 
     def __init__(self, svc: Any) -> None:
-        from companion.fuzz_junk import MARK_POSITION_M
         from drivers.samples import AttitudeSample, OdometrySample, PositionSample
+        from sitl.bench.fuzz_junk import MARK_POSITION_M
 
         self.svc = svc
         self.ticks: list[float] = []
@@ -142,7 +142,7 @@ class _Errors(logging.Handler):
 
 
 def _phase(svc: Any, watch: _Watch, seconds: float) -> dict[str, Any]:
-    from .commands import ArmMode
+    from companion.commands import ArmMode
 
     errors = _Errors()
     logging.getLogger().addHandler(errors)
@@ -218,10 +218,10 @@ def bench_fuzz(
     """The two phases (see the module docstring); the JSON figures."""
     import tomllib
 
-    from .commands import ArmMode, GoalFrame
-    from .config import parse_config
-    from .demo import _popen, _read_json_line, _stop
-    from .service import build_service
+    from companion.commands import ArmMode, GoalFrame
+    from companion.config import parse_config
+    from companion.service import build_service
+    from sitl.demo import _popen, _read_json_line, _stop
 
     fuzz_s = datagrams / rate + 0.5
     out: dict[str, Any] = {}

@@ -1,6 +1,6 @@
 """What one simulated world costs with a companion attached: ``python -m sitl.bench``.
 
-Each run starts ``sitl world`` with the demo's settings (``companion.demo.run_one``: ardupilot,
+Each run starts ``sitl world`` with the demo's settings (``sitl.demo.run_one``: ardupilot,
 moderate wind, airborne 5 m, servo bus at 4 Mbaud, truth log, the demo's mount, mocap at
 100 Hz for the mocap pose source), then ``delta-companion run`` on the endpoints it printed
 (the demo's companion config, controller "ours"), and drives it as the demo's GCS does
@@ -43,7 +43,7 @@ def bench_once(
 ) -> dict[str, Any]:
     """One world (from ``tree``, or this checkout) + one companion; the world's exit status
     plus ``companion_cpu_fraction`` over the held window."""
-    from companion import demo
+    from sitl import demo
 
     folder.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, MAVLINK20="1", HOME=str(folder))

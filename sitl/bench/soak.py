@@ -149,9 +149,9 @@ def _phase(
     a waiting :func:`_flood` process) gets the job when flood_rate > 0."""
     import tomllib
 
-    from .commands import ArmMode, GoalFrame
-    from .config import parse_config
-    from .service import build_service
+    from companion.commands import ArmMode, GoalFrame
+    from companion.config import parse_config
+    from companion.service import build_service
 
     cfg = parse_config(tomllib.loads(cfg_text))
     svc = build_service(cfg, log_dir=str(folder))
@@ -258,7 +258,7 @@ def bench_soak(
 def _soak(
     duration_s: float, rate_hz: float, flood_rate: float, base_s: float, seed: int, flood: Any
 ) -> dict[str, Any]:
-    from .demo import MOUNT_FRD_M, Q_FRD_FROM_BASE, _popen, _read_json_line, _stop
+    from sitl.demo import MOUNT_FRD_M, Q_FRD_FROM_BASE, _popen, _read_json_line, _stop
 
     with tempfile.TemporaryDirectory(prefix="bench-soak-") as tmp:
         folder = Path(tmp)

@@ -1,6 +1,6 @@
 """The issue's goals, measured on simulated data (used by the tests and ``bench estimators``).
 
-Each ``*_goal`` function builds a fixed-seed scenario (``estimators.scenario``) with the IMU
+Each ``*_goal`` function builds a fixed-seed scenario (``sitl.scenario``) with the IMU
 error model of ``sitl.imu.noise`` and returns the figures as a dict of floats:
 
 attitude_goal      IMU-only attitude over 60 s of gusty hover after a realistic start (5 s on
@@ -29,15 +29,15 @@ from estimators.attitude_ekf import AttitudeEkf
 from estimators.imu_translation import ImuTranslation
 from estimators.pose_filter import PoseFilter
 from estimators.predictor import LeadTime, Predictor
-from estimators.scenario import (
+from kinematics.transforms import rotate
+from sitl.imu.noise import MTI_630_LIKE, ImuNoiseModel, ImuNoiseParams, OrientationErrorModel
+from sitl.scenario import (
     Trajectory,
     band_recovery,
     gusty_hover,
     quat_angle_rad,
     tilt_error_rad,
 )
-from kinematics.transforms import rotate
-from sitl.imu.noise import MTI_630_LIKE, ImuNoiseModel, ImuNoiseParams, OrientationErrorModel
 
 __all__ = [
     "attitude_goal",
@@ -107,7 +107,7 @@ def _converged_s(err: F64, t_s: F64, thr: float) -> float:
 
 
 def _yaw_err_deg(qs: F64, q_true: F64) -> F64:
-    from estimators.scenario import _rotmats
+    from sitl.scenario import _rotmats
 
     re, rt = _rotmats(qs), _rotmats(q_true)
     ye = np.arctan2(re[:, 1, 0], re[:, 0, 0])

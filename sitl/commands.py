@@ -1,0 +1,99 @@
+"""The commands the ``sitl`` package adds to `delta-companion` (entry-point group
+``delta_companion.commands`` in pyproject.toml): `demo`, `sitl …` (the simulators) and
+`bench …` (the benchmarks, each against its baseline in the same run). The runtime CLI
+(``companion.cli``) reads them through importlib.metadata and never imports this package."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+from companion.cli import add_group
+
+from . import cli as world_cli
+from .bench import estimators, fuzz, kinematics, loop, mavlink, servos, soak, timesync
+from .servos import cli as servos_cli
+
+__all__ = ["register_demo", "register_sitl", "register_bench"]
+
+Subparsers = argparse._SubParsersAction  # type: ignore[type-arg]
+
+
+def _demo(args: argparse.Namespace) -> int:
+    if args.autopilot != "sim":  # a real SITL: the harness in sitl/real, as its own process
+        real = ["--autopilot", args.autopilot, "--hold", str(args.duration),
+                "--seed", str(args.seed), "--out", args.out]  # fmt: skip
+        real += ["--json", "--quiet"] if args.json else []
+        return subprocess.call([sys.executable, "-m", "sitl.real", *real])
+    from .demo import run_demo_cli
+
+    return run_demo_cli(args)
+
+
+def register_demo(subparsers: Subparsers) -> None:
+    d = subparsers.add_parser(
+        "demo",
+        help="the thesis's three tests in the simulated world, three controllers side by side",
+    )
+    d.add_argument("--json", action="store_true", help="print the JSON summary only")
+    d.add_argument("--seed", type=int, default=1)
+    d.add_argument(
+        "--wind",
+        default="moderate",
+        choices=("calm", "light", "moderate", "gusty", "strong"),
+        help="wind preset of `sitl world` (default moderate)",
+    )
+    d.add_argument(
+        "--duration",
+        type=float,
+        default=25.0,
+        help="scored seconds per run (default 25: the hover's slow motion needs ≥ 20 s "
+        "windows for ≥ 1 cm RMS per horizontal axis)",
+    )
+    d.add_argument("--flavor", default="ardupilot", choices=("ardupilot", "px4"))
+    d.add_argument(
+        "--autopilot",
+        default="sim",
+        choices=("sim", "ardupilot-sitl", "px4-sitl"),
+        help="sim: the simulated world (default); ardupilot-sitl / px4-sitl: one flight against "
+        "that real SITL (DELTA_ARDUPILOT_BIN / DELTA_PX4_DIR), the hold-world for --duration s "
+        "scored against its own ground truth (docs/sitl.md)",
+    )
+    d.add_argument("--out", default="demo-out", help="folder for logs, plots and summary")
+    d.add_argument(
+        "--scenarios",
+        default="tracking,fk_vs_truth,hold_world,hold_world_autopilot,hold_world_imu_only",
+        help="comma-separated subset",
+    )
+    d.add_argument(
+        "--settle",
+        type=float,
+        default=8.0,
+        help="seconds every run waits after the arm is up before its hold or trajectory "
+        "(the IMU filter's settling; the same for all runs so all face the same wind; default 8)",
+    )
+    d.add_argument("--no-plots", action="store_true")
+    d.add_argument(
+        "--view",
+        default=None,
+        metavar="[HOST:]PORT",
+        help="each run's companion serves the live view here (loopback; runs one at a time)",
+    )
+    d.set_defaults(handler=_demo)
+
+
+def register_sitl(subparsers: Subparsers) -> None:
+    group = add_group(subparsers, "sitl", "simulators: servo chain, autopilot, the whole world")
+    servos_cli.register(group)  # sitl servos
+    world_cli.register(group)  # sitl world, sitl autopilot
+
+
+def register_bench(subparsers: Subparsers) -> None:
+    group = add_group(
+        subparsers,
+        "bench",
+        "benchmarks, each against its baseline in the same run (JSON with --json)",
+    )
+    for module in (kinematics, servos, mavlink, timesync, estimators, loop, soak, fuzz):
+        module.register(group)
