@@ -49,7 +49,6 @@ import contextlib
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -61,12 +60,22 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RunSpec", "RunResult", "run_one", "run_demo", "run_demo_cli", "GcsClient"]
+from .harness import (
+    Q_FRD_FROM_BASE,
+    WORK_POINT_BASE_M,
+    GcsClient,
+    HarnessError,
+    companion_config,
+    read_json_line,
+    start,
+    stop,
+    world_args,
+    world_status,
+    write_config,
+)
 
-MOUNT_FRD_M = (0.0, 0.0, 0.12)
-Q_FRD_FROM_BASE = (0.0, 1.0, 0.0, 0.0)
-WORK_POINT_BASE_M = (0.0, 0.0, -0.24)
-ARM_COMPID = 25
+__all__ = ["RunSpec", "RunResult", "run_one", "run_config", "run_demo", "run_demo_cli"]
+
 # Injected calibration errors (the companion believes these; the world is the thesis robot):
 # homing offsets of ≈ +1.0°, −0.8°, +0.6° and lower links cut 2 mm long.
 CALIB_OFFSET_TICKS = (11.0, -9.0, 7.0)
@@ -88,7 +97,7 @@ DEFAULT_SCENARIOS = ALL_SCENARIOS[:5]  # the gust step on request (three more ru
 GUST_STEP_M_S = 5.0  # the gust step: the mean wind's speed up by this, a third into the hold
 
 
-class DemoError(RuntimeError):
+class DemoError(HarnessError):
     pass
 
 
@@ -119,126 +128,7 @@ class RunResult:
     t_step: float | None = None  # gust step: when the wind stepped (monotonic s)
 
 
-# ------------------------------------------------------------------------------ GCS side
-
-
-class GcsClient:
-    """A minimal ground station on pymavlink: COMMAND_LONG to the arm, wait for the ACK."""
-
-    def __init__(self, url: str, *, target_system: int = 1, target_component: int = ARM_COMPID):
-        os.environ.setdefault("MAVLINK20", "1")
-        from pymavlink import mavutil
-
-        self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=190)
-        self.ts = target_system
-        self.tc = target_component
-        self._last_hb = 0.0
-
-    def _heartbeat(self) -> None:
-        now = time.monotonic()
-        if now - self._last_hb >= 0.5:
-            self._last_hb = now
-            self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)  # MAV_TYPE_GCS, AUTOPILOT_INVALID
-
-    def pump(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while True:
-            self._heartbeat()
-            rem = end - time.monotonic()
-            if rem <= 0:
-                return
-            self.conn.recv_match(blocking=True, timeout=min(rem, 0.2))
-
-    def wait_arm(self, timeout_s: float) -> bool:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            self._heartbeat()
-            m = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
-            if m is not None and m.get_srcComponent() == self.tc:
-                return True
-        return False
-
-    def command(self, cmd: int, params: list[float], timeout_s: float = 3.0) -> int:
-        """Send (and re-send every 0.5 s) until a COMMAND_ACK for cmd comes back: MAV_RESULT,
-        or -1 on timeout."""
-        p = (list(params) + [0.0] * 7)[:7]
-        end = time.monotonic() + timeout_s
-        next_send = 0.0
-        while time.monotonic() < end:
-            now = time.monotonic()
-            if now >= next_send:
-                self.conn.mav.command_long_send(self.ts, self.tc, cmd, 0, *p)
-                next_send = now + 0.5
-            self._heartbeat()
-            m = self.conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.1)
-            if m is not None and m.command == cmd and m.get_srcComponent() == self.tc:
-                return int(m.result)
-        return -1
-
-    def param_set(self, name: str, value: float, timeout_s: float = 3.0) -> bool:
-        """PARAM_SET to the autopilot (component 1), re-sent every 0.5 s until its
-        PARAM_VALUE echoes the value; False on timeout."""
-        end = time.monotonic() + timeout_s
-        next_send = 0.0
-        while time.monotonic() < end:
-            now = time.monotonic()
-            if now >= next_send:
-                self.conn.mav.param_set_send(self.ts, 1, name.encode(), float(value), 9)
-                next_send = now + 0.5
-            self._heartbeat()
-            m = self.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.1)
-            if m is not None and str(m.param_id).rstrip("\x00") == name:
-                if abs(float(m.param_value) - float(value)) < 1e-3:
-                    return True
-        return False
-
-    def close(self) -> None:
-        try:
-            self.conn.close()
-        except Exception:  # noqa: BLE001
-            pass
-
-
 # ------------------------------------------------------------------------------ one run
-
-
-def _popen(args: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "companion", *args],
-        stdout=subprocess.PIPE,
-        stderr=log.open("w"),
-        text=True,
-        env=env,
-        start_new_session=True,
-    )
-
-
-def _stop(proc: subprocess.Popen[str] | None, timeout_s: float = 10.0) -> None:
-    if proc is None or proc.poll() is not None:
-        return
-    try:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=5)
-
-
-def _read_json_line(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any]:
-    import selectors
-
-    assert proc.stdout is not None
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if proc.poll() is not None:
-            raise DemoError(f"process exited with {proc.returncode} before it was ready")
-        if sel.select(timeout=0.2):
-            line = proc.stdout.readline()
-            if line.strip().startswith("{"):
-                return json.loads(line)  # type: ignore[no-any-return]
-    raise DemoError("timed out waiting for the ready line")
 
 
 def _why(world: Any, comp: Any, folder: Path) -> str:
@@ -254,63 +144,44 @@ def _why(world: Any, comp: Any, folder: Path) -> str:
     return "".join(parts)
 
 
-def _companion_config(spec: RunSpec, world: dict[str, Any], folder: Path) -> str:
-    geometry = ""
+def run_config(spec: RunSpec, world: dict[str, Any], folder: Path) -> dict[str, Any]:
     offsets = [2048.0, 2048.0, 2048.0]
+    extra: dict[str, dict[str, Any]] = {
+        "autopilot": {"link_timeout_s": 3.0},
+        "autopilot.rates_hz": {
+            "ATTITUDE_QUATERNION": 100,
+            "LOCAL_POSITION_NED": 50,
+            "HIGHRES_IMU": 200,
+            "EXTENDED_SYS_STATE": 2,
+        },
+        "pose": {"imu_crossover_hz": IMU_CROSSOVER_HZ, "imu_settle_s": IMU_FILTER_SETTLE_S},
+        "control": {"controller": spec.controller},
+        "safety": {
+            "auto_stow_on_landed": False,
+            "auto_stow_on_disarmed": False,
+            "stow_after_stale_s": 5.0,
+        },
+        "log": {"tlog": True},
+    }
     if spec.calib_error:
-        g = CALIB_GEOMETRY
-        geometry = (
-            f"[geometry]\nL_m = {g['L_m']}\nl_m = {g['l_m']}\nR_m = {g['R_m']}\nr_m = {g['r_m']}\n"
-        )
+        extra["geometry"] = dict(CALIB_GEOMETRY)
         offsets = [2048.0 + d for d in CALIB_OFFSET_TICKS]
-    rates = (
-        "ATTITUDE_QUATERNION = 100\nLOCAL_POSITION_NED = 50\nHIGHRES_IMU = 200\n"
-        "EXTENDED_SYS_STATE = 2\n"
+    # the simulated chain is a process on a shared machine: a reply can be a scheduler
+    # slice late, which real XM430s never are (3 missed in a row is a FAULT)
+    extra["servos"] = {"zero_offset_ticks": offsets}
+    return companion_config(
+        servo_port=world["servo_port"],
+        autopilot_url=world["companion"],
+        folder=folder,
+        pose_source=spec.pose_source,
+        servo_timeout_s=0.02,
+        extra=extra,
     )
-    return f"""# by delta-companion demo: {spec.scenario}, {spec.controller}, {spec.pose_source}
-{geometry}
-[mount]
-base_position_frd_m = [{MOUNT_FRD_M[0]}, {MOUNT_FRD_M[1]}, {MOUNT_FRD_M[2]}]
-q_frd_from_base = [{", ".join(str(c) for c in Q_FRD_FROM_BASE)}]
-
-[servos]
-port = "{world["servo_port"]}"
-baud = 4000000
-# the simulated chain is a process on a shared machine: a reply can be a scheduler
-# slice late, which real XM430s never are (3 missed in a row is a FAULT)
-timeout_s = 0.02
-zero_offset_ticks = [{", ".join(f"{o:.1f}" for o in offsets)}]
-
-[autopilot]
-url = "{world["companion"]}"
-link_timeout_s = 3.0
-
-[autopilot.rates_hz]
-{rates}
-[pose]
-source = "{spec.pose_source}"
-imu_crossover_hz = {IMU_CROSSOVER_HZ}
-imu_settle_s = {IMU_FILTER_SETTLE_S}
-
-[control]
-rate_hz = 200
-controller = "{spec.controller}"
-start_mode = "stowed"
-
-[safety]
-auto_stow_on_landed = false
-auto_stow_on_disarmed = false
-stow_after_stale_s = 5.0
-
-[log]
-folder = "{folder}"
-tlog = true
-"""
 
 
 def _start(
     spec: RunSpec,
-    world_args: list[str],
+    wargs: list[str],
     folder: Path,
     env: dict[str, str],
     view: str | None = None,
@@ -318,14 +189,17 @@ def _start(
     """Start the world, then the companion on the endpoints it printed; wait for the arm."""
     world = comp = None
     try:
-        world = _popen(world_args, folder / "world.err", env)
-        ready = _read_json_line(world, 30.0)
+        world = start(wargs, folder / "world.err", env)
+        ready = read_json_line(world, 30.0)
         if not ready.get("servo_port"):
             raise DemoError(f"the world has no servo chain: {ready.get('notes')}")
-        cfg = folder / "companion.toml"
-        cfg.write_text(_companion_config(spec, ready, folder))
+        cfg = write_config(
+            folder / "companion.toml",
+            run_config(spec, ready, folder),
+            f"by delta-companion demo: {spec.scenario}, {spec.controller}, {spec.pose_source}",
+        )
         total = spec.settle_s + spec.duration_s + 6.0
-        comp = _popen(
+        comp = start(
             ["run", "--config", str(cfg), "--duration", str(total)]
             + (["--view", view] if view else []),
             folder / "companion.err",
@@ -338,8 +212,8 @@ def _start(
         gcs.pump(0.5)
         return world, comp, gcs
     except BaseException:
-        _stop(comp)
-        _stop(world)
+        stop(comp)
+        stop(world)
         raise
 
 
@@ -366,14 +240,14 @@ def run_one(
     env = dict(os.environ, MAVLINK20="1")
     env.setdefault("HOME", str(folder))
     total = spec.settle_s + spec.duration_s + 6.0
-    world_args = [
-        "sitl", "world", "--flavor", spec.flavor, "--wind", spec.wind, "--seed", str(spec.seed),
-        "--airborne", "5", "--servo-baud", "4000000", "--truth-log", str(truth),
-        "--mount", ",".join(str(v) for v in (*MOUNT_FRD_M, *Q_FRD_FROM_BASE)),
-        "--duration", str(total + 20.0),
-    ]  # fmt: skip
-    if spec.pose_source == "mocap":
-        world_args += ["--mocap-hz", "100"]
+    wargs = world_args(
+        seed=spec.seed,
+        duration_s=total + 20.0,
+        wind=spec.wind,
+        flavor=spec.flavor,
+        truth_log=truth,
+        mocap_hz=100 if spec.pose_source == "mocap" else None,
+    )
     world = comp = None
     t_hold: float | None = None
     t_step: float | None = None
@@ -383,7 +257,7 @@ def run_one(
     gate = start_gate if start_gate is not None else contextlib.nullcontext()
     try:
         with gate:
-            world, comp, gcs = _start(spec, world_args, folder, env, view)
+            world, comp, gcs = _start(spec, wargs, folder, env, view)
         c = ArmCommand
         if spec.scenario == "tracking":
             gcs.pump(spec.settle_s)  # scored over the same stretch of wind as the holds
@@ -419,7 +293,7 @@ def run_one(
             else:
                 gcs.pump(1.0 + spec.duration_s)
             t1 = time.monotonic()
-        _stop(comp, 15.0)
+        stop(comp, 15.0)
         if comp.stdout is not None:
             lines = [ln for ln in comp.stdout.read().splitlines() if ln.startswith("{")]
             if lines:
@@ -427,8 +301,8 @@ def run_one(
     finally:
         if gcs is not None:
             gcs.close()
-        _stop(comp)
-        _stop(world)
+        stop(comp)
+        stop(world)
     logs = sorted(folder.glob("ticks-*.jsonl"))
     if not logs:
         raise DemoError(f"no tick log in {folder} (see companion.err)")
@@ -441,23 +315,9 @@ def run_one(
         summary,
         acks,
         t_hold,
-        _world_status(folder),
+        world_status(folder),
         t_step,
     )
-
-
-def _world_status(folder: Path) -> dict[str, Any] | None:
-    try:
-        lines = (folder / "world.err").read_text().strip().splitlines()
-    except OSError:
-        return None
-    for line in reversed(lines):
-        if line.startswith("{"):
-            try:
-                return json.loads(line)  # type: ignore[no-any-return]
-            except json.JSONDecodeError:
-                return None
-    return None
 
 
 def _health(r: RunResult) -> dict[str, Any]:
@@ -719,7 +579,7 @@ def _run_plan(
             key = f"{sp.scenario}-{sp.pose_source}-{sp.controller}"
             try:
                 results[key] = f.result()
-            except DemoError as e:
+            except HarnessError as e:
                 errors.append(f"{key}: {e}")
     if errors:
         raise DemoError("; ".join(errors))
@@ -1026,7 +886,7 @@ def run_demo_cli(args: argparse.Namespace) -> int:
             imu_settle_s=args.settle,
             view=view,
         )
-    except DemoError as e:
+    except HarnessError as e:
         print(f"delta-companion demo: {e}", file=sys.stderr)
         return 1
     if args.json:

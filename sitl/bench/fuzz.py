@@ -46,6 +46,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sitl import harness
+
 __all__ = ["register", "bench_fuzz"]
 
 
@@ -216,53 +218,36 @@ def bench_fuzz(
     *, datagrams: int = 10_000, rate: float = 7000.0, hold_s: float = 3.0, seed: int = 1
 ) -> dict[str, Any]:
     """The two phases (see the module docstring); the JSON figures."""
-    import tomllib
 
     from companion.commands import ArmMode, GoalFrame
-    from companion.config import parse_config
-    from companion.service import build_service
-    from sitl.demo import _popen, _read_json_line, _stop
 
     fuzz_s = datagrams / rate + 0.5
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="bench-fuzz-") as tmp:
         folder = Path(tmp)
         env = dict(os.environ, MAVLINK20="1", HOME=tmp)
-        world = _popen(
-            [
-                "sitl",
-                "world",
-                "--wind",
-                "light",
-                "--seed",
-                str(seed),
-                "--airborne",
-                "5",
-                "--servo-baud",
-                "4000000",
-                "--no-imu",
-                "--duration",
-                str(hold_s + fuzz_s + 60),
-            ],  # fmt: skip
+        world = harness.start(
+            harness.world_args(
+                seed=seed, duration_s=hold_s + fuzz_s + 60, wind="light", mount=False, imu=False
+            ),
             folder / "world.err",
             env,
         )
         try:
-            ready = _read_json_line(world, 30.0)
-            cfg = parse_config(
-                tomllib.loads(
-                    f'[servos]\nport = "{ready["servo_port"]}"\nbaud = 4000000\n'
-                    f"timeout_s = 0.01\n"
-                    f'[autopilot]\nurl = "{ready["companion"]}"\n'
-                    f'[pose]\nsource = "autopilot"\n'
-                    f'[control]\nrate_hz = 200\nstart_mode = "stowed"\n'
-                    f'[log]\nfolder = "{folder}"\ntick_log = false\ntlog = false\n'
-                )
+            ready = harness.read_json_line(world, 30.0)
+            cfg = harness.companion_config(
+                servo_port=ready["servo_port"],
+                autopilot_url=ready["companion"],
+                folder=folder,
+                pose_source="autopilot",
+                servo_timeout_s=0.01,
+                mount=False,
+                extra={"log": {"tick_log": False, "tlog": False}},
             )
-            svc = build_service(cfg, log_dir=str(folder))
+            svc = harness.build(cfg, folder)
             try:
                 svc.start()
-                svc.set_goal(GoalFrame.BASE, (0.0, 0.0, -0.24))
+                svc.set_goal(GoalFrame.BASE, harness.WORK_POINT_BASE_M)
                 svc.modes.request_mode(ArmMode.HOLD_BODY)
                 end = time.monotonic() + 20.0
                 while time.monotonic() < end:  # to the work point, pose fresh
@@ -301,16 +286,9 @@ def bench_fuzz(
                     "shed_datagrams": reader.shed_datagrams,
                 }
             finally:
-                svc.request_stop()
-                try:
-                    end = time.monotonic() + 3.0
-                    while time.monotonic() < end and not svc.modes.shutdown_complete(svc.fk_base):
-                        svc.tick(time.monotonic())
-                        time.sleep(svc.period_s)
-                finally:
-                    svc.close()
+                harness.shut_down(svc, 3.0)
         finally:
-            _stop(world)
+            harness.stop(world)
             world_stats = _world_stats(folder / "world.err")
     out["datagrams"] = sent["sent"]
     out["send_seconds"] = round(sent["seconds"], 3)

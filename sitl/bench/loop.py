@@ -22,10 +22,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+from sitl import harness
 
 __all__ = ["register", "bench_loop"]
 
@@ -37,27 +41,12 @@ def _pct(xs: list[float], q: float) -> float | None:
     return s[min(len(s) - 1, int(q / 100.0 * len(s)))]
 
 
-def _phase(cfg_text: str, folder: Path, seconds: float, pose_sync: bool) -> dict[str, Any]:
-    import tomllib
-
-    from companion.commands import ArmMode, GoalFrame
-    from companion.config import parse_config
-    from companion.service import build_service
-
-    cfg = parse_config(tomllib.loads(cfg_text))
-    svc = build_service(cfg, log_dir=str(folder))
+def _phase(cfg: dict[str, Any], folder: Path, seconds: float, pose_sync: bool) -> dict[str, Any]:
+    svc = harness.build(cfg, folder)
     svc.pose_sync = pose_sync
     try:
-        svc.start()
         # warm-up: reach the work point, then hold it in the world
-        svc.set_goal(GoalFrame.BASE, (0.0, 0.0, -0.24))
-        svc.modes.request_mode(ArmMode.HOLD_BODY)
-        end = time.monotonic() + 1.5
-        while time.monotonic() < end:
-            svc.tick(time.monotonic())
-            time.sleep(svc.period_s)
-            if svc.pose_fresh and svc.modes.mode == ArmMode.HOLD_BODY and svc.fk_base:
-                pass
+        harness.reach_work_point(svc, 1.5)
         svc.hold_current()
         svc.stats.pose_to_write_s.clear()
         svc.stats.compute_s.clear()
@@ -80,63 +69,33 @@ def _phase(cfg_text: str, folder: Path, seconds: float, pose_sync: bool) -> dict
             "pose_fresh": svc.pose_fresh,
         }
     finally:
-        svc.request_stop()
-        try:
-            end = time.monotonic() + 3.0
-            while time.monotonic() < end and not svc.modes.shutdown_complete(svc.fk_base):
-                svc.tick(time.monotonic())
-                time.sleep(svc.period_s)
-        finally:
-            svc.close()
+        harness.shut_down(svc, 3.0)
 
 
 def bench_loop(seconds: float = 4.0, seed: int = 1) -> dict[str, Any]:
-    import tempfile
-
-    from sitl.demo import MOUNT_FRD_M, Q_FRD_FROM_BASE, _popen, _read_json_line, _stop
-
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
         folder = Path(tmp)
-        import os
-
         env = dict(os.environ, MAVLINK20="1", HOME=tmp)
-        world = _popen(
-            [
-                "sitl",
-                "world",
-                "--wind",
-                "moderate",
-                "--seed",
-                str(seed),
-                "--airborne",
-                "5",
-                "--servo-baud",
-                "4000000",
-                "--mocap-hz",
-                "100",
-                "--mount",
-                ",".join(str(v) for v in (*MOUNT_FRD_M, *Q_FRD_FROM_BASE)),
-                "--duration",
-                str(6 * seconds + 40),
-            ],  # fmt: skip
+        world = harness.start(
+            harness.world_args(seed=seed, duration_s=6 * seconds + 40, mocap_hz=100),
             folder / "world.err",
             env,
         )
         try:
-            ready = _read_json_line(world, 30.0)
+            ready = harness.read_json_line(world, 30.0)
 
-            def cfg(rate: int, timeout_s: float = 0.01, log_format: str = "jsonl") -> str:
-                return (
-                    f"[mount]\nbase_position_frd_m = {list(MOUNT_FRD_M)}\n"
-                    f"q_frd_from_base = {list(Q_FRD_FROM_BASE)}\n"
-                    f'[servos]\nport = "{ready["servo_port"]}"\nbaud = 4000000\n'
-                    f"timeout_s = {timeout_s}\n"
-                    f'[autopilot]\nurl = "{ready["companion"]}"\n'
-                    f'[pose]\nsource = "mocap"\n'
-                    f'[control]\nrate_hz = {rate}\nstart_mode = "stowed"\n'
-                    f'[log]\nfolder = "{folder}"\ntick_log = true\ntlog = true\n'
-                    f'format = "{log_format}"\n'
+            def cfg(
+                rate: int, timeout_s: float = 0.01, log_format: str = "jsonl"
+            ) -> dict[str, Any]:
+                return harness.companion_config(
+                    servo_port=ready["servo_port"],
+                    autopilot_url=ready["companion"],
+                    folder=folder,
+                    pose_source="mocap",
+                    servo_timeout_s=timeout_s,
+                    rate_hz=rate,
+                    extra={"log": {"tick_log": True, "tlog": True, "format": log_format}},
                 )
 
             p200 = _phase(cfg(200), folder, seconds, pose_sync=True)
@@ -145,7 +104,7 @@ def bench_loop(seconds: float = 4.0, seed: int = 1) -> dict[str, Any]:
             # at 500 Hz a late servo reply must not cost several periods: 1.5 ms slack
             p500 = _phase(cfg(500, 0.0015), folder, seconds, pose_sync=True)
         finally:
-            _stop(world)
+            harness.stop(world)
     out["pose_to_servo_ms_p50"] = _pct(p200["lat_ms"], 50)
     out["pose_to_servo_ms_p99"] = _pct(p200["lat_ms"], 99)
     out["baseline_fixed_rate_pose_to_servo_ms_p50"] = _pct(base["lat_ms"], 50)

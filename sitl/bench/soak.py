@@ -33,6 +33,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sitl import harness
+
 __all__ = ["register", "bench_soak"]
 
 _POSE_TYPES = frozenset(
@@ -143,18 +145,11 @@ class _SeqGaps:
 
 
 def _phase(
-    cfg_text: str, folder: Path, seconds: float, flood_rate: float, flood: Any = None
+    cfg: dict[str, Any], folder: Path, seconds: float, flood_rate: float, flood: Any = None
 ) -> dict[str, Any]:
     """One soak: build, warm up, hold, run the loop for ``seconds``; ``flood`` (the pipe to
     a waiting :func:`_flood` process) gets the job when flood_rate > 0."""
-    import tomllib
-
-    from companion.commands import ArmMode, GoalFrame
-    from companion.config import parse_config
-    from companion.service import build_service
-
-    cfg = parse_config(tomllib.loads(cfg_text))
-    svc = build_service(cfg, log_dir=str(folder))
+    svc = harness.build(cfg, folder)
     gaps = _SeqGaps()
     link = svc.link
     handle = link.handle_message
@@ -174,13 +169,7 @@ def _phase(
         return tick(now, late=late)
 
     try:
-        svc.start()
-        svc.set_goal(GoalFrame.BASE, (0.0, 0.0, -0.24))
-        svc.modes.request_mode(ArmMode.HOLD_BODY)
-        end = time.monotonic() + (2.0 if seconds >= 10.0 else 1.0)  # reach the work point
-        while time.monotonic() < end:
-            svc.tick(time.monotonic())
-            time.sleep(svc.period_s)
+        harness.reach_work_point(svc, 2.0 if seconds >= 10.0 else 1.0)
         held = svc.hold_current()
         svc.tick = timed_tick  # type: ignore[method-assign]
         if flood_rate > 0 and flood is not None:
@@ -219,14 +208,7 @@ def _phase(
         }
     finally:
         svc.tick = tick  # type: ignore[method-assign]
-        svc.request_stop()
-        try:
-            end = time.monotonic() + (3.0 if seconds >= 10.0 else 1.0)
-            while time.monotonic() < end and not svc.modes.shutdown_complete(svc.fk_base):
-                svc.tick(time.monotonic())
-                time.sleep(svc.period_s)
-        finally:
-            svc.close()
+        harness.shut_down(svc, 3.0 if seconds >= 10.0 else 1.0)
 
 
 def bench_soak(
@@ -258,51 +240,29 @@ def bench_soak(
 def _soak(
     duration_s: float, rate_hz: float, flood_rate: float, base_s: float, seed: int, flood: Any
 ) -> dict[str, Any]:
-    from sitl.demo import MOUNT_FRD_M, Q_FRD_FROM_BASE, _popen, _read_json_line, _stop
-
     with tempfile.TemporaryDirectory(prefix="bench-soak-") as tmp:
         folder = Path(tmp)
         env = dict(os.environ, MAVLINK20="1", HOME=tmp)
-        world = _popen(
-            [
-                "sitl",
-                "world",
-                "--wind",
-                "moderate",
-                "--seed",
-                str(seed),
-                "--airborne",
-                "5",
-                "--servo-baud",
-                "4000000",
-                "--mocap-hz",
-                "100",
-                "--mount",
-                ",".join(str(v) for v in (*MOUNT_FRD_M, *Q_FRD_FROM_BASE)),
-                "--duration",
-                str(duration_s + base_s + 60),
-            ],  # fmt: skip
+        world = harness.start(
+            harness.world_args(seed=seed, duration_s=duration_s + base_s + 60, mocap_hz=100),
             folder / "world.err",
             env,
         )
         try:
-            ready = _read_json_line(world, 30.0)
-            timeout = 0.004  # the default: a lost reply costs one tick, not a FAULT
-            cfg = (
-                f"[mount]\nbase_position_frd_m = {list(MOUNT_FRD_M)}\n"
-                f"q_frd_from_base = {list(Q_FRD_FROM_BASE)}\n"
-                f'[servos]\nport = "{ready["servo_port"]}"\nbaud = 4000000\n'
-                f"timeout_s = {timeout}\n"
-                f'[autopilot]\nurl = "{ready["companion"]}"\n'
-                f'[pose]\nsource = "mocap"\n'
-                f'[control]\nrate_hz = {rate_hz:g}\nstart_mode = "stowed"\n'
-                f'[log]\nfolder = "{folder}"\ntick_log = true\ntlog = true\n'
-                f"max_file_mb = 16\nmax_files = 2\n"
+            ready = harness.read_json_line(world, 30.0)
+            cfg = harness.companion_config(
+                servo_port=ready["servo_port"],
+                autopilot_url=ready["companion"],
+                folder=folder,
+                pose_source="mocap",
+                servo_timeout_s=0.004,  # the default: a lost reply costs one tick, not a FAULT
+                rate_hz=rate_hz,
+                extra={"log": {"tick_log": True, "tlog": True, "max_file_mb": 16, "max_files": 2}},
             )
             base = _phase(cfg, folder, base_s, 0.0) if base_s > 0 else None
             fl = _phase(cfg, folder, duration_s, flood_rate, flood)
         finally:
-            _stop(world)
+            harness.stop(world)
     out: dict[str, Any] = {
         "duration_s": duration_s,
         "rate_hz": rate_hz,

@@ -43,7 +43,7 @@ def bench_once(
 ) -> dict[str, Any]:
     """One world (from ``tree``, or this checkout) + one companion; the world's exit status
     plus ``companion_cpu_fraction`` over the held window."""
-    from sitl import demo
+    from sitl import demo, harness
 
     folder.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, MAVLINK20="1", HOME=str(folder))
@@ -55,14 +55,13 @@ def bench_once(
     spec = demo.RunSpec(
         "hold_world", "ours", pose_source, duration_s, seed, "moderate", "ardupilot"
     )
-    args = [
-        "sitl", "world", "--flavor", "ardupilot", "--wind", "moderate", "--seed", str(seed),
-        "--airborne", "5", "--servo-baud", "4000000", "--truth-log", str(folder / "truth.csv"),
-        "--mount", ",".join(str(v) for v in (*demo.MOUNT_FRD_M, *demo.Q_FRD_FROM_BASE)),
-        "--duration", str(duration_s + 60.0),
-    ]  # fmt: skip
-    if pose_source == "mocap":
-        args += ["--mocap-hz", "100"]
+    args = harness.world_args(
+        seed=seed,
+        duration_s=duration_s + 60.0,
+        flavor="ardupilot",
+        truth_log=folder / "truth.csv",
+        mocap_hz=100 if pose_source == "mocap" else None,
+    )
     world = comp = None
     gcs = None
     cpu0 = cpu1 = wcpu0 = wcpu1 = None
@@ -73,21 +72,20 @@ def bench_once(
             stderr=(folder / "world.err").open("w"), text=True, env=world_env, cwd=cwd,
             start_new_session=True,
         )  # fmt: skip
-        ready = demo._read_json_line(world, 30.0)
-        cfg = folder / "companion.toml"
-        cfg.write_text(demo._companion_config(spec, ready, folder))
-        comp = demo._popen(
+        ready = harness.read_json_line(world, 30.0)
+        cfg = harness.write_config(folder / "companion.toml", demo.run_config(spec, ready, folder))
+        comp = harness.start(
             ["run", "--config", str(cfg), "--duration", str(duration_s + 40.0)],
             folder / "companion.err",
             env,
         )
-        gcs = demo.GcsClient(ready["gcs"])
+        gcs = harness.GcsClient(ready["gcs"])
         if not gcs.wait_arm(20.0):
             raise RuntimeError(f"no arm heartbeat (see {folder})")
         from companion.commands import ArmCommand as c
         from companion.commands import ArmMode, GoalFrame
 
-        gcs.command(c.SET_GOAL, [float(GoalFrame.BASE), 0, 0, 0, *demo.WORK_POINT_BASE_M])
+        gcs.command(c.SET_GOAL, [float(GoalFrame.BASE), 0, 0, 0, *harness.WORK_POINT_BASE_M])
         gcs.command(c.SET_MODE, [float(ArmMode.HOLD_BODY)])
         gcs.pump(2.0)
         end = time.monotonic() + 15.0
@@ -99,9 +97,9 @@ def bench_once(
     finally:
         if gcs is not None:
             gcs.close()
-        demo._stop(comp)
-        demo._stop(world)
-    status = demo._world_status(folder) or {}
+        harness.stop(comp)
+        harness.stop(world)
+    status = harness.world_status(folder) or {}
     if cpu0 is not None and cpu1 is not None:
         status["companion_cpu_fraction"] = (cpu1 - cpu0) / (t1 - t0)
     if wcpu0 is not None and wcpu1 is not None:

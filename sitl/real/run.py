@@ -25,15 +25,19 @@ from typing import Any
 
 import numpy as np
 
+from ..harness import (
+    ARM_COMPID,
+    MOUNT_FRD_M,
+    Q_FRD_FROM_BASE,
+    WORK_POINT_BASE_M,
+    companion_config,
+    write_config,
+)
 from . import autopilots as ap
 from .netns import NetnsError, in_private_netns, netns_argv
 
 __all__ = ["main", "fly", "build_parser"]
 
-MOUNT_FRD_M = (0.0, 0.0, 0.12)
-Q_FRD_FROM_BASE = (0.0, 1.0, 0.0, 0.0)
-WORK_POINT_BASE_M = (0.0, 0.0, -0.24)
-ARM_COMPID = 25
 TAKEOFF_ALT_M = 5.0
 POSE_STALE_FLAG = 32
 
@@ -42,44 +46,30 @@ class RunError(RuntimeError):
     pass
 
 
-def _companion_config(url: str, folder: Path, servo_port: str, controller: str) -> str:
-    return f"""# by python -m sitl.real
-[mount]
-base_position_frd_m = [{MOUNT_FRD_M[0]}, {MOUNT_FRD_M[1]}, {MOUNT_FRD_M[2]}]
-q_frd_from_base = [{", ".join(str(c) for c in Q_FRD_FROM_BASE)}]
-
-[servos]
-port = "{servo_port}"
-baud = 4000000
-timeout_s = 0.02  # the simulated chain on a shared machine may answer late
-
-[autopilot]
-url = "{url}"
-link_timeout_s = 3.0
-
-[autopilot.rates_hz]
-ATTITUDE_QUATERNION = 100
-LOCAL_POSITION_NED = 50
-HIGHRES_IMU = 100
-EXTENDED_SYS_STATE = 2
-
-[pose]
-source = "autopilot"
-
-[control]
-rate_hz = 200
-controller = "{controller}"
-start_mode = "stowed"
-
-[safety]
-auto_stow_on_landed = true
-auto_stow_on_disarmed = false
-stow_after_stale_s = 5.0
-
-[log]
-folder = "{folder}"
-tlog = true
-"""
+def _companion_config(url: str, folder: Path, servo_port: str, controller: str) -> dict[str, Any]:
+    return companion_config(
+        servo_port=servo_port,
+        autopilot_url=url,
+        folder=folder,
+        pose_source="autopilot",
+        servo_timeout_s=0.02,  # the simulated chain on a shared machine may answer late
+        extra={
+            "autopilot": {"link_timeout_s": 3.0},
+            "autopilot.rates_hz": {
+                "ATTITUDE_QUATERNION": 100,
+                "LOCAL_POSITION_NED": 50,
+                "HIGHRES_IMU": 100,
+                "EXTENDED_SYS_STATE": 2,
+            },
+            "control": {"controller": controller},
+            "safety": {
+                "auto_stow_on_landed": True,
+                "auto_stow_on_disarmed": False,
+                "stow_after_stale_s": 5.0,
+            },
+            "log": {"tlog": True},
+        },
+    )
 
 
 def read_estimate_tlog(path: Path, sysid: int) -> dict[str, Any]:
@@ -193,8 +183,11 @@ def fly(
             raise RunError(f"the servo chain did not start (see {out / 'servos.err'})")
         gcs = Gcs(sitl.gcs_url)
         gcs.wait("the autopilot's heartbeat", lambda: gcs.state.heard_s > 0, 60.0)
-        cfg = out / "companion.toml"
-        cfg.write_text(_companion_config(sitl.companion_url, out, servo_port, controller))
+        cfg = write_config(
+            out / "companion.toml",
+            _companion_config(sitl.companion_url, out, servo_port, controller),
+            "by python -m sitl.real",
+        )
         comp = subprocess.Popen(
             [sys.executable, "-m", "companion", "run", "--config", str(cfg)],
             stdout=subprocess.PIPE, stderr=(out / "companion.err").open("w"), text=True,

@@ -22,7 +22,7 @@ pytest.importorskip("sitl.world")
 def test_run_imu_only_reads_the_xsens_pty_and_compensates(tmp_path):
     from companion.analyze import load_truth
     from companion.commands import ArmCommand, ArmMode, GoalFrame
-    from sitl.demo import GcsClient
+    from sitl.harness import GcsClient
 
     env = dict(os.environ, HOME=str(tmp_path), MAVLINK20="1")
     truth_log = tmp_path / "truth.csv"

@@ -26,7 +26,7 @@ from companion.commands import ArmCommand, ArmMode, GoalFrame
 from companion.mcap_log import read_log
 from kinematics import transforms as tf
 from kinematics.geometry import LEG_ANGLES_RAD
-from sitl.demo import GcsClient, _popen, _read_json_line
+from sitl.harness import GcsClient, read_json_line, start
 from tests._proc import stop_process
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -41,12 +41,12 @@ def live(tmp_path_factory):
     env = dict(os.environ, MAVLINK20="1", HOME=str(folder), PYTHONPATH=str(ROOT))
     world = comp = gcs = None
     try:
-        world = _popen(
+        world = start(
             ["sitl", "world", "--wind", "light", "--seed", "2", "--airborne", "3",
              "--servo-baud", "4000000", "--mocap-hz", "100", "--duration", "90"],
             folder / "world.err", env,
         )  # fmt: skip
-        ready = _read_json_line(world, 30.0)
+        ready = read_json_line(world, 30.0)
         cfg = folder / "companion.toml"
         cfg.write_text(
             f'[servos]\nport = "{ready["servo_port"]}"\nbaud = 4000000\ntimeout_s = 0.02\n'

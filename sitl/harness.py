@@ -1,0 +1,310 @@
+"""The world + companion harness that the demo, the benches and ``sitl.real`` share.
+
+- the processes: ``delta-companion sitl world`` (or any subcommand) started as its own
+  process, its one JSON ready line read, stopped with SIGTERM (:func:`start`,
+  :func:`read_json_line`, :func:`stop`, :func:`world_status`);
+- a minimal ground station (:class:`GcsClient`: COMMAND_LONG to the arm, wait for the ACK);
+- the world's command line with the demo's settings (:func:`world_args`: airborne 5 m, servo
+  bus at 4 Mbaud, the demo's mount);
+- the companion's configuration, one writer for all (:func:`companion_config` builds the
+  tables, :func:`write_config` writes them as TOML with tomli-w; the in-process benches hand
+  the same tables to ``companion.config.parse_config``);
+- the in-process service of the benches (:func:`build`, :func:`reach_work_point`,
+  :func:`shut_down`): built from a config exactly as `delta-companion run` builds it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "HarnessError",
+    "GcsClient",
+    "MOUNT_FRD_M",
+    "Q_FRD_FROM_BASE",
+    "WORK_POINT_BASE_M",
+    "ARM_COMPID",
+    "start",
+    "stop",
+    "read_json_line",
+    "world_status",
+    "world_args",
+    "companion_config",
+    "write_config",
+    "build",
+    "reach_work_point",
+    "shut_down",
+]
+
+MOUNT_FRD_M = (0.0, 0.0, 0.12)
+Q_FRD_FROM_BASE = (0.0, 1.0, 0.0, 0.0)
+WORK_POINT_BASE_M = (0.0, 0.0, -0.24)
+ARM_COMPID = 25
+
+
+class HarnessError(RuntimeError):
+    """A process of the harness did not come up (or died) as it should."""
+
+
+# ------------------------------------------------------------------------------ processes
+
+
+def start(args: list[str], log: Path, env: Mapping[str, str]) -> subprocess.Popen[str]:
+    """``python -m companion ARGS…`` as its own process (session), stderr to ``log``."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "companion", *args],
+        stdout=subprocess.PIPE,
+        stderr=log.open("w"),
+        text=True,
+        env=dict(env),
+        start_new_session=True,
+    )
+
+
+def stop(proc: subprocess.Popen[str] | None, timeout_s: float = 10.0) -> None:
+    """SIGTERM, wait up to ``timeout_s``, then kill."""
+    if proc is None or proc.poll() is not None:
+        return
+    try:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=5)
+
+
+def read_json_line(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any]:
+    """The first stdout line that is a JSON object (a simulator's endpoints)."""
+    import selectors
+
+    assert proc.stdout is not None
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise HarnessError(f"process exited with {proc.returncode} before it was ready")
+        if sel.select(timeout=0.2):
+            line = proc.stdout.readline()
+            if line.strip().startswith("{"):
+                return json.loads(line)  # type: ignore[no-any-return]
+    raise HarnessError("timed out waiting for the ready line")
+
+
+def world_status(folder: Path) -> dict[str, Any] | None:
+    """The world's exit line (its last JSON line in ``folder/world.err``): pace, CPU."""
+    try:
+        lines = (folder / "world.err").read_text().strip().splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        if line.startswith("{"):
+            try:
+                return json.loads(line)  # type: ignore[no-any-return]
+            except json.JSONDecodeError:
+                return None
+    return None
+
+
+def world_args(
+    *,
+    seed: int,
+    duration_s: float,
+    wind: str = "moderate",
+    flavor: str | None = None,
+    truth_log: Path | None = None,
+    mocap_hz: float | None = None,
+    mount: bool = True,
+    imu: bool = True,
+) -> list[str]:
+    """`sitl world` with the demo's settings: airborne 5 m, servo bus at 4 Mbaud, the demo's
+    mount (``mount=False``: the world's default), ``--duration`` as given."""
+    args = ["sitl", "world"]
+    if flavor is not None:
+        args += ["--flavor", flavor]
+    args += ["--wind", wind, "--seed", str(seed), "--airborne", "5", "--servo-baud", "4000000"]
+    if truth_log is not None:
+        args += ["--truth-log", str(truth_log)]
+    if mocap_hz is not None:
+        args += ["--mocap-hz", f"{mocap_hz:g}"]
+    if not imu:
+        args += ["--no-imu"]
+    if mount:
+        args += ["--mount", ",".join(str(v) for v in (*MOUNT_FRD_M, *Q_FRD_FROM_BASE))]
+    return [*args, "--duration", str(duration_s)]
+
+
+# ------------------------------------------------------------------------------ config
+
+
+def _number(v: float) -> int | float:
+    """An integral rate as TOML writes it by hand (``500``, not ``500.0``)."""
+    return int(v) if float(v).is_integer() else float(v)
+
+
+def companion_config(
+    *,
+    servo_port: str,
+    autopilot_url: str,
+    folder: Path,
+    pose_source: str,
+    servo_timeout_s: float,
+    rate_hz: float = 200,
+    mount: bool = True,
+    extra: Mapping[str, Mapping[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """The companion's config tables for a simulated (or SITL) drone: the servo chain at
+    4 Mbaud on ``servo_port``, the autopilot at ``autopilot_url``, the demo's mount, start
+    stowed, logs in ``folder``; ``extra`` adds or overrides keys table by table
+    (``{"control": {"controller": "ours"}, "autopilot.rates_hz": {...}}``)."""
+    cfg: dict[str, Any] = {}
+    if mount:
+        cfg["mount"] = {
+            "base_position_frd_m": list(MOUNT_FRD_M),
+            "q_frd_from_base": list(Q_FRD_FROM_BASE),
+        }
+    cfg["servos"] = {"port": servo_port, "baud": 4000000, "timeout_s": servo_timeout_s}
+    cfg["autopilot"] = {"url": autopilot_url}
+    cfg["pose"] = {"source": pose_source}
+    cfg["control"] = {"rate_hz": _number(rate_hz), "start_mode": "stowed"}
+    cfg["log"] = {"folder": str(folder)}
+    for path, keys in (extra or {}).items():
+        table = cfg
+        for part in path.split("."):
+            table = table.setdefault(part, {})
+        table.update(keys)
+    return cfg
+
+
+def write_config(path: Path, cfg: Mapping[str, Any], comment: str = "") -> Path:
+    """``cfg`` as a TOML file (tomli-w), after a ``# comment`` line if given."""
+    import tomli_w
+
+    head = "".join(f"# {line}\n" for line in comment.splitlines())
+    path.write_text(head + tomli_w.dumps(dict(cfg)))
+    return path
+
+
+# ------------------------------------------------------------------------------ GCS side
+
+
+class GcsClient:
+    """A minimal ground station on pymavlink: COMMAND_LONG to the arm, wait for the ACK."""
+
+    def __init__(self, url: str, *, target_system: int = 1, target_component: int = ARM_COMPID):
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink import mavutil
+
+        self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=190)
+        self.ts = target_system
+        self.tc = target_component
+        self._last_hb = 0.0
+
+    def _heartbeat(self) -> None:
+        now = time.monotonic()
+        if now - self._last_hb >= 0.5:
+            self._last_hb = now
+            self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)  # MAV_TYPE_GCS, AUTOPILOT_INVALID
+
+    def pump(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            self._heartbeat()
+            rem = end - time.monotonic()
+            if rem <= 0:
+                return
+            self.conn.recv_match(blocking=True, timeout=min(rem, 0.2))
+
+    def wait_arm(self, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            self._heartbeat()
+            m = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            if m is not None and m.get_srcComponent() == self.tc:
+                return True
+        return False
+
+    def command(self, cmd: int, params: list[float], timeout_s: float = 3.0) -> int:
+        """Send (and re-send every 0.5 s) until a COMMAND_ACK for cmd comes back: MAV_RESULT,
+        or -1 on timeout."""
+        p = (list(params) + [0.0] * 7)[:7]
+        end = time.monotonic() + timeout_s
+        next_send = 0.0
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if now >= next_send:
+                self.conn.mav.command_long_send(self.ts, self.tc, cmd, 0, *p)
+                next_send = now + 0.5
+            self._heartbeat()
+            m = self.conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.1)
+            if m is not None and m.command == cmd and m.get_srcComponent() == self.tc:
+                return int(m.result)
+        return -1
+
+    def param_set(self, name: str, value: float, timeout_s: float = 3.0) -> bool:
+        """PARAM_SET to the autopilot (component 1), re-sent every 0.5 s until its
+        PARAM_VALUE echoes the value; False on timeout."""
+        end = time.monotonic() + timeout_s
+        next_send = 0.0
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if now >= next_send:
+                self.conn.mav.param_set_send(self.ts, 1, name.encode(), float(value), 9)
+                next_send = now + 0.5
+            self._heartbeat()
+            m = self.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.1)
+            if m is not None and str(m.param_id).rstrip("\x00") == name:
+                if abs(float(m.param_value) - float(value)) < 1e-3:
+                    return True
+        return False
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+# ------------------------------------------------------------------------------ in-process
+
+
+def build(cfg: Mapping[str, Any], folder: Path) -> Any:
+    """The service from config tables, as `delta-companion run` builds it (not started)."""
+    from companion.config import parse_config
+    from companion.service import build_service
+
+    return build_service(parse_config(dict(cfg)), log_dir=str(folder))
+
+
+def reach_work_point(svc: Any, seconds: float) -> None:
+    """Start the service, send the arm to the work point in HOLD_BODY and tick for
+    ``seconds`` (the caller then holds the world point with ``svc.hold_current()``)."""
+    from companion.commands import ArmMode, GoalFrame
+
+    svc.start()
+    svc.set_goal(GoalFrame.BASE, WORK_POINT_BASE_M)
+    svc.modes.request_mode(ArmMode.HOLD_BODY)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        svc.tick(time.monotonic())
+        time.sleep(svc.period_s)
+
+
+def shut_down(svc: Any, seconds: float) -> None:
+    """Stow (ticking for up to ``seconds`` until the shutdown completes), then close."""
+    svc.request_stop()
+    try:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not svc.modes.shutdown_complete(svc.fk_base):
+            svc.tick(time.monotonic())
+            time.sleep(svc.period_s)
+    finally:
+        svc.close()
