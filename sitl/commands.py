@@ -6,8 +6,12 @@
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
 
 from companion.cli import add_group
 
@@ -15,12 +19,24 @@ from . import cli as world_cli
 from .bench import estimators, fuzz, kinematics, loop, mavlink, servos, soak, timesync
 from .servos import cli as servos_cli
 
-__all__ = ["register_demo", "register_sitl", "register_bench"]
+__all__ = ["register_demo", "register_sitl", "register_bench", "default_out_dir"]
 
 Subparsers = argparse._SubParsersAction  # type: ignore[type-arg]
 
 
+def default_out_dir(env: Mapping[str, str] | None = None, now: float | None = None) -> Path:
+    """Where `demo` writes unless ``--out`` says: a fresh folder in the per-user state
+    directory, ``$XDG_STATE_HOME/delta-companion/demo-<local time>-<pid>`` (XDG_STATE_HOME
+    defaults to ~/.local/state), never the folder the command was started in."""
+    env = os.environ if env is None else env
+    state = env.get("XDG_STATE_HOME") or str(Path(env.get("HOME") or Path.home()) / ".local/state")
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    return Path(state) / "delta-companion" / f"demo-{stamp}-{os.getpid()}"
+
+
 def _demo(args: argparse.Namespace) -> int:
+    if args.out is None:
+        args.out = str(default_out_dir())
     if args.autopilot != "sim":  # a real SITL: the harness in sitl/real, as its own process
         real = ["--autopilot", args.autopilot, "--hold", str(args.duration),
                 "--seed", str(args.seed), "--out", args.out]  # fmt: skip
@@ -60,7 +76,12 @@ def register_demo(subparsers: Subparsers) -> None:
         "that real SITL (DELTA_ARDUPILOT_BIN / DELTA_PX4_DIR), the hold-world for --duration s "
         "scored against its own ground truth (docs/sitl.md)",
     )
-    d.add_argument("--out", default="demo-out", help="folder for logs, plots and summary")
+    d.add_argument(
+        "--out",
+        default=None,
+        help="folder for logs, plots and summary (default: a new folder "
+        "$XDG_STATE_HOME/delta-companion/demo-<time>, ~/.local/state unless set; printed)",
+    )
     d.add_argument(
         "--scenarios",
         default="tracking,fk_vs_truth,hold_world,hold_world_autopilot,hold_world_imu_only",

@@ -891,6 +891,7 @@ def run_demo_cli(args: argparse.Namespace) -> int:
         return 1
     if args.json:
         print(json.dumps(s))
+        print(f"delta-companion demo: logs, plots and summary.json in {args.out}/", file=sys.stderr)
     else:
         print_tables(s)
         print(f"\nlogs, plots and summary.json in {args.out}/")
