@@ -212,9 +212,6 @@ def load_truth(path: str | Path, q_frd_from_base: Sequence[float] = (0.0, 1.0, 0
     return Truth(t, ee, ee_base, body, q, base, lag)
 
 
-_rotmats = tf.rotation_matrices
-
-
 def ee_in_base(
     ee_ned: NDArray[np.float64],
     base_ned: NDArray[np.float64],
@@ -222,8 +219,8 @@ def ee_in_base(
     q_frd_from_base: Sequence[float],
 ) -> NDArray[np.float64]:
     """Vectorised: NED points into the base frame given the base origin and body attitude."""
-    r_nf = _rotmats(np.asarray(q_ned_from_frd, float))
-    r_fb = _rotmats(np.asarray([q_frd_from_base], float))[0]
+    r_nf = tf.rotation_matrices(np.asarray(q_ned_from_frd, float))
+    r_fb = tf.rotation_matrices(np.asarray([q_frd_from_base], float))[0]
     d = np.asarray(ee_ned, float) - np.asarray(base_ned, float)
     d_frd = np.einsum("nji,nj->ni", r_nf, d)  # R_nfᵀ d
     return d_frd @ r_fb  # R_fbᵀ d_frd, row-wise
@@ -343,9 +340,9 @@ def tilt_part(
     q_c = np.column_stack([np.interp(tc, truth.t_s, truth.q_ned_from_frd[:, k]) for k in range(4)])
     q_true /= np.linalg.norm(q_true, axis=1, keepdims=True)
     q_c /= np.linalg.norm(q_c, axis=1, keepdims=True)
-    r_c = _rotmats(q_c)[0]
+    r_c = tf.rotation_matrices(q_c)[0]
     lever = r_c.T @ (ee_c - o_c)
-    moved = np.einsum("nij,j->ni", _rotmats(q_true), lever)
+    moved = np.einsum("nij,j->ni", tf.rotation_matrices(q_true), lever)
     dist = moved - r_c @ lever
     if q_used is None:
         left = dist
@@ -354,10 +351,10 @@ def tilt_part(
         ok = np.all(np.isfinite(qu), axis=1)
         qu = qu[ok] / np.linalg.norm(qu[ok], axis=1, keepdims=True)
         qc = np.asarray(q_used_capture if q_used_capture is not None else q_c[0], float)
-        r_uc = _rotmats((qc / np.linalg.norm(qc))[None, :])[0]
+        r_uc = tf.rotation_matrices((qc / np.linalg.norm(qc))[None, :])[0]
         dist = dist[ok]
         w_u = r_uc.T @ (r_c @ lever)  # the same NED lever arm in the used body frame
-        left = dist - (np.einsum("nij,j->ni", _rotmats(qu), w_u) - r_c @ lever)
+        left = dist - (np.einsum("nij,j->ni", tf.rotation_matrices(qu), w_u) - r_c @ lever)
     if len(left) == 0:
         return {"tilt_part_rmse_m": nan3, "tilt_disturbance_rms_m": nan3}
     return {

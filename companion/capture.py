@@ -13,12 +13,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from kinematics import transforms as tf
+from kinematics.transforms import Vec3
 
 from .controller import BodyPose, world_from_base
 
 __all__ = ["capture_world_point", "CAPTURE_WINDOW_S"]
 
-Vec3 = tuple[float, float, float]
 
 CAPTURE_WINDOW_S = 0.05  # 5 mocap samples at 100 Hz, 10 ticks at 200 Hz
 

@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
 from typing import Protocol, runtime_checkable
 
+from kinematics.transforms import Vec3
+
 __all__ = [
     "ArmCommand",
     "ArmMode",
@@ -133,9 +135,6 @@ def accepted(reason: str = "") -> CommandResult:
 
 def denied(reason: str) -> CommandResult:
     return CommandResult(MavResult.DENIED, reason)
-
-
-Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True, slots=True)

@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from kinematics.geometry import THESIS_GEOMETRY, Geometry, GeometryError
-from kinematics.transforms import BASE_POSITION_FRD_DEFAULT_M, Q_FRD_FROM_BASE_DEFAULT
+from kinematics.transforms import BASE_POSITION_FRD_DEFAULT_M, Q_FRD_FROM_BASE_DEFAULT, Vec3
 
 __all__ = [
     "ConfigError",
@@ -122,7 +122,6 @@ class ConfigError(ValueError):
         super().__init__(f"{source}: {len(self.problems)} problem(s):\n{lines}")
 
 
-Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
 

@@ -32,6 +32,7 @@ from enum import IntFlag
 from kinematics import dynamics as kd
 from kinematics import transforms as tf
 from kinematics.geometry import Geometry
+from kinematics.transforms import Vec3
 
 from . import kin
 
@@ -51,7 +52,6 @@ __all__ = [
     "servo_stiffness_nm_rad",
 ]
 
-Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
 

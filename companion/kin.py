@@ -28,6 +28,7 @@ from kinematics.geometry import Geometry
 from kinematics.ik import ik as _ik
 from kinematics.jacobian import jacobian as _jacobian
 from kinematics.jacobian import joint_velocity as _joint_velocity
+from kinematics.transforms import Vec3
 from kinematics.workspace import deepest_axis_point as _deepest_axis_point
 from kinematics.workspace import nearest_reachable as _nearest_reachable
 from kinematics.workspace import workspace_margin_m as _workspace_margin_m
@@ -44,7 +45,6 @@ __all__ = [
     "deepest_axis_point",
 ]
 
-Vec3 = tuple[float, float, float]
 
 KinematicsError = _kerr.KinematicsError
 UnreachableError = _kerr.UnreachableError

@@ -28,12 +28,13 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from kinematics.transforms import Vec3
+
 from .commands import ArmFault, ArmMode, CommandResult, MavResult, accepted, denied
 from .trajectories import Sample, Trajectory, blend, move_duration_s
 
 __all__ = ["ModeSettings", "ModeInputs", "ModeOutput", "ModeMachine"]
 
-Vec3 = tuple[float, float, float]
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 

@@ -62,6 +62,7 @@ from drivers.samples import (
 )
 from kinematics import transforms as tf
 from kinematics.geometry import Geometry
+from kinematics.transforms import Vec3
 
 from . import kin
 from .capture import capture_world_point
@@ -108,7 +109,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-Vec3 = tuple[float, float, float]
 
 # servo fault policy: this many failed transactions in a row (timeouts, corrupt replies)
 # are a FAULT; a vanished port is one at once

@@ -37,11 +37,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from kinematics.transforms import Vec3
+
 from .log_writer import LogWriter
 
 __all__ = ["TickRecord", "TickLogWriter", "read_ticks", "read_header", "TlogWriter"]
-
-Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True, slots=True)

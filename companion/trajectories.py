@@ -21,6 +21,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
+from kinematics.transforms import Vec3
+
 __all__ = [
     "Trajectory",
     "Sample",
@@ -32,8 +34,6 @@ __all__ = [
     "blend",
     "move_duration_s",
 ]
-
-Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
+from kinematics.transforms import Vec3
+
 __all__ = [
     "AttitudeSample",
     "PositionSample",
@@ -22,7 +24,6 @@ __all__ = [
     "HeartbeatSample",
 ]
 
-Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
 

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics.fk import fk
-from kinematics.geometry import Geometry
+from kinematics.geometry import LEG_COS, LEG_SIN, Geometry
 from kinematics.ik import ik
 from kinematics.jacobian import (
     _dot,
@@ -270,8 +270,7 @@ def center_of_mass_base_m(
     sx = m_p * p[0]
     sy = m_p * p[1]
     sz = m_p * p[2]
-    ca = (1.0, -0.5, -0.5)
-    sa = (0.0, math.sqrt(3.0) / 2.0, -math.sqrt(3.0) / 2.0)
+    ca, sa = LEG_COS, LEG_SIN
     for i in range(3):
         ct = math.cos(theta_rad[i])
         st = math.sin(theta_rad[i])

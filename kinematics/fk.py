@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinematics.errors import InfeasibleJointsError
-from kinematics.geometry import Geometry
+from kinematics.geometry import LEG_COS, LEG_SIN, Geometry
 
 __all__ = [
     "fk",
@@ -33,8 +33,8 @@ __all__ = [
     "InfeasibleJointsError",
 ]
 
-_C2 = -0.5
-_S2 = math.sqrt(3.0) / 2.0
+_C2 = LEG_COS[1]  # cos(2π/3) = cos(4π/3)
+_S2 = LEG_SIN[1]  # sin(2π/3) = −sin(4π/3)
 _CHUNK = 8192  # rows per numpy pass: temporaries of 64 KiB stay in cache
 
 

@@ -22,9 +22,20 @@ from typing import Any
 
 from kinematics.errors import KinematicsError
 
-__all__ = ["Geometry", "GeometryError", "THESIS_GEOMETRY", "LEG_ANGLES_RAD", "load_geometry"]
+__all__ = [
+    "Geometry",
+    "GeometryError",
+    "THESIS_GEOMETRY",
+    "LEG_ANGLES_RAD",
+    "LEG_COS",
+    "LEG_SIN",
+    "load_geometry",
+]
 
 LEG_ANGLES_RAD: tuple[float, float, float] = (0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0)
+# cos and sin of LEG_ANGLES_RAD, written exactly (math.cos(2π/3) is −0.4999999999999998)
+LEG_COS: tuple[float, float, float] = (1.0, -0.5, -0.5)
+LEG_SIN: tuple[float, float, float] = (0.0, math.sqrt(3.0) / 2.0, -math.sqrt(3.0) / 2.0)
 
 
 class GeometryError(KinematicsError):

@@ -38,12 +38,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinematics.errors import UnreachableError
-from kinematics.geometry import Geometry
+from kinematics.geometry import LEG_COS, LEG_SIN, Geometry
 
 __all__ = ["ik", "ik_or_none", "ik_branches", "ik_batch", "UnreachableError"]
 
-_C2 = -0.5  # cos(2π/3) = cos(4π/3)
-_S2 = math.sqrt(3.0) / 2.0  # sin(2π/3) = −sin(4π/3)
+_C2 = LEG_COS[1]  # cos(2π/3) = cos(4π/3)
+_S2 = LEG_SIN[1]  # sin(2π/3) = −sin(4π/3)
 _CHUNK = 8192  # points per numpy pass: temporaries of 64 KiB stay in cache
 
 

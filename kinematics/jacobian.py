@@ -33,7 +33,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics.errors import KinematicsError
-from kinematics.geometry import Geometry
+from kinematics.geometry import LEG_COS, LEG_SIN, Geometry
+from kinematics.transforms import Vec3
 
 __all__ = [
     "SingularPoseError",
@@ -46,10 +47,9 @@ __all__ = [
     "joint_acceleration",
 ]
 
-_CA = (1.0, -0.5, -0.5)
-_SA = (0.0, math.sqrt(3.0) / 2.0, -math.sqrt(3.0) / 2.0)
+_CA = LEG_COS
+_SA = LEG_SIN
 
-Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
 
 

@@ -25,9 +25,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinematics.design import h_batch as h_designs
-from kinematics.geometry import Geometry
+from kinematics.geometry import LEG_COS, LEG_SIN, Geometry
 from kinematics.ik import ik
 from kinematics.jacobian import jacobian, m_v_matrices
+from kinematics.transforms import Vec3
 
 __all__ = [
     "h",
@@ -40,10 +41,8 @@ __all__ = [
     "deepest_axis_point",
 ]
 
-_CA = (1.0, -0.5, -0.5)
-_SA = (0.0, math.sqrt(3.0) / 2.0, -math.sqrt(3.0) / 2.0)
-
-Vec3 = tuple[float, float, float]
+_CA = LEG_COS
+_SA = LEG_SIN
 
 
 def h(geometry: Geometry, p_m: Sequence[float]) -> NDArray[np.float64]:

@@ -107,9 +107,9 @@ def _converged_s(err: F64, t_s: F64, thr: float) -> float:
 
 
 def _yaw_err_deg(qs: F64, q_true: F64) -> F64:
-    from sitl.scenario import _rotmats
+    from kinematics.transforms import rotation_matrices
 
-    re, rt = _rotmats(qs), _rotmats(q_true)
+    re, rt = rotation_matrices(qs), rotation_matrices(q_true)
     ye = np.arctan2(re[:, 1, 0], re[:, 0, 0])
     yt = np.arctan2(rt[:, 1, 0], rt[:, 0, 0])
     return np.asarray(np.degrees((ye - yt + np.pi) % (2 * np.pi) - np.pi), np.float64)  # signed

@@ -80,9 +80,6 @@ def _euler_to_quat(r: F64, p: F64, y: F64) -> F64:
     )
 
 
-_rotmats = tf.rotation_matrices
-
-
 def gusty_hover(
     *,
     seed: int = 0,
@@ -191,7 +188,7 @@ def gusty_hover(
         axis=1,
     )
     q = _euler_to_quat(r, pi, y)
-    rm = _rotmats(q)
+    rm = tf.rotation_matrices(q)
     g = np.array([0.0, 0.0, GRAVITY_M_S2])
     f_frd = np.einsum("nji,nj->ni", rm, a - g)  # R' (a − g)
     return Trajectory(t, p, v, a, q, omega, f_frd, gust, float(t0_s + pre_s))
@@ -219,8 +216,8 @@ def quat_angle_rad(q_est: F64, q_true: F64) -> F64:
 
 def tilt_error_rad(q_est: F64, q_true: F64) -> F64:
     """Angle (rad) between the estimated and true down axes seen in the body (yaw-free)."""
-    ge = _rotmats(q_est)[:, 2, :]  # third row of R = NED down in body coordinates
-    gt = _rotmats(q_true)[:, 2, :]
+    ge = tf.rotation_matrices(q_est)[:, 2, :]  # third row of R = NED down in body coordinates
+    gt = tf.rotation_matrices(q_true)[:, 2, :]
     c = np.sum(ge * gt, axis=1) / (np.linalg.norm(ge, axis=1) * np.linalg.norm(gt, axis=1))
     return np.asarray(np.arccos(np.clip(c, -1.0, 1.0)), dtype=np.float64)
 

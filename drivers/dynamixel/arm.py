@@ -33,6 +33,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
+from kinematics.transforms import Vec3
+
 from . import protocol as p
 from .bus import (
     DynamixelBus,
@@ -65,7 +67,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 StopPolicy = Literal["torque_off", "hold"]
-Vec3 = tuple[float, float, float]
 
 # (source address, size) mapped, in order, onto Indirect Data 1.. (address 224..)
 STATE_BLOCK: tuple[tuple[int, int], ...] = (

@@ -108,12 +108,13 @@ def test_lever_arm_on_a_rigid_body_in_gusts() -> None:
     import numpy as np
 
     from drivers.imu.convert import LeverArm
-    from sitl.scenario import _rotmats, gusty_hover
+    from kinematics.transforms import rotation_matrices
+    from sitl.scenario import gusty_hover
 
     rate = 1000.0
     tr = gusty_hover(seed=4, duration_s=4.0, rate_hz=rate, tilt_deg=12.0)
     r = np.array([0.08, -0.05, 0.12])
-    rm = _rotmats(tr.q_ned_from_frd)
+    rm = rotation_matrices(tr.q_ned_from_frd)
     p_imu = tr.p_ned_m + np.einsum("nij,j->ni", rm, r)
     dt = 1.0 / rate
     a_imu = (p_imu[2:] - 2 * p_imu[1:-1] + p_imu[:-2]) / (dt * dt)

@@ -11,10 +11,10 @@ import pytest
 from drivers.samples import ImuSample
 from estimators.attitude_ekf import AttitudeEkf
 from estimators.common import UpdateStatus
-from kinematics.transforms import from_axis_angle, rotate
+from kinematics.transforms import from_axis_angle, rotate, rotation_matrices
 from sitl.evaluate import attitude_goal, imu_samples
 from sitl.imu.noise import MTI_630_LIKE, NOISELESS
-from sitl.scenario import _rotmats, gusty_hover, tilt_error_rad
+from sitl.scenario import gusty_hover, tilt_error_rad
 
 GOAL_SEEDS = (1, 3, 10)  # 3 and 10: the worst cold starts mid-gust (0.50°, 0.49°)
 
@@ -39,9 +39,9 @@ def test_goal_attitude_60s_gusty_hover_over_seeds(seed: int) -> None:
 
 def _ahrs_down_error_deg(Q: np.ndarray, q_true: np.ndarray) -> np.ndarray:
     # ahrs works in a z-up sensor frame (FLU here) and returns q_world_from_sensor
-    up_flu = _rotmats(Q)[:, 2, :]
+    up_flu = rotation_matrices(Q)[:, 2, :]
     down_frd = -up_flu * np.array([1.0, -1.0, -1.0])
-    gt = _rotmats(q_true)[:, 2, :]
+    gt = rotation_matrices(q_true)[:, 2, :]
     return np.degrees(np.arccos(np.clip(np.sum(down_frd * gt, axis=1), -1.0, 1.0)))
 
 
