@@ -25,7 +25,6 @@ The machine does no I/O and reads no clock: the service passes ``now_s`` (monoto
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from kinematics.transforms import Vec3
@@ -374,7 +373,3 @@ class ModeMachine:
 
     def last_target_m(self) -> Vec3 | None:
         return self._last_p
-
-    def take_events(self) -> Sequence[str]:
-        ev, self._events = self._events, []
-        return ev

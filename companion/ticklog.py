@@ -32,7 +32,7 @@ import math
 import os
 import struct
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -254,8 +254,6 @@ class TlogWriter:
             on_event=on_event,
             name="tlog",
         )
-        self._conn: Any = None
-        self._orig_write: Any = None
 
     @property
     def frames(self) -> int:
@@ -267,36 +265,5 @@ class TlogWriter:
         usec = int((time.time() if t_unix_s is None else t_unix_s) * 1e6)
         self.writer.submit((usec, bytes(frame)))
 
-    def attach(self, conn: Any) -> None:
-        """Log everything a pymavlink connection receives and sends."""
-        self._conn = conn
-        conn.message_hooks.append(self._on_message)
-        self._orig_write = conn.write
-
-        def write(buf: bytes, _orig: Any = self._orig_write) -> Any:
-            self.record(buf)
-            return _orig(buf)
-
-        conn.write = write
-
-    def _on_message(self, _conn: Any, msg: Any) -> None:
-        if msg.get_type() == "BAD_DATA":
-            return
-        buf = msg.get_msgbuf()
-        if buf:
-            self.record(bytes(buf))
-
     def close(self) -> None:
-        if self._conn is not None:
-            try:
-                self._conn.message_hooks.remove(self._on_message)
-            except ValueError:
-                pass
-            if self._orig_write is not None:
-                self._conn.write = self._orig_write
-            self._conn = None
         self.writer.close()
-
-
-def as_vec(v: Sequence[float] | None) -> Vec3 | None:
-    return None if v is None else (float(v[0]), float(v[1]), float(v[2]))

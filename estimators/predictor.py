@@ -87,9 +87,6 @@ class Predictor:
         """Use a measured servo response time from now on."""
         self.lead = LeadTime(loop_s=self.lead.loop_s, servo_s=servo_s)
 
-    def set_loop_s(self, loop_s: float) -> None:
-        self.lead = LeadTime(loop_s=loop_s, servo_s=self.lead.servo_s)
-
     def base_at(self, now_s: float) -> BaseEstimate:
         """The base pose at now_s + loop_s + servo_s."""
         target = now_s + self.lead.total_s

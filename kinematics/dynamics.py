@@ -41,13 +41,13 @@ from kinematics.fk import fk
 from kinematics.geometry import LEG_COS, LEG_SIN, Geometry
 from kinematics.ik import ik
 from kinematics.jacobian import (
-    _dot,
-    _joint_velocity,
-    _Legs,
-    _mdot_pdot_minus_vdot_thetadot,
-    _plate_velocity,
-    _solve3,
-    _solve3_t,
+    LegVectors,
+    dot3,
+    joint_velocity_of,
+    mdot_pdot_minus_vdot_thetadot,
+    plate_velocity_of,
+    solve3,
+    solve3_transposed,
 )
 
 __all__ = [
@@ -150,7 +150,7 @@ def _upper_inertia(geometry: Geometry, masses: Masses) -> float:
 def _torques(
     geometry: Geometry,
     masses: Masses,
-    legs: _Legs,
+    legs: LegVectors,
     p_ddot: Sequence[float],
     theta_dot: Sequence[float],
     theta_ddot: Sequence[float],
@@ -176,14 +176,14 @@ def _torques(
         ax += k6 * (c1[0] * tdd + c2[0] * td2)
         ay += k6 * (c1[1] * tdd + c2[1] * td2)
         az += k6 * (c1[2] * tdd + c2[2] * td2)
-    lam2 = _solve3_t(legs.d, (ax, ay, az))  # 2λ
+    lam2 = solve3_transposed(legs.d, (ax, ay, az))  # 2λ
     k_u = 0.5 * (masses.upper_link_kg + m_l)
     out = np.empty(3, dtype=np.float64)
     for i in range(3):
         c1 = legs.c1[i]
         out[i] = (
             i_hip * theta_ddot[i]
-            + k6 * _dot(p_ddot, c1)
+            + k6 * dot3(p_ddot, c1)
             - k_u * (gx * c1[0] + gy * c1[1] + gz * c1[2])
             + lam2[i] * legs.v[i]
         )
@@ -200,10 +200,10 @@ def joint_torques_at_pose(
     gravity_base_m_s2: Sequence[float] = (0.0, 0.0, -GRAVITY_M_S2),
 ) -> NDArray[np.float64]:
     """``joint_torques`` when the plate position ``p_m`` of ``theta_rad`` is already known."""
-    legs = _Legs(geometry, p_m, theta_rad)
-    p_dot = _plate_velocity(legs, theta_dot_rad_s)
-    q = _mdot_pdot_minus_vdot_thetadot(legs, p_dot, theta_dot_rad_s)
-    p_ddot = _solve3(legs.d, [legs.v[i] * theta_ddot_rad_s2[i] - q[i] for i in range(3)])
+    legs = LegVectors(geometry, p_m, theta_rad)
+    p_dot = plate_velocity_of(legs, theta_dot_rad_s)
+    q = mdot_pdot_minus_vdot_thetadot(legs, p_dot, theta_dot_rad_s)
+    p_ddot = solve3(legs.d, [legs.v[i] * theta_ddot_rad_s2[i] - q[i] for i in range(3)])
     return _torques(
         geometry, masses, legs, p_ddot, theta_dot_rad_s, theta_ddot_rad_s2, gravity_base_m_s2
     )
@@ -239,10 +239,10 @@ def plate_motion_torques(
 ) -> NDArray[np.float64]:
     """Torques (N·m) for a plate motion P, Ṗ, P̈ (base frame), via IK and eq. 3.70/3.88."""
     theta = ik(geometry, p_m, current_theta_rad)
-    legs = _Legs(geometry, p_m, theta)
-    theta_dot = _joint_velocity(legs, p_dot_m_s)
-    q = _mdot_pdot_minus_vdot_thetadot(legs, p_dot_m_s, theta_dot)
-    theta_ddot = [(_dot(legs.d[i], p_ddot_m_s2) + q[i]) / legs.v[i] for i in range(3)]
+    legs = LegVectors(geometry, p_m, theta)
+    theta_dot = joint_velocity_of(legs, p_dot_m_s)
+    q = mdot_pdot_minus_vdot_thetadot(legs, p_dot_m_s, theta_dot)
+    theta_ddot = [(dot3(legs.d[i], p_ddot_m_s2) + q[i]) / legs.v[i] for i in range(3)]
     return _torques(geometry, masses, legs, p_ddot_m_s2, theta_dot, theta_ddot, gravity_base_m_s2)
 
 

@@ -45,6 +45,14 @@ __all__ = [
     "joint_velocity",
     "plate_acceleration",
     "joint_acceleration",
+    # building blocks at one pose (kinematics.dynamics uses them)
+    "LegVectors",
+    "dot3",
+    "solve3",
+    "solve3_transposed",
+    "plate_velocity_of",
+    "joint_velocity_of",
+    "mdot_pdot_minus_vdot_thetadot",
 ]
 
 _CA = LEG_COS
@@ -57,8 +65,8 @@ class SingularPoseError(KinematicsError):
     """M (parallel singularity) or V (workspace boundary) cannot be inverted at this pose."""
 
 
-class _Legs:
-    """Per-leg vectors at one pose, floats only (internal)."""
+class LegVectors:
+    """Per-leg vectors at one pose, floats only: dᵢ = P − Cᵢ, Cᵢ', Cᵢ'', vᵢ."""
 
     __slots__ = ("d", "c1", "c2", "v")
 
@@ -88,11 +96,11 @@ class _Legs:
         self.v = v
 
 
-def _dot(a: Sequence[float], b: Sequence[float]) -> float:
+def dot3(a: Sequence[float], b: Sequence[float]) -> float:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _solve3(m: Sequence[Sequence[float]], b: Sequence[float]) -> Vec3:
+def solve3(m: Sequence[Sequence[float]], b: Sequence[float]) -> Vec3:
     """x with m x = b for a 3×3 m (rows), Cramer's rule; raises on a singular m."""
     (a11, a12, a13), (a21, a22, a23), (a31, a32, a33) = m
     c11 = a22 * a33 - a23 * a32
@@ -114,9 +122,9 @@ def _solve3(m: Sequence[Sequence[float]], b: Sequence[float]) -> Vec3:
     return (x1, x2, x3)
 
 
-def _solve3_t(m: Sequence[Sequence[float]], b: Sequence[float]) -> Vec3:
+def solve3_transposed(m: Sequence[Sequence[float]], b: Sequence[float]) -> Vec3:
     """x with mᵀ x = b."""
-    return _solve3(
+    return solve3(
         (
             (m[0][0], m[1][0], m[2][0]),
             (m[0][1], m[1][1], m[2][1]),
@@ -130,7 +138,7 @@ def m_v_matrices(
     geometry: Geometry, p_m: Sequence[float], theta_rad: Sequence[float]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(M, V) of eq. 3.61 at a pose: M rows (P − Cᵢ)ᵀ in m, V diagonal in m²/rad."""
-    legs = _Legs(geometry, p_m, theta_rad)
+    legs = LegVectors(geometry, p_m, theta_rad)
     return np.array(legs.d, dtype=np.float64), np.diag(np.array(legs.v, dtype=np.float64))
 
 
@@ -142,12 +150,12 @@ def jacobian(
     ``p_m`` and ``theta_rad`` must belong to one pose (``fk``/``ik``). Raises
     ``SingularPoseError`` where M is singular.
     """
-    legs = _Legs(geometry, p_m, theta_rad)
+    legs = LegVectors(geometry, p_m, theta_rad)
     cols = []
     for j in range(3):
         rhs = [0.0, 0.0, 0.0]
         rhs[j] = legs.v[j]
-        cols.append(_solve3(legs.d, rhs))
+        cols.append(solve3(legs.d, rhs))
     return np.array(cols, dtype=np.float64).T
 
 
@@ -155,7 +163,7 @@ def inverse_jacobian(
     geometry: Geometry, p_m: Sequence[float], theta_rad: Sequence[float]
 ) -> NDArray[np.float64]:
     """J⁻¹ = V⁻¹M (eq. 3.69), rad/m: θ̇ = J⁻¹ Ṗ. Raises at the workspace boundary (V = 0)."""
-    legs = _Legs(geometry, p_m, theta_rad)
+    legs = LegVectors(geometry, p_m, theta_rad)
     rows = []
     for i in range(3):
         vi = legs.v[i]
@@ -165,22 +173,22 @@ def inverse_jacobian(
     return np.array(rows, dtype=np.float64)
 
 
-def _plate_velocity(legs: _Legs, theta_dot: Sequence[float]) -> Vec3:
-    return _solve3(legs.d, [legs.v[i] * theta_dot[i] for i in range(3)])
+def plate_velocity_of(legs: LegVectors, theta_dot: Sequence[float]) -> Vec3:
+    return solve3(legs.d, [legs.v[i] * theta_dot[i] for i in range(3)])
 
 
-def _joint_velocity(legs: _Legs, p_dot: Sequence[float]) -> Vec3:
+def joint_velocity_of(legs: LegVectors, p_dot: Sequence[float]) -> Vec3:
     out = []
     for i in range(3):
         vi = legs.v[i]
         if vi == 0.0:
             raise SingularPoseError(f"leg {i + 1} is stretched or folded (V = 0)")
-        out.append(_dot(legs.d[i], p_dot) / vi)
+        out.append(dot3(legs.d[i], p_dot) / vi)
     return (out[0], out[1], out[2])
 
 
-def _mdot_pdot_minus_vdot_thetadot(
-    legs: _Legs, p_dot: Sequence[float], theta_dot: Sequence[float]
+def mdot_pdot_minus_vdot_thetadot(
+    legs: LegVectors, p_dot: Sequence[float], theta_dot: Sequence[float]
 ) -> Vec3:
     """ṀṖ − V̇θ̇, per leg (eq. 3.80 and 3.86)."""
     out = []
@@ -188,8 +196,8 @@ def _mdot_pdot_minus_vdot_thetadot(
         td = theta_dot[i]
         c1 = legs.c1[i]
         rel = (p_dot[0] - c1[0] * td, p_dot[1] - c1[1] * td, p_dot[2] - c1[2] * td)  # Ṗ − Ċᵢ
-        mp = _dot(rel, p_dot)
-        vt = (_dot(rel, c1) + _dot(legs.d[i], legs.c2[i]) * td) * td
+        mp = dot3(rel, p_dot)
+        vt = (dot3(rel, c1) + dot3(legs.d[i], legs.c2[i]) * td) * td
         out.append(mp - vt)
     return (out[0], out[1], out[2])
 
@@ -201,7 +209,7 @@ def plate_velocity(
     theta_dot_rad_s: Sequence[float],
 ) -> NDArray[np.float64]:
     """Ṗ = J θ̇ (m/s, base frame)."""
-    return np.array(_plate_velocity(_Legs(geometry, p_m, theta_rad), theta_dot_rad_s))
+    return np.array(plate_velocity_of(LegVectors(geometry, p_m, theta_rad), theta_dot_rad_s))
 
 
 def joint_velocity(
@@ -211,7 +219,7 @@ def joint_velocity(
     p_dot_m_s: Sequence[float],
 ) -> NDArray[np.float64]:
     """θ̇ = J⁻¹ Ṗ = V⁻¹ M Ṗ (eq. 3.70), rad/s."""
-    return np.array(_joint_velocity(_Legs(geometry, p_m, theta_rad), p_dot_m_s))
+    return np.array(joint_velocity_of(LegVectors(geometry, p_m, theta_rad), p_dot_m_s))
 
 
 def plate_acceleration(
@@ -222,11 +230,11 @@ def plate_acceleration(
     theta_ddot_rad_s2: Sequence[float],
 ) -> NDArray[np.float64]:
     """P̈ (m/s², base frame) from joint rates and accelerations: eq. 3.71 solved for P̈."""
-    legs = _Legs(geometry, p_m, theta_rad)
-    p_dot = _plate_velocity(legs, theta_dot_rad_s)
-    q = _mdot_pdot_minus_vdot_thetadot(legs, p_dot, theta_dot_rad_s)
+    legs = LegVectors(geometry, p_m, theta_rad)
+    p_dot = plate_velocity_of(legs, theta_dot_rad_s)
+    q = mdot_pdot_minus_vdot_thetadot(legs, p_dot, theta_dot_rad_s)
     rhs = [legs.v[i] * theta_ddot_rad_s2[i] - q[i] for i in range(3)]
-    return np.array(_solve3(legs.d, rhs))
+    return np.array(solve3(legs.d, rhs))
 
 
 def joint_acceleration(
@@ -237,10 +245,10 @@ def joint_acceleration(
     p_ddot_m_s2: Sequence[float],
 ) -> NDArray[np.float64]:
     """θ̈ = V⁻¹(M P̈ + ṀṖ − V̇θ̇) (eq. 3.88), rad/s², with θ̇ = J⁻¹Ṗ."""
-    legs = _Legs(geometry, p_m, theta_rad)
-    theta_dot = _joint_velocity(legs, p_dot_m_s)
-    q = _mdot_pdot_minus_vdot_thetadot(legs, p_dot_m_s, theta_dot)
+    legs = LegVectors(geometry, p_m, theta_rad)
+    theta_dot = joint_velocity_of(legs, p_dot_m_s)
+    q = mdot_pdot_minus_vdot_thetadot(legs, p_dot_m_s, theta_dot)
     return np.array(
-        [(_dot(legs.d[i], p_ddot_m_s2) + q[i]) / legs.v[i] for i in range(3)],
+        [(dot3(legs.d[i], p_ddot_m_s2) + q[i]) / legs.v[i] for i in range(3)],
         dtype=np.float64,
     )

@@ -409,12 +409,6 @@ def _disturbance(truth: Any, t0: float, t1: float) -> list[float]:
     return [float(v) for v in np.sqrt((d * d).mean(axis=0))]
 
 
-def _hold_capture_t(r: RunResult) -> float:
-    """When the companion took the hold point: its first HOLD_WORLD tick after the GCS's
-    HOLD_CURRENT (monotonic s, the truth log's clock)."""
-    return float(_hold_capture_tick(r)["t"])
-
-
 def _hold_capture_tick(r: RunResult) -> dict[str, Any]:
     """The first HOLD_WORLD tick after the GCS's HOLD_CURRENT."""
     from companion.ticklog import read_ticks

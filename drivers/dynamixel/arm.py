@@ -61,6 +61,8 @@ __all__ = [
     "ArmServos",
     "ModelMismatchError",
     "STATE_BLOCK",
+    "INDIRECT_DATA_1",
+    "STATE_LEN",
     "StopPolicy",
 ]
 
@@ -78,8 +80,8 @@ STATE_BLOCK: tuple[tuple[int, int], ...] = (
     (XM430.BUS_WATCHDOG.address, 1),
 )
 _INDIRECT_ADDRESS_1 = 168
-_INDIRECT_DATA_1 = 224
-_STATE_LEN = sum(n for _, n in STATE_BLOCK)
+INDIRECT_DATA_1 = 224
+STATE_LEN = sum(n for _, n in STATE_BLOCK)
 _HW = tuple(HardwareError(b) for b in range(256))
 
 
@@ -195,7 +197,7 @@ class ArmServos:
         self.ids = tuple(c.servo_id for c in self.calibration)
         self._limits = tuple(c.limit_ticks() for c in self.calibration)
         read = p.fast_sync_read if fast_sync_read else p.sync_read
-        self._read_packet = read(_INDIRECT_DATA_1, _STATE_LEN, self.ids)
+        self._read_packet = read(INDIRECT_DATA_1, STATE_LEN, self.ids)
         self.started = False
         self.reconnects = 0
         self.watchdog_trips = 0
@@ -293,8 +295,8 @@ class ArmServos:
             XM430.GOAL_POSITION.address,
             4,
             {sid: p.u32(t) for sid, t in zip(self.ids, goals, strict=True)},
-            _INDIRECT_DATA_1,
-            _STATE_LEN,
+            INDIRECT_DATA_1,
+            STATE_LEN,
             self.ids,
             fast=self.fast_sync_read,
             read_packet=self._read_packet,

@@ -42,8 +42,8 @@ def run_bench(*, ticks: int = 2000, blocks: int = 6, baud: int = 4_000_000) -> d
     from dynamixel_sdk import GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
 
     from drivers.dynamixel.arm import (
-        _INDIRECT_DATA_1,
-        _STATE_LEN,
+        INDIRECT_DATA_1,
+        STATE_LEN,
         ArmServos,
         JointCalibration,
         ServoGains,
@@ -62,7 +62,7 @@ def run_bench(*, ticks: int = 2000, blocks: int = 6, baud: int = 4_000_000) -> d
         sdk_port.setBaudRate(baud)
         ph = PacketHandler(2.0)
         gsw = GroupSyncWrite(sdk_port, ph, 116, 4)
-        gsr = GroupSyncRead(sdk_port, ph, _INDIRECT_DATA_1, _STATE_LEN)
+        gsr = GroupSyncRead(sdk_port, ph, INDIRECT_DATA_1, STATE_LEN)
         for i in (1, 2, 3):
             gsr.addParam(i)
         per_block = max(50, ticks // blocks)
@@ -90,7 +90,7 @@ def run_bench(*, ticks: int = 2000, blocks: int = 6, baud: int = 4_000_000) -> d
                 if gsr.txRxPacket() != 0:
                     sdk_fail += 1
                 else:
-                    [gsr.getData(i, _INDIRECT_DATA_1 + 7, 4) for i in (1, 2, 3)]
+                    [gsr.getData(i, INDIRECT_DATA_1 + 7, 4) for i in (1, 2, 3)]
                 sdk_wall.append(time.perf_counter() - t0)
             sdk_cpu.append((time.process_time() - c0) / per_block)
         arm.close()

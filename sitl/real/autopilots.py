@@ -145,13 +145,6 @@ class SitlProcess:
         files = sorted(self.folder.glob(pattern), key=lambda p: p.stat().st_mtime)
         return files[-1] if files else None
 
-    def log_tail(self, lines: int = 5) -> str:
-        try:
-            text = (self.folder / "autopilot.log").read_text(errors="replace")
-        except OSError:
-            return ""
-        return " | ".join(text.strip().splitlines()[-lines:])
-
 
 def start(spec: AutopilotSpec, folder: Path) -> SitlProcess:
     return SitlProcess(spec, folder).start()

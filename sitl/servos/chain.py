@@ -36,7 +36,7 @@ from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 
 from drivers.dynamixel import protocol as p
-from drivers.dynamixel.control_table import MODEL_XM430_W210, RAD_PER_TICK, XM430
+from drivers.dynamixel.control_table import MODEL_XM430_W210, XM430
 
 from .model import ServoModel
 
@@ -632,7 +632,3 @@ class SimulatedServoChain:
             self._publish_pending()
             t = self.servos[servo_id].table
             return int.from_bytes(t[f.address : f.address + f.size], "little", signed=f.signed)
-
-    @staticmethod
-    def ticks_to_rad(ticks: float) -> float:
-        return ticks * RAD_PER_TICK

@@ -33,7 +33,6 @@ from typing import Any
 
 from drivers.dynamixel.control_table import (
     CONTROL_TABLE_SIZE,
-    EEPROM_END,
     FIELDS_BY_ADDRESS,
     INDIRECT_FIELDS,
     MODEL_XM430_W210,
@@ -502,6 +501,3 @@ class ServoModel:
             round(self.supply_voltage_v * 10),
             max(0, min(255, round(self.temperature_c))),
         )
-
-    def is_eeprom(self, address: int) -> bool:
-        return address < EEPROM_END

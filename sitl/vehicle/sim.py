@@ -17,7 +17,7 @@ import numpy as np
 
 from sitl.vehicle.controller import CascadedController, ControllerGains
 from sitl.vehicle.estimate import EstimatedState, EstimateModel, EstimateSettings
-from sitl.vehicle.multirotor import GRAVITY_M_S2, HexParams, Multirotor
+from sitl.vehicle.multirotor import HexParams, Multirotor
 from sitl.vehicle.wind import WindModel, WindSettings
 
 __all__ = ["FlightState", "VehicleSim", "VehicleError", "SimConfig"]
@@ -205,7 +205,3 @@ class VehicleSim:
                     self._touchdown_s = 0.0
             else:
                 self._touchdown_s = 0.0
-
-    def hover_thrust_fraction(self) -> float:
-        p = self.config.params
-        return p.mass_kg * GRAVITY_M_S2 / (6 * p.motor_max_thrust_n)

@@ -38,7 +38,7 @@ Everything random comes from the ``numpy.random.Generator`` handed in: same seed
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -81,9 +81,6 @@ class WindSettings:
             if not lo <= value <= hi:
                 raise WindError(f"wind {name} must be in [{lo}, {hi}], got {value!r}")
             object.__setattr__(self, name, float(value))
-
-    def with_(self, **changes: float) -> WindSettings:
-        return replace(self, **changes)
 
 
 # Presets. "moderate" is calibrated against ArduPilot SITL's copter hovering in 5 m/s wind with
