@@ -153,7 +153,10 @@ def _tree(
 
 
 def test_command_tree_is_unchanged() -> None:
-    assert _tree(build_parser()) == COMMAND_TREE
+    tree = _tree(build_parser())
+    # demo, sitl and bench come from the package's entry points: an old install lacks them
+    assert "bench" in tree, "no sitl commands: re-install the package (pip install -e '.[test]')"
+    assert tree == COMMAND_TREE
 
 
 @pytest.mark.parametrize("command", sorted(COMMAND_TREE))
