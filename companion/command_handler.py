@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+from kinematics.transforms import Vec3
+
 from . import kin
 from .capture import capture_world_point
 from .commands import (
@@ -33,8 +35,6 @@ if TYPE_CHECKING:
     from .loop import CompanionService
 
 __all__ = ["ArmCommands"]
-
-Vec3 = tuple[float, float, float]
 
 
 class ArmCommands:

@@ -45,6 +45,7 @@ from drivers.dynamixel.bus import (
 )
 from kinematics import transforms as tf
 from kinematics.geometry import Geometry
+from kinematics.transforms import Vec3
 
 from . import kin
 from .command_handler import ArmCommands
@@ -72,7 +73,6 @@ from .trajectories import Sample
 __all__ = ["ServoPort", "LoopStats", "CompanionService"]
 
 log = logging.getLogger("companion.service")  # the loop's messages, as before
-Vec3 = tuple[float, float, float]
 
 
 class ServoPort(Protocol):

@@ -24,6 +24,7 @@ from drivers.samples import (
     PositionSample,
 )
 from kinematics import transforms as tf
+from kinematics.transforms import Vec3
 
 from .config import Config
 from .controller import BodyPose
@@ -31,7 +32,6 @@ from .controller import BodyPose
 __all__ = ["PoseKeeper", "make_estimator"]
 
 log = logging.getLogger("companion.service")  # the loop's messages, as before
-Vec3 = tuple[float, float, float]
 
 
 class PoseKeeper:

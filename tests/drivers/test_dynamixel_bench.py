@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from drivers.dynamixel.bench import run_bench
+from sitl.bench.servos import run_bench
 
 
 @pytest.mark.slow

@@ -44,7 +44,7 @@ def test_seq_gaps_counts_frames_never_parsed_per_pose_sender():
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink.dialects.v20 import common as m
 
-    from companion.soak import _SeqGaps
+    from sitl.bench.soak import _SeqGaps
 
     ap = m.MAVLink(None, srcSystem=1, srcComponent=1)
     gcs = m.MAVLink(None, srcSystem=255, srcComponent=190)

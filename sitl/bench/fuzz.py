@@ -9,7 +9,7 @@ holds it in the world (HOLD_WORLD), then runs the real loop (``_run_window``) tw
 - baseline: the hold, nothing else on the socket;
 - fuzz: the same hold while a sender process (its own interpreter) sends ``--datagrams``
   junk datagrams at ``--rate`` per second to the companion's socket, the eight kinds of
-  ``companion.fuzz_junk`` in turn (random bytes up to 64 KiB, truncated, bit-flipped, bad
+  ``sitl.bench.fuzz_junk`` in turn (random bytes up to 64 KiB, truncated, bit-flipped, bad
   CRC, unknown ids, valid frames from the wrong source or to the wrong target, bad length
   bytes, MAVLink 1 and 64 KiB datagrams packed with small frames). The sender runs at
   nice 19 (an attacker's CPU is not the companion's; on loopback the kernel's delivery of
@@ -46,6 +46,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sitl import harness
 from sitl.results import add_out_option, write_out
 
 __all__ = ["register", "bench_fuzz"]
@@ -57,7 +58,7 @@ def _sender(port: int, n: int, rate: float, seed: int, ready: Any, go: Any, done
         os.nice(19)
     except OSError:
         pass
-    from companion.fuzz_junk import junk_datagrams
+    from sitl.bench.fuzz_junk import junk_datagrams
 
     junk = junk_datagrams(random.Random(seed), n)
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -86,8 +87,8 @@ class _Watch:
     """Wraps the service's tick and pose intake to record gaps, link state and bad poses."""
 
     def __init__(self, svc: Any) -> None:
-        from companion.fuzz_junk import MARK_POSITION_M
         from drivers.samples import AttitudeSample, OdometrySample, PositionSample
+        from sitl.bench.fuzz_junk import MARK_POSITION_M
 
         self.svc = svc
         self.ticks: list[float] = []
@@ -144,7 +145,7 @@ class _Errors(logging.Handler):
 
 
 def _phase(svc: Any, watch: _Watch, seconds: float) -> dict[str, Any]:
-    from .commands import ArmMode
+    from companion.commands import ArmMode
 
     errors = _Errors()
     logging.getLogger().addHandler(errors)
@@ -218,53 +219,36 @@ def bench_fuzz(
     *, datagrams: int = 10_000, rate: float = 7000.0, hold_s: float = 3.0, seed: int = 1
 ) -> dict[str, Any]:
     """The two phases (see the module docstring); the JSON figures."""
-    import tomllib
 
-    from .commands import ArmMode, GoalFrame
-    from .config import parse_config
-    from .demo import _popen, _read_json_line, _stop
-    from .service import build_service
+    from companion.commands import ArmMode, GoalFrame
 
     fuzz_s = datagrams / rate + 0.5
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="bench-fuzz-") as tmp:
         folder = Path(tmp)
         env = dict(os.environ, MAVLINK20="1", HOME=tmp)
-        world = _popen(
-            [
-                "sitl",
-                "world",
-                "--wind",
-                "light",
-                "--seed",
-                str(seed),
-                "--airborne",
-                "5",
-                "--servo-baud",
-                "4000000",
-                "--no-imu",
-                "--duration",
-                str(hold_s + fuzz_s + 60),
-            ],  # fmt: skip
+        world = harness.start(
+            harness.world_args(
+                seed=seed, duration_s=hold_s + fuzz_s + 60, wind="light", mount=False, imu=False
+            ),
             folder / "world.err",
             env,
         )
         try:
-            ready = _read_json_line(world, 30.0)
-            cfg = parse_config(
-                tomllib.loads(
-                    f'[servos]\nport = "{ready["servo_port"]}"\nbaud = 4000000\n'
-                    f"timeout_s = 0.01\n"
-                    f'[autopilot]\nurl = "{ready["companion"]}"\n'
-                    f'[pose]\nsource = "autopilot"\n'
-                    f'[control]\nrate_hz = 200\nstart_mode = "stowed"\n'
-                    f'[log]\nfolder = "{folder}"\ntick_log = false\ntlog = false\n'
-                )
+            ready = harness.read_json_line(world, 30.0)
+            cfg = harness.companion_config(
+                servo_port=ready["servo_port"],
+                autopilot_url=ready["companion"],
+                folder=folder,
+                pose_source="autopilot",
+                servo_timeout_s=0.01,
+                mount=False,
+                extra={"log": {"tick_log": False, "tlog": False}},
             )
-            svc = build_service(cfg, log_dir=str(folder))
+            svc = harness.build(cfg, folder)
             try:
                 svc.start()
-                svc.set_goal(GoalFrame.BASE, (0.0, 0.0, -0.24))
+                svc.set_goal(GoalFrame.BASE, harness.WORK_POINT_BASE_M)
                 svc.modes.request_mode(ArmMode.HOLD_BODY)
                 end = time.monotonic() + 20.0
                 while time.monotonic() < end:  # to the work point, pose fresh
@@ -303,16 +287,9 @@ def bench_fuzz(
                     "shed_datagrams": reader.shed_datagrams,
                 }
             finally:
-                svc.request_stop()
-                try:
-                    end = time.monotonic() + 3.0
-                    while time.monotonic() < end and not svc.modes.shutdown_complete(svc.fk_base):
-                        svc.tick(time.monotonic())
-                        time.sleep(svc.period_s)
-                finally:
-                    svc.close()
+                harness.shut_down(svc, 3.0)
         finally:
-            _stop(world)
+            harness.stop(world)
             world_stats = _world_stats(folder / "world.err")
     out["datagrams"] = sent["sent"]
     out["send_seconds"] = round(sent["seconds"], 3)

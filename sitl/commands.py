@@ -1,0 +1,121 @@
+"""The commands the ``sitl`` package adds to `delta-companion` (entry-point group
+``delta_companion.commands`` in pyproject.toml): `demo`, `sitl …` (the simulators) and
+`bench …` (the benchmarks, each against its baseline in the same run). The runtime CLI
+(``companion.cli``) reads them through importlib.metadata and never imports this package."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+from companion.cli import add_group
+
+from . import cli as world_cli
+from . import results
+from .bench import estimators, fuzz, kinematics, loop, mavlink, servos, soak, timesync
+from .servos import cli as servos_cli
+
+__all__ = ["register_demo", "register_sitl", "register_bench", "default_out_dir"]
+
+Subparsers = argparse._SubParsersAction  # type: ignore[type-arg]
+
+
+def default_out_dir(env: Mapping[str, str] | None = None, now: float | None = None) -> Path:
+    """Where `demo` writes unless ``--out`` says: a fresh folder in the per-user state
+    directory, ``$XDG_STATE_HOME/delta-companion/demo-<local time>-<pid>`` (XDG_STATE_HOME
+    defaults to ~/.local/state), never the folder the command was started in."""
+    env = os.environ if env is None else env
+    state = env.get("XDG_STATE_HOME") or str(Path(env.get("HOME") or Path.home()) / ".local/state")
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    return Path(state) / "delta-companion" / f"demo-{stamp}-{os.getpid()}"
+
+
+def _demo(args: argparse.Namespace) -> int:
+    if args.out is None:
+        args.out = str(default_out_dir())
+    if args.autopilot != "sim":  # a real SITL: the harness in sitl/real, as its own process
+        real = ["--autopilot", args.autopilot, "--hold", str(args.duration),
+                "--seed", str(args.seed), "--out", args.out]  # fmt: skip
+        real += ["--json", "--quiet"] if args.json else []
+        return subprocess.call([sys.executable, "-m", "sitl.real", *real])
+    from .demo import run_demo_cli
+
+    return run_demo_cli(args)
+
+
+def register_demo(subparsers: Subparsers) -> None:
+    d = subparsers.add_parser(
+        "demo",
+        help="the thesis's three tests in the simulated world, three controllers side by side",
+    )
+    d.add_argument("--json", action="store_true", help="print the JSON summary only")
+    d.add_argument("--seed", type=int, default=1)
+    d.add_argument(
+        "--wind",
+        default="moderate",
+        choices=("calm", "light", "moderate", "gusty", "strong"),
+        help="wind preset of `sitl world` (default moderate)",
+    )
+    d.add_argument(
+        "--duration",
+        type=float,
+        default=25.0,
+        help="scored seconds per run (default 25: the hover's slow motion needs ≥ 20 s "
+        "windows for ≥ 1 cm RMS per horizontal axis)",
+    )
+    d.add_argument("--flavor", default="ardupilot", choices=("ardupilot", "px4"))
+    d.add_argument(
+        "--autopilot",
+        default="sim",
+        choices=("sim", "ardupilot-sitl", "px4-sitl"),
+        help="sim: the simulated world (default); ardupilot-sitl / px4-sitl: one flight against "
+        "that real SITL (DELTA_ARDUPILOT_BIN / DELTA_PX4_DIR), the hold-world for --duration s "
+        "scored against its own ground truth (docs/sitl.md)",
+    )
+    d.add_argument(
+        "--out",
+        default=None,
+        help="folder for logs, plots and summary (default: a new folder "
+        "$XDG_STATE_HOME/delta-companion/demo-<time>, ~/.local/state unless set; printed)",
+    )
+    d.add_argument(
+        "--scenarios",
+        default="tracking,fk_vs_truth,hold_world,hold_world_autopilot,hold_world_imu_only",
+        help="comma-separated subset",
+    )
+    d.add_argument(
+        "--settle",
+        type=float,
+        default=8.0,
+        help="seconds every run waits after the arm is up before its hold or trajectory "
+        "(the IMU filter's settling; the same for all runs so all face the same wind; default 8)",
+    )
+    d.add_argument("--no-plots", action="store_true")
+    d.add_argument(
+        "--view",
+        default=None,
+        metavar="[HOST:]PORT",
+        help="each run's companion serves the live view here (loopback; runs one at a time)",
+    )
+    d.set_defaults(handler=_demo)
+
+
+def register_sitl(subparsers: Subparsers) -> None:
+    group = add_group(subparsers, "sitl", "simulators: servo chain, autopilot, the whole world")
+    servos_cli.register(group)  # sitl servos
+    world_cli.register(group)  # sitl world, sitl autopilot
+
+
+def register_bench(subparsers: Subparsers) -> None:
+    group = add_group(
+        subparsers,
+        "bench",
+        "benchmarks, each against its baseline in the same run (JSON with --json)",
+    )
+    for module in (kinematics, servos, mavlink, timesync, estimators, loop, soak, fuzz, results):
+        module.register(group)  # results: bench table (the README's figures, docs/results)
