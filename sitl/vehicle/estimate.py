@@ -10,8 +10,8 @@ with ``bias`` and ``noise`` first-order Gauss–Markov processes (σ, τ) driven
 generator. Default figures (``EstimateSettings``; all settable as parameters in flight):
 
     quantity          noise σ / τ          bias σ / τ           latency
-    position (N,E)    3 mm / 0.3 s         12 mm / 20 s          20 ms
-    position (D)      4 mm / 0.3 s         18 mm / 20 s          20 ms
+    position (N,E)    0.3 mm / 0.3 s       12 mm / 20 s          20 ms
+    position (D)      0.4 mm / 0.3 s       18 mm / 20 s          20 ms
     velocity          10 mm/s / 0.1 s      —                     20 ms
     roll, pitch       0.05° / 0.05 s       0.2° / 30 s           10 ms
     yaw               0.1° / 0.05 s        0.5° / 60 s           10 ms
@@ -19,7 +19,10 @@ generator. Default figures (``EstimateSettings``; all settable as parameters in 
     accel             0.03 m/s² white      0.02 m/s² / 100 s     10 ms
 
 (GPS-grade position; a GPS-only EKF wanders by decimetres, RTK or optical flow by
-centimetres: the defaults model a good RTK-aided hover.) The "mocap" source (Vicon-grade:
+centimetres: the defaults model a good RTK-aided hover. The position noise is ArduPilot's:
+its EKF3 output against its SITL's truth over a 300 s hover in 5 ± 1 m/s wind differed by
+9.7/9.2/1.2 mm below 0.5 Hz but only 0.19/0.21/0.04 mm in 0.5–5 Hz — an EKF output is
+smooth; 3 mm at τ 0.3 s, as before, put ~2 mm into that band.) The "mocap" source (Vicon-grade:
 0.3 mm, 0.05° white noise, no bias, 5 ms latency) uses the same delay line.
 
 Frames: NED position/velocity, q_ned_from_frd (w, x, y, z), FRD rates, FRD specific force.
@@ -40,7 +43,7 @@ __all__ = ["EstimateSettings", "EstimateModel", "EstimatedState", "DelayLine"]
 class EstimateSettings:
     """Noise/bias/latency figures of the reported estimate (see module docstring)."""
 
-    pos_noise_m: float = 0.003
+    pos_noise_m: float = 0.0003
     pos_noise_tau_s: float = 0.3
     pos_bias_m: float = 0.012
     pos_bias_tau_s: float = 20.0

@@ -43,7 +43,11 @@ def _scripted_world_state() -> list[float]:
     from sitl.world import World, parse_mount
 
     flavor = FLAVORS["ardupilot"]
-    sim = VehicleSim(SimConfig(seed=5, wind=WIND_PRESETS["moderate"]))
+    from sitl.vehicle.estimate import EstimateSettings
+
+    # the golden state was drawn with the estimate noise of its day (3 mm): pinned here
+    est = EstimateSettings(pos_noise_m=0.003)
+    sim = VehicleSim(SimConfig(seed=5, wind=WIND_PRESETS["moderate"], estimate=est))
     sim.start_airborne(5.0)
     links = [
         open_udp_link("gcs", 0, default_streams_hz=flavor.gcs_streams_hz),
