@@ -32,6 +32,7 @@ __all__ = [
     "machine_block",
     "register",
     "render_table",
+    "report",
     "update_readme",
     "write_out",
 ]
@@ -85,6 +86,18 @@ def write_out(args: argparse.Namespace, result: dict[str, Any]) -> None:
     doc = {"command": " ".join(["delta-companion", *sys.argv[1:]]), "machine": machine, **result}
     out.path.parent.mkdir(parents=True, exist_ok=True)
     out.path.write_text(json.dumps(doc, indent=2, sort_keys=True, allow_nan=True) + "\n")
+
+
+def report(args: argparse.Namespace, result: dict[str, Any], *, width: int = 40) -> int:
+    """A bench handler's last step: ``--out`` (:func:`write_out`), then the result as one JSON
+    line with ``--json``, else one ``key value`` line per key; exit status 0."""
+    write_out(args, result)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for k, v in result.items():
+            print(f"{k:{width}s} {v}")
+    return 0
 
 
 # ------------------------------------------------------------------ the table

@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from sitl import harness
-from sitl.results import add_out_option, write_out
+from sitl.results import add_out_option, report
 
 __all__ = ["register", "bench_fuzz"]
 
@@ -342,13 +342,7 @@ def _handler(args: argparse.Namespace) -> int:
     except Exception as e:  # noqa: BLE001
         print(f"delta-companion bench fuzz: {e}", file=sys.stderr)
         return 1
-    write_out(args, res)
-    if args.json:
-        print(json.dumps(res))
-    else:
-        for k, v in res.items():
-            print(f"{k:32s} {v}")
-    return 0
+    return report(args, res, width=32)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

@@ -21,7 +21,6 @@ does (``companion.service.build_service``), holds a world point, and measures:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -30,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from sitl import harness
-from sitl.results import add_out_option, write_out
+from sitl.results import add_out_option, report
 
 __all__ = ["register", "bench_loop"]
 
@@ -140,13 +139,7 @@ def _handler(args: argparse.Namespace) -> int:
     except Exception as e:  # noqa: BLE001
         print(f"delta-companion bench loop: {e}", file=sys.stderr)
         return 1
-    write_out(args, res)
-    if args.json:
-        print(json.dumps(res))
-    else:
-        for k, v in res.items():
-            print(f"{k:45s} {v}")
-    return 0
+    return report(args, res, width=45)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

@@ -24,7 +24,6 @@ machine's load, os.getloadavg, at the end of the phase), and ``flood_sent``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import multiprocessing as mp
 import os
@@ -35,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from sitl import harness
-from sitl.results import add_out_option, write_out
+from sitl.results import add_out_option, report
 
 __all__ = ["register", "bench_soak"]
 
@@ -294,13 +293,7 @@ def _handler(args: argparse.Namespace) -> int:
     except Exception as e:  # noqa: BLE001
         print(f"delta-companion bench soak: {e}", file=sys.stderr)
         return 1
-    write_out(args, res)
-    if args.json:
-        print(json.dumps(res))
-    else:
-        for k, v in res.items():
-            print(f"{k:42s} {v}")
-    return 0
+    return report(args, res, width=42)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
