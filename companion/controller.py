@@ -215,6 +215,10 @@ def base_velocity_from_world(
 
 
 _FOLLOW_OMEGA_RAD_S = 40.0  # bandwidth of the limited follower (rad/s)
+# share of the noise allowance kept while the limiter is engaged (hysteresis): a landing
+# off by that much is a noise-sized step, not a jump, and the hand-back is not held off by
+# a pose's noise
+_ENGAGED_TOLERANCE = 0.2
 
 
 def _finite(v: Sequence[float]) -> bool:
@@ -237,8 +241,9 @@ def limit_motion(
     """One step of a speed- and acceleration-limited follower (base frame): a safety
     limiter for jumps (a new goal, a mode change, a pose that comes back), not a filter.
 
-    It lands exactly on the target each tick (no lag, no error added) while the step is
-    within the speed limit and its departure from the last velocity, ‖e − v·dt‖ (e = target −
+    It lands exactly on the target each tick (no lag, no error added) while the target's
+    speed is within the limit (its own velocity when given: a filter's, which noise does not
+    make fast; else the step's) and its departure from the last velocity, ‖e − v·dt‖ (e = target −
     p; v the target's own velocity when it is given, else the last step's), is within what
     the acceleration limit allows in one tick, a·dt², plus ``tolerance_m``: the allowance
     for sensor noise, for a pose that arrives at a lower rate than the ticks (a staircase)
@@ -247,24 +252,33 @@ def limit_motion(
     than the allowance, a target faster than the limits) a critically damped follower with
     the target's velocity fed forward, acceleration and speed clipped and the approach speed
     bounded by the braking law √(2 a d). ``engaged`` (the last tick was limited): the
-    allowance is a·dt² alone and the landing velocity must be within a·dt of the target's,
-    so that the follower hands back to exact landing only within the limits (never a step
-    at the end of a limited move), and noise below the allowance does not re-engage it
-    (hysteresis). Returns (p, v, limited)."""
+    allowance is a·dt² plus a fifth of ``tolerance_m``, on the departure and on the landing
+    against the target's own velocity (‖e − v_target·dt‖), so that the follower hands back
+    to exact landing only within the limits (at most a noise-sized step at the end of a
+    limited move), and noise below the allowance does not re-engage it (hysteresis). All
+    tests are on positions over the tick, so that a short catch-up tick after a late one
+    gets the same noise allowance as a full one. Returns (p, v, limited)."""
     e = [target_m[k] - p_m[k] for k in range(3)]
-    tv = target_v_m_s if target_v_m_s is not None else (0.0, 0.0, 0.0)
+    known_v = target_v_m_s is not None and _finite(target_v_m_s)
+    tv = target_v_m_s if target_v_m_s is not None and known_v else (0.0, 0.0, 0.0)
     # exact-landing velocity
     v_exact = [e[k] / dt_s for k in range(3)]
-    dv = [v_exact[k] - v_m_s[k] for k in range(3)]
-    dvn = math.sqrt(sum(c * c for c in dv))
-    vn = math.sqrt(sum(c * c for c in v_exact))
-    allow_dv = max_accel_m_s2 * dt_s + (0.0 if engaged else max(0.0, tolerance_m) / dt_s)
-    ok = dvn <= allow_dv * (1.0 + 1e-9) and vn <= max_speed_m_s * (1.0 + 1e-9)
+    # The tests are on positions (m) over the tick, so that the noise allowance is the same
+    # on a 0.8 ms catch-up tick after a late one as on a full tick (as a velocity, a noise
+    # step of 1 mm over 0.8 ms reads 1.25 m/s). Departure from the last velocity:
+    dep = math.sqrt(sum((e[k] - v_m_s[k] * dt_s) ** 2 for k in range(3)))
+    tol = max(0.0, tolerance_m) * (_ENGAGED_TOLERANCE if engaged else 1.0)
+    ok = dep <= (max_accel_m_s2 * dt_s * dt_s + tol) * (1.0 + 1e-9)
+    # speed: the target's own velocity when it is known (a filter's, smooth: noise does not
+    # read as speed), else the step; the departure test above bounds the step itself
+    vn = math.sqrt(sum(c * c for c in (tv if known_v else v_exact)))
+    ok = ok and vn <= max_speed_m_s * (1.0 + 1e-9)
     if ok and engaged:
-        # hand back only at the target's own velocity (within one tick's acceleration): the
-        # next tick's exact landing then needs no more than the limits either
-        rel = math.sqrt(sum((v_exact[k] - tv[k]) ** 2 for k in range(3)))
-        ok = rel <= max_accel_m_s2 * dt_s * (1.0 + 1e-9)
+        # hand back only near the target's own velocity (within one tick's acceleration and
+        # the small engaged allowance): the next tick's exact landing then needs no more
+        # than the limits either
+        rel = math.sqrt(sum((e[k] - tv[k] * dt_s) ** 2 for k in range(3)))
+        ok = rel <= (max_accel_m_s2 * dt_s * dt_s + tol) * (1.0 + 1e-9)
     if ok:
         # the velocity carried to the next tick: the target's own when known (a filter's
         # velocity, smooth), else the step just made

@@ -15,11 +15,16 @@ from typing import Any
 from tests._proc import stop_process
 
 
-def start_chain(tmp_path: Path, *, link: Path | None = None) -> tuple[subprocess.Popen[str], str]:
-    """The simulated servo chain with fault commands on stdin; (process, port)."""
+def start_chain(
+    tmp_path: Path, *, link: Path | None = None, arm_load: bool = False
+) -> tuple[subprocess.Popen[str], str]:
+    """The simulated servo chain with fault commands on stdin (``arm_load``: loaded with the
+    thesis arm's dynamics); (process, port)."""
     cmd = [sys.executable, "-m", "companion", "sitl", "servos", "--faults-stdin"]
     if link is not None:
         cmd += ["--link", str(link)]
+    if arm_load:
+        cmd += ["--arm-load"]
     p = subprocess.Popen(
         cmd,
         stdin=subprocess.PIPE,

@@ -304,6 +304,35 @@ def test_limiter_does_not_engage_on_sensor_noise_in_a_steady_hold():
     assert np.sqrt(np.mean(np.square(diff), axis=0)).max() <= 0.0001
 
 
+def test_limiter_does_not_engage_on_noise_at_uneven_ticks():
+    """Seen in the demo (issue 14): a late tick, then a 0.8 ms catch-up tick that carried a
+    new pose's 1.4 mm noise step — read as 1.7 m/s, over the 1.5 m/s speed limit — engaged
+    the limiter, and its hand-back test (landing velocity within a·dt of the target's, 17
+    mm/s at 0.8 ms) then kept it engaged for 11 ticks through that noise."""
+    s = settings_(feedforward=False)
+    rng = np.random.default_rng(5)
+    w, amp = np.array([0.7, 0.5, 0.9]), np.array([0.004, 0.004, 0.002])
+    t, dts = 0.0, []
+    for k in range(2000):  # 5 ms ticks, every 40th late by 4.2 ms and the next one short
+        dts.append(0.0092 if k % 40 == 20 else 0.0008 if k % 40 == 21 else 0.005)
+    state = None
+    noise = np.zeros(3)
+    limited, diff = [], []
+    for k, dt in enumerate(dts):
+        t += dt
+        if k % 2 == 1:  # a pose every other tick (the short ones too), with its own noise
+            noise = rng.normal(0.0, 0.0004, 3)
+        g = np.array((0.0, 0.0, -0.24)) + amp * np.sin(w * t) + noise
+        v = amp * w * np.cos(w * t)
+        if state is None:
+            state = initial_state(s, kin.ik_least_travel(G, tuple(g)))
+        state, cmd = step(s, state, tuple(g), dt, goal_v_base_m_s=tuple(v))
+        limited.append(bool(cmd.flags & Flags.RATE_LIMITED))
+        diff.append(np.subtract(cmd.goal_base_m, cmd.limited_base_m))
+    assert np.mean(limited) < 0.01, np.flatnonzero(limited)[:20]
+    assert np.sqrt(np.mean(np.square(diff), axis=0)).max() <= 0.0001
+
+
 def test_limiter_still_limits_a_jump_in_a_noisy_hold_and_hands_back():
     s = settings_(feedforward=False, max_speed_m_s=0.5)
     goals, vel = _noisy_hold_goals(600, 4)

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import pytest
 
@@ -17,6 +18,7 @@ from companion.commands import ArmMode, GoalFrame, MavResult, TrajectoryKind
 from companion.config import parse_config
 from companion.service import CompanionService, _servos_from_config
 from companion.ticklog import TickLogWriter, read_ticks
+from tests.companion._run_proc import start_chain, stop_process
 
 dyn = pytest.importorskip("kinematics.dynamics")
 
@@ -64,21 +66,45 @@ def _service(chain, tmp_path, **control):
     return svc, tl
 
 
+def _torque_enable(port: str) -> list[int]:
+    """Torque Enable (address 64) of servos 1–3, read with ROBOTIS dynamixel-sdk."""
+    from dynamixel_sdk import PacketHandler, PortHandler
+
+    ph, pk = PortHandler(port), PacketHandler(2.0)
+    assert ph.openPort() and ph.setBaudRate(4_000_000)
+    try:
+        out = []
+        for i in (1, 2, 3):
+            v, res, err = pk.read1ByteTxRx(ph, i, 64)
+            assert res == 0 and err == 0, (i, res, err)
+            out.append(v)
+        return out
+    finally:
+        ph.closePort()
+
+
 @pytest.mark.slow
-def test_tracking_sinusoid_beats_half_the_thesis(chain, tmp_path):
-    svc, tl = _service(chain, tmp_path)
-    assert svc.start_trajectory(TrajectoryKind.SINUSOID, duration_s=0, amplitude_scale=1).ok
-    svc.run(3.2, shutdown_timeout_s=3.0)
-    ticks = list(read_ticks(tl.path))
-    s = tracking_series(ticks, skip_s=1.2).stats()
-    assert s.n > 250
-    thesis = (0.008081, 0.008716, 0.014721)
-    for k in range(3):
-        assert s.rmse_m[k] <= 0.5 * thesis[k], s
-    # every commanded angle finite, shutdown stowed then torque off
-    assert all(all(math.isfinite(c) for c in t["th_cmd"]) for t in ticks)
-    assert ticks[-1]["mode"] == "STOWED"
-    assert all(chain.field(i, "torque_enable") == 0 for i in (1, 2, 3))
+def test_tracking_sinusoid_beats_half_the_thesis(tmp_path):
+    # The chain in its own process (`sitl servos --arm-load`), as in flight: a servo is not
+    # a thread of the companion. In-process, its physics thread held the GIL long enough on a
+    # loaded CI machine for the servos' own bus watchdog (100 ms) to stop them mid-run.
+    proc, port = start_chain(tmp_path, arm_load=True)
+    try:
+        svc, tl = _service(SimpleNamespace(port=port), tmp_path)
+        assert svc.start_trajectory(TrajectoryKind.SINUSOID, duration_s=0, amplitude_scale=1).ok
+        svc.run(3.2, shutdown_timeout_s=3.0)
+        ticks = list(read_ticks(tl.path))
+        s = tracking_series(ticks, skip_s=1.2).stats()
+        assert s.n > 250
+        thesis = (0.008081, 0.008716, 0.014721)
+        for k in range(3):
+            assert s.rmse_m[k] <= 0.5 * thesis[k], s
+        # every commanded angle finite, shutdown stowed then torque off
+        assert all(all(math.isfinite(c) for c in t["th_cmd"]) for t in ticks)
+        assert ticks[-1]["mode"] == "STOWED"
+        assert _torque_enable(port) == [0, 0, 0]
+    finally:
+        stop_process(proc)
 
 
 def test_commands_and_refusals(chain, tmp_path):
