@@ -66,11 +66,25 @@ class _OutFile:
         self.loadavg_start = [round(x, 2) for x in os.getloadavg()]
 
 
+def _cpu_model() -> str:
+    """The CPU's model name (Linux: /proc/cpuinfo), else what ``platform`` says."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "?"
+
+
 def machine_block() -> dict[str, Any]:
-    """What the figures depend on: load average (1, 5, 15 min), CPUs, Python, UTC date."""
+    """What the figures depend on: load average (1, 5, 15 min), CPUs and their model, Python,
+    UTC date (machines of one kind differ: the same bench ran 3 × faster on one than on
+    another)."""
     return {
         "loadavg": [round(x, 2) for x in os.getloadavg()],
         "nproc": os.cpu_count(),
+        "cpu": _cpu_model(),
         "python": platform.python_version(),
         "date_utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
     }
@@ -304,7 +318,8 @@ def render_table(results: dict[str, dict[str, Any]]) -> str:
         lines.append(
             f"- `{bench}`: [docs/results/{bench}.json](docs/results/{bench}.json), "
             f"{m.get('date_utc', '?')}, load (1/5/15 min) {start or '?'} at the start, "
-            f"{load or '?'} at the end, on {m.get('nproc', '?')} CPUs, "
+            f"{load or '?'} at the end, on {m.get('nproc', '?')} CPUs "
+            f"({m.get('cpu', 'model not recorded')}), "
             f"Python {m.get('python', '?')}"
         )
     return "\n".join(lines) + "\n"
