@@ -640,7 +640,8 @@ def _inv3(S: F64, var: float) -> F64 | None:
     D = a * f - c * c
     E = b * c - a * e
     Fm = a * d - b * b
-    return np.array([[A, B, C], [B, D, E], [C, E, Fm]]) / det
+    inv: F64 = np.array([[A, B, C], [B, D, E], [C, E, Fm]]) / det
+    return inv
 
 
 def _quad3(si: F64, y: Sequence[float]) -> float:
