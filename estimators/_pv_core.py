@@ -1,4 +1,4 @@
-"""Position/velocity Kalman cores shared by the pose filter: fast pure Python, and filterpy.
+"""The pose filter's position/velocity Kalman core: the interface and the fast implementation.
 
 State x = (p_N, p_E, p_D, v_N, v_E, v_D), NED. With the IMU's NED acceleration a as the
 input (held over dt) and white acceleration noise of variance σ²::
@@ -13,22 +13,65 @@ Position measurement z (H = [I 0], R = diag r), optionally with velocity (H = I,
     P = (I − K H) P (I − K H)' + K R K'
 
 With diagonal Q and R the three axes never couple, so ``FastPvCore`` runs three 2-state
-filters in plain floats (a few µs); ``FilterpyPvCore`` runs the 6-state filterpy
-``KalmanFilter`` and is the reference the fast one is tested against.
+filters in plain floats (a few µs). ``PvCore`` is the interface ``PoseFilter(core=...)``
+takes; the tests and ``bench estimators`` pass ``sitl.bench.estimators_baseline.FilterpyPvCore``
+(the 6-state filterpy ``KalmanFilter``, the reference the fast core is checked against).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Protocol
 
-import numpy as np
-from numpy.typing import NDArray
+__all__ = ["FastPvCore", "PvCore", "Snapshot"]
 
-__all__ = ["FastPvCore", "FilterpyPvCore", "PvCore"]
-
-F64 = NDArray[np.float64]
 Snapshot = tuple[tuple[float, ...], tuple[float, ...]]
+"""The core's whole state (mean, covariance) as plain tuples: the pose filter's checkpoints."""
+
+
+class PvCore(Protocol):
+    """What the pose filter needs of its core; one core belongs to one filter (it is its state).
+
+    z / zv are a position / velocity measurement, r / rv their per-axis variances.
+    """
+
+    def init(self, p: Sequence[float], v: Sequence[float], var_p: float, var_v: float) -> None:
+        """Start at (p, v) with diagonal covariance (var_p per position, var_v per velocity)."""
+
+    def snapshot(self) -> Snapshot:
+        """The state, to ``restore`` later."""
+
+    def restore(self, s: Snapshot) -> None:
+        """Go back to a ``snapshot``."""
+
+    def propagate(self, dt: float, a: Sequence[float], acc_var: float) -> None:
+        """x = F x + B a, P = F P F' + Q over dt (a NED acceleration, σ² = acc_var)."""
+
+    def pos_mahalanobis(self, z: Sequence[float], r: Sequence[float]) -> float:
+        """y' S⁻¹ y of a position measurement."""
+
+    def update_pos(self, z: Sequence[float], r: Sequence[float]) -> None:
+        """Apply a position measurement (Joseph form)."""
+
+    def posvel_mahalanobis(
+        self, z: Sequence[float], zv: Sequence[float], r: Sequence[float], rv: Sequence[float]
+    ) -> float:
+        """y' S⁻¹ y of a position + velocity measurement."""
+
+    def update_posvel(
+        self, z: Sequence[float], zv: Sequence[float], r: Sequence[float], rv: Sequence[float]
+    ) -> None:
+        """Apply a position + velocity measurement (Joseph form)."""
+
+    def mean(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(position, velocity) NED."""
+
+    def var_diag(self) -> tuple[float, ...]:
+        """The covariance diagonal, (p_N, p_E, p_D, v_N, v_E, v_D)."""
+
+    def finite(self) -> bool:
+        """No NaN or inf in the state."""
 
 
 class FastPvCore:
@@ -153,79 +196,3 @@ class FastPvCore:
 
     def finite(self) -> bool:
         return all(math.isfinite(v) for v in self.x) and all(math.isfinite(v) for v in self.P)
-
-
-class FilterpyPvCore:
-    """The same filter on filterpy's 6-state ``KalmanFilter`` (reference implementation)."""
-
-    def __init__(self) -> None:
-        from filterpy.kalman import KalmanFilter
-
-        self.kf = KalmanFilter(dim_x=6, dim_z=3, dim_u=3)
-
-    def init(self, p: Sequence[float], v: Sequence[float], var_p: float, var_v: float) -> None:
-        self.kf.x = np.array([*p, *v], dtype=np.float64).reshape(6, 1)
-        self.kf.P = np.diag([var_p] * 3 + [var_v] * 3)
-
-    def snapshot(self) -> Snapshot:
-        return (
-            tuple(float(c) for c in np.asarray(self.kf.x).ravel()),
-            tuple(float(c) for c in np.asarray(self.kf.P).ravel()),
-        )
-
-    def restore(self, s: Snapshot) -> None:
-        self.kf.x = np.array(s[0], dtype=np.float64).reshape(6, 1)
-        self.kf.P = np.array(s[1], dtype=np.float64).reshape(6, 6)
-
-    def propagate(self, dt: float, a: Sequence[float], acc_var: float) -> None:
-        from filterpy.common import Q_discrete_white_noise
-
-        eye = np.eye(3)
-        F = np.block([[eye, eye * dt], [np.zeros((3, 3)), eye]])
-        B = np.vstack([eye * (0.5 * dt * dt), eye * dt])
-        q1 = Q_discrete_white_noise(dim=2, dt=dt, var=acc_var)
-        Q = np.kron(q1, eye)  # per-axis blocks in (p, v) order
-        u = np.array(a, dtype=np.float64).reshape(3, 1)
-        self.kf.predict(u=u, B=B, F=F, Q=Q)  # x = Fx + Bu ; P = FPF' + Q
-
-    def _s(self, H: F64, R: F64) -> tuple[F64, F64]:
-        P = np.asarray(self.kf.P)
-        return H @ P @ H.T + R, H
-
-    def pos_mahalanobis(self, z: Sequence[float], r: Sequence[float]) -> float:
-        H = np.hstack([np.eye(3), np.zeros((3, 3))])
-        S, _ = self._s(H, np.diag(list(r)))
-        y = np.array(z, dtype=np.float64) - (H @ np.asarray(self.kf.x)).ravel()
-        return float(y @ np.linalg.solve(S, y))
-
-    def update_pos(self, z: Sequence[float], r: Sequence[float]) -> None:
-        H = np.hstack([np.eye(3), np.zeros((3, 3))])
-        self.kf.update(np.array(z, dtype=np.float64).reshape(3, 1), R=np.diag(list(r)), H=H)
-
-    def posvel_mahalanobis(
-        self, z: Sequence[float], zv: Sequence[float], r: Sequence[float], rv: Sequence[float]
-    ) -> float:
-        H = np.eye(6)
-        S, _ = self._s(H, np.diag([*r, *rv]))
-        y = np.array([*z, *zv], dtype=np.float64) - np.asarray(self.kf.x).ravel()
-        return float(y @ np.linalg.solve(S, y))
-
-    def update_posvel(
-        self, z: Sequence[float], zv: Sequence[float], r: Sequence[float], rv: Sequence[float]
-    ) -> None:
-        zz = np.array([*z, *zv], dtype=np.float64).reshape(6, 1)
-        self.kf.update(zz, R=np.diag([*r, *rv]), H=np.eye(6))
-
-    def mean(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        x = np.asarray(self.kf.x).ravel()
-        return (float(x[0]), float(x[1]), float(x[2])), (float(x[3]), float(x[4]), float(x[5]))
-
-    def var_diag(self) -> tuple[float, ...]:
-        d = np.diag(np.asarray(self.kf.P))
-        return tuple(float(c) for c in d)
-
-    def finite(self) -> bool:
-        return bool(np.all(np.isfinite(self.kf.x)) and np.all(np.isfinite(self.kf.P)))
-
-
-PvCore = FastPvCore | FilterpyPvCore

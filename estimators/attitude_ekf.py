@@ -47,8 +47,7 @@ Three measurements, all through the Joseph-form update
    converged, a 3° step of the device heading is followed 63 % in ≈ 7 s (≈ 20 % overshoot
    through the bias estimate, settled within a minute); yaw does not drift, and its
    accuracy is the device's (MTi-630 class: ≈ 1° heading, incl. its constant offset).
-   This scalar update is plain numpy in both paths (filterpy's EKF is built for the 3-D
-   measurement).
+   This scalar update is plain numpy whatever the ``algebra`` (below).
 
 Initialisation (the first sample with usable data):
 
@@ -71,15 +70,19 @@ device heading yaw is held by the gyro alone and drifts with the vertical gyro b
 estimated from gravity by default: weakly observable, and linear acceleration would drive
 it); with it, yaw and that bias come from the heading update above.
 
-``AttitudeEkf(reference=True)`` runs the same algebra on filterpy's
-``ExtendedKalmanFilter`` (the reference implementation); the default path is plain numpy
-on fixed-size arrays, tested against it.
+Two matrix steps go through an ``EkfAlgebra`` object: the covariance prediction
+P ← F P Fᵀ + diag(q) and the gain K = P Hᵀ S⁻¹ of the 3-D updates (1. and 2.). The default,
+``NumpyEkfAlgebra``, is plain numpy on fixed-size arrays; the tests and ``bench
+estimators`` pass ``AttitudeEkf(algebra=sitl.bench.estimators_baseline.FilterpyEkfAlgebra())``,
+the same steps on filterpy's ``ExtendedKalmanFilter`` (the reference the fast path is
+checked against). Everything else is the same code in both.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -110,7 +113,7 @@ from kinematics.transforms import (
     to_euler_zyx,
 )
 
-__all__ = ["AttitudeEkf", "CHI2_3DOF_999", "CHI2_1DOF_999"]
+__all__ = ["AttitudeEkf", "CHI2_3DOF_999", "CHI2_1DOF_999", "EkfAlgebra", "NumpyEkfAlgebra"]
 
 CHI2_3DOF_999 = 16.266  # χ²(3 dof) at 0.999
 CHI2_1DOF_999 = 10.828  # χ²(1 dof) at 0.999
@@ -118,6 +121,34 @@ _BIG_VAR = 1e6
 _N = 9
 
 F64 = NDArray[np.float64]
+
+
+class EkfAlgebra(Protocol):
+    """The two matrix steps of ``AttitudeEkf`` an implementation supplies (``algebra=``).
+
+    Both return new arrays and leave their arguments as they are; the 9-state error
+    covariance P is 9 × 9.
+    """
+
+    def predict_covariance(self, P: F64, F: F64, q_diag: F64) -> F64:
+        """P ← F P Fᵀ + diag(q_diag): the covariance one step on (F 9 × 9, q_diag 9)."""
+
+    def gain(self, P: F64, col: int, H3: F64, var: float, s_inv: F64) -> F64:
+        """K = P Hᵀ S⁻¹ (9 × 3) for the 3 × 9 H that is H3 (3 × 3) in columns col:col+3 and
+        zero elsewhere, R = var I; s_inv = S⁻¹ = (H P Hᵀ + R)⁻¹ as the filter computed it
+        (an implementation may use it or compute its own)."""
+
+
+class NumpyEkfAlgebra:
+    """The default ``EkfAlgebra``: numpy on the fixed-size arrays, using only H's block."""
+
+    def predict_covariance(self, P: F64, F: F64, q_diag: F64) -> F64:
+        Pn = F @ P @ F.T
+        Pn.flat[:: _N + 1] += q_diag
+        return Pn
+
+    def gain(self, P: F64, col: int, H3: F64, var: float, s_inv: F64) -> F64:
+        return P[:, col : col + 3] @ H3.T @ s_inv
 
 
 def _tilt_from_accel(ax: float, ay: float, az: float) -> Quat:
@@ -159,7 +190,8 @@ class AttitudeEkf:
     heading_realign_after       rejections in a row after which yaw re-aligns to the device.
     init_from_orientation       initialise from the sample's ``q_orientation`` if it has one.
     orientation_init_sigma_rad  prior attitude σ when initialised from it.
-    reference                   use filterpy's ExtendedKalmanFilter for the algebra.
+    algebra                     the ``EkfAlgebra`` (None: ``NumpyEkfAlgebra()``); the
+                                tests pass filterpy's (see the module docstring).
 
     Counters: ``heading_updates``, ``heading_rejected``, ``heading_realigned``.
     """
@@ -189,7 +221,7 @@ class AttitudeEkf:
         heading_realign_after: int = 30,
         init_from_orientation: bool = True,
         orientation_init_sigma_rad: float = math.radians(0.5),
-        reference: bool = False,
+        algebra: EkfAlgebra | None = None,
     ) -> None:
         self._sg = positive_setting("gyro_noise_rad_s_sqrt_hz", gyro_noise_rad_s_sqrt_hz)
         self._sb = positive_setting("gyro_bias_rw_rad_s2_sqrt_hz", gyro_bias_rw_rad_s2_sqrt_hz)
@@ -233,14 +265,13 @@ class AttitudeEkf:
         self.heading_updates = 0
         self.heading_rejected = 0
         self.heading_realigned = 0
-        self.reference = bool(reference)
+        self._algebra: EkfAlgebra = NumpyEkfAlgebra() if algebra is None else algebra
         self.counters = UpdateCounters.new()
         self._eye: F64 = np.eye(_N)
         self._eye3: F64 = np.eye(3)
         self._F: F64 = np.eye(_N)  # reused: every entry that changes is written each step
         self._sk: F64 = np.zeros((3, 3))
         self._q_cache: dict[int, F64] = {}
-        self._kf: object | None = None
         self.reset()
 
     # --- state -----------------------------------------------------------------------------
@@ -260,13 +291,6 @@ class AttitudeEkf:
         self._t_heading_s = -math.inf
         self.heading_aligned = False  # yaw taken from the device (else yaw 0 is arbitrary)
         self._heading_rejects_in_row = 0
-        if self.reference:
-            from filterpy.kalman import ExtendedKalmanFilter
-
-            kf = ExtendedKalmanFilter(dim_x=_N, dim_z=3)
-            kf.x = np.zeros((_N, 1))
-            kf.P = self.P.copy()
-            self._kf = kf
 
     @property
     def stale_after_s(self) -> float:
@@ -445,18 +469,7 @@ class AttitudeEkf:
         sk[2, 0] = -fy
         sk[2, 1] = fx
         F[3:6, 0:3] = rm @ sk * (-dt)
-        qd = self._q_diag(dt)
-        if self._kf is not None:
-            kf = self._kf
-            kf.P = self.P.copy()  # type: ignore[attr-defined]  # the restricted-gain P
-            kf.F = F.copy()  # type: ignore[attr-defined]
-            kf.Q = np.diag(qd)  # type: ignore[attr-defined]
-            kf.predict()  # type: ignore[attr-defined]  # x = Fx ; P = FPF' + Q
-            self.P = np.array(kf.P, dtype=np.float64)  # type: ignore[attr-defined]
-        else:
-            P = F @ self.P @ F.T  # P = FPF' + Q
-            P.flat[:: _N + 1] += qd
-            self.P = P
+        self.P = self._algebra.predict_covariance(self.P, F, self._q_diag(dt))  # FPF' + Q
 
     def _q_diag(self, dt: float) -> F64:
         key = int(round(dt * 1e6))
@@ -582,19 +595,7 @@ class AttitudeEkf:
         gain restricted as described; False on NaN (then the filter resets)."""
         P = self.P
         yv = np.array(y)
-        if self._kf is not None:
-            H = np.zeros((3, _N))
-            H[:, col : col + 3] = H3
-            kf = self._kf
-            kf.x = np.zeros((_N, 1))  # type: ignore[attr-defined]
-            kf.P = P.copy()  # type: ignore[attr-defined]
-            # filterpy's EKF.update with z = y and h(x) = H x about x = 0
-            kf.update(  # type: ignore[attr-defined]
-                yv.reshape(3, 1), HJacobian=lambda _x: H, Hx=lambda x: H @ x, R=var * self._eye3
-            )
-            K = np.array(kf.K, dtype=np.float64)  # type: ignore[attr-defined]
-        else:
-            K = P[:, col : col + 3] @ H3.T @ si  # K = PH'S⁻¹
+        K = self._algebra.gain(P, col, H3, var, si)  # K = PH'S⁻¹
         # no heading from gravity: δθ (and δb) corrections ⟂ the vertical in the body
         gv = np.array(g)
         proj = self._eye3 - np.outer(gv, gv)

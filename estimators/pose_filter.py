@@ -1,6 +1,7 @@
 """Pose filter: position/velocity in NED from delayed pose samples, driven by IMU acceleration.
 
-Translation: the Kalman filter of ``estimators._pv_core`` (x = (p, v) NED). Between
+Translation: the Kalman filter of ``estimators._pv_core`` (x = (p, v) NED; its fast core
+``FastPvCore`` unless another ``PvCore`` is passed as ``core``). Between
 measurements it is driven by the IMU's specific force rotated into NED with the current
 attitude and gravity added back::
 
@@ -35,7 +36,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from drivers.samples import AttitudeSample, ImuSample, OdometrySample, PositionSample
-from estimators._pv_core import FastPvCore, FilterpyPvCore, Snapshot
+from estimators._pv_core import FastPvCore, PvCore, Snapshot
 from estimators.common import (
     GRAVITY_M_S2,
     Estimate,
@@ -78,7 +79,10 @@ class PoseFilter:
     stale_after_s          pose age beyond which estimates are ``stale``.
     imu_timeout_s          IMU silence after which the constant-velocity model is used.
     max_extrapolate_s      estimate_at extrapolates at most this far from the state.
-    reference              run the filterpy KalmanFilter core instead of the fast one.
+    core                   the position/velocity Kalman core (``estimators._pv_core.PvCore``),
+                           a fresh one per filter; None: ``FastPvCore()``. The tests and
+                           ``bench estimators`` pass filterpy's (the reference it is checked
+                           against, ``sitl.bench.estimators_baseline.FilterpyPvCore``).
     """
 
     def __init__(
@@ -95,7 +99,7 @@ class PoseFilter:
         stale_after_s: float = 0.25,
         imu_timeout_s: float = 0.05,
         max_extrapolate_s: float = 0.5,
-        reference: bool = False,
+        core: PvCore | None = None,
     ) -> None:
         self._rp = positive_setting("position_sigma_m", position_sigma_m) ** 2
         self._rv = positive_setting("velocity_sigma_m_s", velocity_sigma_m_s) ** 2
@@ -110,11 +114,8 @@ class PoseFilter:
         self._stale_after = positive_setting("stale_after_s", stale_after_s)
         self._imu_timeout = positive_setting("imu_timeout_s", imu_timeout_s)
         self._max_extrap = positive_setting("max_extrapolate_s", max_extrapolate_s)
-        self.reference = bool(reference)
         self.counters = UpdateCounters.new()
-        self._core: FastPvCore | FilterpyPvCore = (
-            FilterpyPvCore() if self.reference else FastPvCore()
-        )
+        self._core: PvCore = FastPvCore() if core is None else core
         self._hist: list[_Checkpoint] = []
         self._times: list[float] = []
         self._outliers = 0

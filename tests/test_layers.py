@@ -1,6 +1,7 @@
 """The layer contracts of pyproject.toml ([tool.importlinter]) hold: kinematics → drivers →
 estimators → companion, each importing only those to its left, and none of them importing
-sitl (simulators, benchmarks, evaluation, the demo), not even inside a function. The same
+sitl (simulators, benchmarks, evaluation, the demo) or filterpy (the tests' and benchmarks'
+reference filters), not even inside a function. The same
 check as `lint-imports` in .ci/run, here so that the README's test command fails too."""
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """`delta-companion bench estimators`: cost of each filter per update, beside its baseline.
 
-Fast paths (plain Python / numpy) and their filterpy reference implementations run on the
-same simulated gusty-hover data in the same process, so the ratio is meaningful even on a
-busy machine. Keys (µs, median p50 and p99):
+Fast paths (plain Python / numpy) and their filterpy reference implementations
+(``sitl.bench.estimators_baseline``, passed in as ``AttitudeEkf(algebra=...)`` and
+``PoseFilter(core=...)``) run on the same simulated gusty-hover data in the same process,
+so the ratio is meaningful even on a busy machine. Keys (µs, median p50 and p99):
 
 attitude_update_us_*         AttitudeEkf.update (gyro propagation + accelerometer correction)
 attitude_update_ref_us_*     the same with filterpy's ExtendedKalmanFilter
@@ -48,6 +49,7 @@ def run_bench(*, ticks: int = 4000, seed: int = 11) -> dict[str, float]:
     from estimators.imu_translation import ImuTranslation
     from estimators.pose_filter import PoseFilter
     from estimators.predictor import Predictor
+    from sitl.bench.estimators_baseline import FilterpyEkfAlgebra, FilterpyPvCore
     from sitl.evaluate import imu_samples
     from sitl.imu.noise import MTI_630_LIKE, OrientationErrorModel
     from sitl.scenario import gusty_hover
@@ -62,7 +64,7 @@ def run_bench(*, ticks: int = 4000, seed: int = 11) -> dict[str, float]:
     imu_dev, _ = imu_samples(tr, MTI_630_LIKE, seed, orientation=OrientationErrorModel(seed=seed))
 
     def time_attitude(ref: bool, data: list[ImuSample] = imu) -> list[int]:
-        f = AttitudeEkf(reference=ref)
+        f = AttitudeEkf(algebra=FilterpyEkfAlgebra() if ref else None)
         ts: list[int] = []
         for s in data:
             t0 = pc()
@@ -90,7 +92,7 @@ def run_bench(*, ticks: int = 4000, seed: int = 11) -> dict[str, float]:
         )
 
     def time_pose(ref: bool) -> tuple[list[int], list[int], list[int], list[int]]:
-        pf = PoseFilter(reference=ref)
+        pf = PoseFilter(core=FilterpyPvCore() if ref else None)
         pr = Predictor(pf)
         t_imu: list[int] = []
         t_pos: list[int] = []

@@ -12,6 +12,7 @@ from drivers.samples import ImuSample
 from estimators.attitude_ekf import AttitudeEkf
 from estimators.common import UpdateStatus
 from kinematics.transforms import from_axis_angle, rotate, rotation_matrices
+from sitl.bench.estimators_baseline import FilterpyEkfAlgebra
 from sitl.evaluate import attitude_goal, imu_samples
 from sitl.imu.noise import MTI_630_LIKE, NOISELESS
 from sitl.scenario import gusty_hover, tilt_error_rad
@@ -82,7 +83,7 @@ def test_cross_check_with_ahrs_package() -> None:
 def test_fast_path_matches_filterpy_reference() -> None:
     tr = gusty_hover(seed=2, duration_s=3.0, rate_hz=200.0)
     samples, _ = imu_samples(tr, MTI_630_LIKE, 3)
-    fast, ref = AttitudeEkf(), AttitudeEkf(reference=True)
+    fast, ref = AttitudeEkf(), AttitudeEkf(algebra=FilterpyEkfAlgebra())
     for i, s in enumerate(samples):
         assert fast.update(s) == ref.update(s)
         if i == 5:  # a few steps in: the same algebra to rounding

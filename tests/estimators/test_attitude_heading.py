@@ -19,6 +19,7 @@ from kinematics.transforms import (
     rotate,
     to_euler_zyx,
 )
+from sitl.bench.estimators_baseline import FilterpyEkfAlgebra
 from sitl.evaluate import imu_samples
 from sitl.imu.noise import MTI_630_LIKE, OrientationErrorModel
 from sitl.scenario import gusty_hover, tilt_error_rad
@@ -149,7 +150,7 @@ def test_cold_start_mid_gust_from_device_orientation() -> None:
 def test_fast_and_reference_agree_with_heading_fusion() -> None:
     tr = gusty_hover(seed=2, duration_s=2.0, rate_hz=RATE)
     smp, _ = imu_samples(tr, MTI_630_LIKE, 3, orientation=OrientationErrorModel(seed=2))
-    fast, ref = AttitudeEkf(), AttitudeEkf(reference=True)
+    fast, ref = AttitudeEkf(), AttitudeEkf(algebra=FilterpyEkfAlgebra())
     for s in smp:
         assert fast.update(s) == ref.update(s)
     assert fast.heading_updates == ref.heading_updates >= 19

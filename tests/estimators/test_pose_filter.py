@@ -13,6 +13,7 @@ from estimators.common import EstimatorConfigError, UpdateStatus
 from estimators.imu_translation import ImuTranslation
 from estimators.pose_filter import PoseFilter
 from kinematics.transforms import from_axis_angle, multiply
+from sitl.bench.estimators_baseline import FilterpyPvCore
 from sitl.evaluate import prediction_goal
 
 
@@ -73,7 +74,7 @@ def test_out_of_order_equals_in_order() -> None:
 
 
 def test_fast_core_matches_filterpy_reference() -> None:
-    a, b = PoseFilter(), PoseFilter(reference=True)
+    a, b = PoseFilter(), PoseFilter(core=FilterpyPvCore())
     _run(a, list(range(29)))
     _run(b, list(range(29)))
     ea, eb = a.estimate_at(0.72), b.estimate_at(0.72)
