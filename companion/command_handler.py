@@ -81,7 +81,7 @@ class ArmCommands:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "pose is stale")
         # what was commanded, not the measured plate: under load the plate sags below its
         # command, and holding the sagged point would command a sag on top of it (issue 13)
-        p = (svc.modes.last_target_m() if svc._torque_on else None) or svc.fk_base
+        p = (svc.modes.last_target_m() if svc.torque_on else None) or svc.fk_base
         note = ""
         if svc.modes.mode == ArmMode.STOWED:
             # the stow point is near the top of the workspace: a small descent would push the
@@ -101,7 +101,7 @@ class ArmCommands:
             avg = capture_world_point(p, svc.pose.recent, pose.t_s, mount_b, mount_q)
             goal = avg if avg is not None else goal
         svc.modes.set_goal_world(goal)
-        svc._off_frozen = None
+        svc.forget_frozen_goal()
         r = svc.modes.request_mode(ArmMode.HOLD_WORLD, pose_fresh=True)
         return accepted(note) if r.ok and note else r
 
@@ -152,7 +152,7 @@ class ArmCommands:
         try:
             for sid in getattr(svc.servos, "ids", ()):
                 bus.reboot(sid)
-            svc._torque_on = False
+            svc.torque_lost()
         except Exception as e:  # noqa: BLE001
             return CommandResult(MavResult.FAILED, f"reboot failed: {e}")
         return accepted("servos rebooted; clear the fault to resume")

@@ -45,7 +45,7 @@ from drivers.dynamixel.bus import (
 )
 from kinematics import transforms as tf
 from kinematics.geometry import Geometry
-from kinematics.transforms import Vec3
+from kinematics.transforms import Quat, Vec3
 
 from . import kin
 from .command_handler import ArmCommands
@@ -292,10 +292,10 @@ class CompanionService:
         if self.ctl_state is None:
             self.start()
         try:
-            self._run_window(duration_s)
+            self.run_window(duration_s)
             if not self._stop_requested:
                 self.request_stop()
-            self._run_window(shutdown_timeout_s, until_stowed=True)
+            self.run_window(shutdown_timeout_s, until_stowed=True)
         except BaseException:
             # a broken loop cannot be trusted to hold: torque off whatever stop_policy says
             log.exception("control loop failed: torque off")
@@ -306,8 +306,10 @@ class CompanionService:
         self.close()
         return 0
 
-    def _run_window(self, duration_s: float | None, *, until_stowed: bool = False) -> None:
-        """The fixed-rate loop for duration_s (None: until request_stop)."""
+    def run_window(self, duration_s: float | None, *, until_stowed: bool = False) -> None:
+        """The fixed-rate loop for duration_s (None: until request_stop; with until_stowed:
+        until the stow is complete), without ``run``'s start, stow and close around it: the
+        benches (sitl.bench loop/soak/fuzz) time the real loop in windows with it."""
         clock = self.clock
         period = self.period_s
         t0 = clock()
@@ -614,6 +616,41 @@ class CompanionService:
                 tm=getattr(self.arm_state, "t_s", None),
             )
         )
+
+    # ------------------------------------------------------------ for the handlers
+    # (svc.commands and the live parameters, companion.params: they run in the loop's
+    # thread, or set one attribute, so a tick sees either the old value or the new one)
+
+    @property
+    def torque_on(self) -> bool:
+        """Whether the loop has the servos' torque on (it turns it on again by the start-up
+        sequence when a mode needs the arm)."""
+        return self._torque_on
+
+    def torque_lost(self) -> None:
+        """The servos lost their torque outside the loop (a servo reboot): the next tick that
+        needs the arm turns it on again (start-up sequence)."""
+        self._torque_on = False
+
+    def forget_frozen_goal(self) -> None:
+        """Controller ``off``: drop the base-frame goal frozen on entering HOLD_WORLD; the next
+        tick in HOLD_WORLD freezes the (new) world goal again (a new HOLD_CURRENT)."""
+        self._off_frozen = None
+
+    @property
+    def lead_s(self) -> float | None:
+        """The fixed prediction lead (s) the ``ours`` pose is estimated ahead; None: measured
+        (pose age + loop + servo response)."""
+        return self._lead_s
+
+    def set_lead_s(self, lead_s: float | None) -> None:
+        """Set ``lead_s`` (None: measured); the next tick uses it."""
+        self._lead_s = lead_s
+
+    def queue_mount(self, position_frd_m: Vec3, q_frd_from_base: Quat) -> None:
+        """A new arm mount (base position in FRD, q_frd_from_base), applied whole at the start
+        of the next tick, never half-way through one."""
+        self._pending_mount = (position_frd_m, q_frd_from_base)
 
     # ------------------------------------------------------------ ArmCommandHandler
     # (the MAVLink component's handler is the service: these forward to svc.commands)

@@ -86,7 +86,7 @@ class _Live:
         self.svc.ctl = dataclasses.replace(self.svc.ctl, **kw)
 
     def lead(self, v: float) -> None:
-        self.svc._lead_s = v if v >= 0.0 else None  # -1: measured
+        self.svc.set_lead_s(v if v >= 0.0 else None)  # -1: measured
 
     def mount_at(self, k: int, v: float) -> None:
         svc, mount = self.svc, self.mount
@@ -96,7 +96,7 @@ class _Live:
             raise ValueError("pose source imu: the IMU mounting is read-only (restart)")
         mount[k] = v
         q = tf.from_euler_zyx(*(math.radians(a) for a in mount[3:]))
-        svc._pending_mount = ((mount[0], mount[1], mount[2]), tf.normalize(q))
+        svc.queue_mount((mount[0], mount[1], mount[2]), tf.normalize(q))
 
     def state_rate(self, v: float) -> None:
         # the component is created after its parameters (attach_component): none yet, or

@@ -4,7 +4,7 @@ Starts ``delta-companion sitl world`` (drone hovering in wind, autopilot on UDP,
 on a pty), builds the service from a config exactly as `delta-companion run` does
 (``companion.service.build_service``; pose from the autopilot: the fast path's direct
 ATTITUDE_QUATERNION / LOCAL_POSITION_NED decoding), brings the arm to its work point and
-holds it in the world (HOLD_WORLD), then runs the real loop (``_run_window``) twice:
+holds it in the world (HOLD_WORLD), then runs the real loop (``run_window``) twice:
 
 - baseline: the hold, nothing else on the socket;
 - fuzz: the same hold while a sender process (its own interpreter) sends ``--datagrams``
@@ -162,7 +162,7 @@ def _phase(svc: Any, watch: _Watch, seconds: float) -> dict[str, Any]:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             try:
-                svc._run_window(min(0.25, end - time.monotonic()))  # noqa: SLF001
+                svc.run_window(min(0.25, end - time.monotonic()))
             except Exception as e:  # noqa: BLE001 - counted: the figure is "crashes"
                 crashes += 1
                 crash_text = repr(e)
@@ -252,14 +252,14 @@ def bench_fuzz(
                 svc.modes.request_mode(ArmMode.HOLD_BODY)
                 end = time.monotonic() + 20.0
                 while time.monotonic() < end:  # to the work point, pose fresh
-                    svc._run_window(0.1)  # noqa: SLF001
+                    svc.run_window(0.1)
                     fk = svc.fk_base
                     if svc.pose_fresh and fk is not None and math.dist(fk, (0, 0, -0.24)) < 0.01:
                         break
                 res = svc.hold_current()
                 if svc.modes.mode != ArmMode.HOLD_WORLD:
                     raise RuntimeError(f"could not hold the world point: {res}")
-                svc._run_window(0.5)  # noqa: SLF001
+                svc.run_window(0.5)
                 watch = _Watch(svc)
                 base = _phase(svc, watch, hold_s)
                 port = svc.link.conn.port.getsockname()[1]

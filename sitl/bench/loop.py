@@ -53,7 +53,7 @@ def _phase(cfg: dict[str, Any], folder: Path, seconds: float, pose_sync: bool) -
         ticks0, ovr0 = svc.stats.ticks, svc.stats.overruns
         c0, w0 = time.process_time(), time.monotonic()
         # run the real loop (no shutdown inside the measured window)
-        svc._run_window(seconds)  # noqa: SLF001
+        svc.run_window(seconds)
         cpu, wall = time.process_time() - c0, time.monotonic() - w0
         n = svc.stats.ticks - ticks0
         return {

@@ -154,7 +154,7 @@ def _phase(
         ticks0, ovr0 = svc.stats.ticks, svc.stats.overruns
         rss0 = _rss_mb()
         c0, w0 = time.process_time(), time.monotonic()
-        svc._run_window(seconds)  # noqa: SLF001
+        svc.run_window(seconds)
         cpu, wall = time.process_time() - c0, time.monotonic() - w0
         rss1 = _rss_mb()
         n = svc.stats.ticks - ticks0

@@ -79,14 +79,14 @@ def test_lead_minus_one_means_measured_and_apply_all_keeps_it():
     svc, store = _svc()  # config default lead_s = -1 (measured)
     assert store.get("ARM_LEAD_S") == -1.0
     store.apply_all()
-    assert svc._lead_s is None
-    assert store.set("ARM_LEAD_S", 0.03).ok and svc._lead_s == pytest.approx(0.03)
-    assert store.set("ARM_LEAD_S", -1.0).ok and svc._lead_s is None
+    assert svc.lead_s is None
+    assert store.set("ARM_LEAD_S", 0.03).ok and svc.lead_s == pytest.approx(0.03)
+    assert store.set("ARM_LEAD_S", -1.0).ok and svc.lead_s is None
     r = store.set("ARM_LEAD_S", -0.1)  # only -1 means measured
-    assert not r.ok and "or -1" in r.reason and svc._lead_s is None
+    assert not r.ok and "or -1" in r.reason and svc.lead_s is None
     svc2, store2 = _svc(control={"lead_s": 0.04})
     store2.apply_all()
-    assert store2.get("ARM_LEAD_S") == pytest.approx(0.04) and svc2._lead_s == pytest.approx(0.04)
+    assert store2.get("ARM_LEAD_S") == pytest.approx(0.04) and svc2.lead_s == pytest.approx(0.04)
 
 
 def test_event_statustext_goes_whole_to_the_component():
@@ -117,7 +117,7 @@ def test_every_config_value_survives_into_the_params():
     assert store.get("ARM_LEAD_S") == pytest.approx(0.15)
     assert store.get("ARM_POSE_TMO_S") == pytest.approx(5.0)
     store.apply_all()
-    assert svc.ctl.max_accel_m_s2 == pytest.approx(100.0) and svc._lead_s == pytest.approx(0.15)
+    assert svc.ctl.max_accel_m_s2 == pytest.approx(100.0) and svc.lead_s == pytest.approx(0.15)
     assert svc.pose.stale_s == pytest.approx(5.0)
 
 
