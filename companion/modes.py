@@ -25,6 +25,7 @@ The machine does no I/O and reads no clock: the service passes ``now_s`` (monoto
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from kinematics.transforms import Vec3
@@ -83,6 +84,12 @@ class ModeOutput:
 
 
 class ModeMachine:
+    """The modes and their reactions (see the module docstring).
+
+    ``on_enter``: None, or a callable given (mode, why) at every mode entry, before it takes
+    effect (the fuzz bench records why a hold was left with it); it must not raise.
+    """
+
     def __init__(self, settings: ModeSettings, *, start_mode: ArmMode = ArmMode.STOWED) -> None:
         self.s = settings
         self.mode = ArmMode.DISABLED
@@ -106,6 +113,7 @@ class ModeMachine:
         self._now = 0.0
         self._events: list[str] = []
         self._started = False
+        self.on_enter: Callable[[ArmMode, str], None] | None = None
 
     # ------------------------------------------------------------ commands
 
@@ -345,6 +353,8 @@ class ModeMachine:
     def _enter(
         self, mode: ArmMode, why: str, *, blend_: bool = True, force_blend: bool = False
     ) -> None:
+        if self.on_enter is not None:
+            self.on_enter(mode, why)
         if mode != ArmMode.TRACK:
             self.trajectory = None if mode != self.mode else self.trajectory
         self.mode = mode

@@ -175,7 +175,7 @@ class AutopilotLink:
             self.timesync, self.state.arrivals_by_id(), self._drop, lambda: self.state.autopilot
         )
         self._decoders = build_decoders(ctx)
-        if self.reader._fast:  # fastcrc present
+        if self.reader.fast_decoding:  # fastcrc present
             self._direct = direct_table(mavlink_module().mavlink, self._decoders)
 
     def _drop(self) -> None:

@@ -176,6 +176,12 @@ class MessageReader:
         self._client_refresh_s = -math.inf
 
     @property
+    def fast_decoding(self) -> bool:
+        """Whether frames of the fast-path messages are parsed here directly (fastcrc is
+        installed and there are such messages), bypassing pymavlink's parser."""
+        return bool(self._fast)
+
+    @property
     def udp_socket(self) -> socket.socket | None:
         """The UDP socket read directly (None for streams: serial, TCP)."""
         return self._sock

@@ -119,15 +119,13 @@ class _Watch:
                 self.bad_poses += 1  # the junk's 90° roll (the hover never tilts so)
 
         self.mode_events: list[str] = []
-        enter = svc.modes._enter  # noqa: SLF001 - why the hold was left, for the report
 
-        def watched_enter(mode: Any, why: str, **kw: Any) -> None:
+        def watched_enter(mode: Any, why: str) -> None:  # why the hold was left, for the report
             self.mode_events.append(f"{mode.name}: {why}")
-            enter(mode, why, **kw)
 
         svc.tick = watched_tick
         svc.pose.feed = watched_feed
-        svc.modes._enter = watched_enter  # noqa: SLF001
+        svc.modes.on_enter = watched_enter
 
     def reset(self) -> None:
         self.ticks.clear()

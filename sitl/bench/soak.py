@@ -147,7 +147,7 @@ def _phase(
         held = svc.hold_current()
         svc.tick = timed_tick  # type: ignore[method-assign]
         if flood_rate > 0 and flood is not None:
-            port = link.reader._sock.getsockname()[1]  # noqa: SLF001
+            port = link.reader.udp_socket.getsockname()[1]
             flood.send((port, flood_rate, seconds))
         # the measured window: the real loop, logs on
         gaps.lost, gaps.poses = 0, 0

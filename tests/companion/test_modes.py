@@ -51,6 +51,18 @@ def test_hold_world_requires_goal_and_fresh_pose():
     assert m.request_mode(ArmMode.FAULT).result == MavResult.DENIED
 
 
+def test_on_enter_sees_every_mode_entry_with_its_reason():
+    m = ModeMachine(ModeSettings())
+    seen: list[tuple[ArmMode, str]] = []
+    m.on_enter = lambda mode, why: seen.append((mode, why))
+    run(m, 0.0, 0.1, measured_base_m=STOW)
+    m.set_goal_world((0.0, 0.0, 0.3))
+    assert m.request_mode(ArmMode.HOLD_WORLD).ok
+    assert seen[0][0] == ArmMode.STOWED and "start in STOWED" in seen[0][1]
+    assert seen[-1] == (ArmMode.HOLD_WORLD, "mode HOLD_WORLD by command")
+    assert m.mode == ArmMode.HOLD_WORLD
+
+
 def test_stale_pose_holds_body_then_stows():
     s = ModeSettings(stow_after_stale_s=1.0)
     m = ModeMachine(s)
