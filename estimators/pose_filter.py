@@ -50,7 +50,7 @@ from estimators.common import (
 )
 from kinematics.transforms import Q_IDENTITY, Quat, Vec3, normalize, rotate
 
-__all__ = ["PoseFilter"]
+__all__ = ["PoseFilter", "PvCore", "Snapshot"]  # the core interface ``core=`` takes
 
 _BIG_VAR = 1e6
 

@@ -620,6 +620,20 @@ class FlightController:
         return np.array([n, e, d])
 
     # ------------------------------------------------------------------ builders
+    @property
+    def now_s(self) -> float:
+        """The monotonic time of the current step (``tick``'s t_s; boot_t_s before the
+        first): the time every message built in this step describes."""
+        return self._now
+
+    def note_timesync_sent(self, ts1: int) -> None:
+        """Remember a TIMESYNC request with this ts1 as sent now (``clock()``): its answer
+        gives a round trip in ``timesync_rtts_s``. The newest 64 are kept."""
+        sent = self._ts_sent
+        sent[ts1] = self.clock()
+        if len(sent) > 64:
+            sent.pop(next(iter(sent)))
+
     def fc_time_s(self, t_s: float) -> float:
         """The FC's own clock (s since boot) at monotonic time t_s: it runs at ``clock_rate``
         × the monotonic clock (a crystal's ppm error, or PX4 lockstep's ~0.99)."""

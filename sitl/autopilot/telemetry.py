@@ -1,7 +1,7 @@
 """The simulated FC's telemetry: one builder per message, from the simulation's state.
 
 Each builder makes one pymavlink message of the FC's state at the current step
-(``FlightController._now``; time_boot_ms/time_usec on the FC's own clock): what the
+(``FlightController.now_s``; time_boot_ms/time_usec on the FC's own clock): what the
 autopilot estimates (``sim.estimate``: ATTITUDE, LOCAL_POSITION_NED, …), what its sensors
 give (HIGHRES_IMU, SCALED_IMU, RAW_IMU), the mocap relay's samples, and the truth
 (SIM_STATE, ArduPilot's SITL message). ``FlightController`` streams them by name.
@@ -67,11 +67,11 @@ class Telemetry:
 
     def boot_ms(self) -> int:
         fc = self.fc
-        return int(fc.fc_time_s(fc._now) * 1e3) & 0xFFFFFFFF
+        return int(fc.fc_time_s(fc.now_s) * 1e3) & 0xFFFFFFFF
 
     def boot_us(self) -> int:
         fc = self.fc
-        return int(fc.fc_time_s(fc._now) * 1e6)
+        return int(fc.fc_time_s(fc.now_s) * 1e6)
 
     def heartbeat(self) -> Any:
         fc = self.fc
@@ -304,12 +304,10 @@ class Telemetry:
         PX4 streams it at 10 Hz on an onboard link, ArduPilot every 10 s on every link
         (its ts1 carries the sysid in the last digits). Answers give ``timesync_rtts_s``."""
         fc = self.fc
-        ts1 = int(fc.fc_time_s(fc._now) * 1e9) // 1000 * 1000
+        ts1 = int(fc.fc_time_s(fc.now_s) * 1e9) // 1000 * 1000
         if fc.flavor.timesync_ts1_sysid:
             ts1 += fc.sysid
-        fc._ts_sent[ts1] = fc.clock()
-        if len(fc._ts_sent) > 64:
-            fc._ts_sent.pop(next(iter(fc._ts_sent)))
+        fc.note_timesync_sent(ts1)
         return mavlink.MAVLink_timesync_message(0, ts1)
 
     def odometry(self) -> Any:

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from estimators._pv_core import Snapshot
+from estimators.pose_filter import Snapshot
 
 __all__ = ["FilterpyEkfAlgebra", "FilterpyPvCore"]
 

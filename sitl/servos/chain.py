@@ -271,7 +271,7 @@ class SimulatedServoChain:
             with self.lock:
                 self._check_watchdog()
                 for s in servos:
-                    s._config()  # table changes since the last step (instructions, pokes)
+                    s.config()  # table changes since the last step (instructions, pokes)
                 for _ in range(n):
                     if load_fn is not None:
                         loads = load_fn(
@@ -281,12 +281,12 @@ class SimulatedServoChain:
                         )
                         for s, tau in zip(servos, loads, strict=True):
                             # the settings decoded once per step (under the lock nobody
-                            # else writes the tables; an alarm raised in a substep clears
-                            # _cfg_snap and so forces a fresh decode)
-                            s.step_with(s._cfg if s._cfg_snap else s._config(), h, float(tau))
+                            # else writes the tables; an alarm raised in a substep forces
+                            # a fresh decode)
+                            s.step_with(s.decoded_config(), h, float(tau))
                     else:
                         for s in servos:
-                            s.step_with(s._cfg if s._cfg_snap else s._config(), h, 0.0)
+                            s.step_with(s.decoded_config(), h, 0.0)
                 # Present* are written when next looked at (``_publish_pending``: before any
                 # instruction is executed, or present_ticks/field): the same bytes as at
                 # the end of this step, since nothing moves in between.

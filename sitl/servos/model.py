@@ -332,7 +332,13 @@ class ServoModel:
             - omega_rad_s / m.no_load_speed_rad_s
         )
 
-    def _config(self) -> tuple[Any, ...]:
+    def decoded_config(self) -> tuple[Any, ...]:
+        """The settings as ``config()`` last decoded them, without comparing the table again
+        (decoded afresh if an alarm invalidated them since): only for a caller that knows
+        nobody else wrote the table in between (the chain's substeps, under its lock)."""
+        return self._cfg if self._cfg_snap else self.config()
+
+    def config(self) -> tuple[Any, ...]:
         """The control-table settings the physics reads, decoded once per change of the table
         (bytes 0–119: EEPROM and the RAM settings up to Goal Position; the Present* fields the
         physics writes start at 120). Comparing a 120-byte snapshot per step is far cheaper
@@ -368,14 +374,14 @@ class ServoModel:
     def step(self, dt_s: float, load_torque_nm: float = 0.0) -> None:
         """Advance by dt_s (≤ 1 ms recommended; the chain subdivides).
 
-        The settings come from ``_config`` (decoded once per table change); the arithmetic,
+        The settings come from ``config`` (decoded once per table change); the arithmetic,
         its order and so every result are those of the reference step (every setting read
         from the table each call) in tests/sitl/_reference.py, pinned by
         tests/sitl/test_world_fast.py."""
-        self.step_with(self._config(), dt_s, load_torque_nm)
+        self.step_with(self.config(), dt_s, load_torque_nm)
 
     def step_with(self, cfg: tuple[Any, ...], dt_s: float, load_torque_nm: float) -> None:
-        """``step`` with the settings of ``_config()`` passed in (the chain decodes them once
+        """``step`` with the settings of ``config()`` passed in (the chain decodes them once
         per step of the chain; an alarm raised here invalidates them). The profile and the
         shaft dynamics of that reference inlined on local variables: the same operations
         in the same order."""
@@ -481,7 +487,7 @@ class ServoModel:
     def publish(self) -> None:
         """Copy the physical state into the Present* fields (quantised): bytes 120–146 in one
         ``struct.pack_into`` (the same bytes as field by field)."""
-        cfg = self._config()
+        cfg = self.config()
         ticks = round(self.theta_rad / RAD_PER_TICK + cfg[2])
         vel = round(self.omega_rad_s / VELOCITY_UNIT_RAD_S)
         cur = max(-32768, min(32767, round(self._current_a / 2.69e-3)))
