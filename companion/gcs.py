@@ -56,6 +56,10 @@ _RESULT_NAMES = {
 
 
 _PREFIX = "ARM: "  # companion.mavlink_component.STATUSTEXT_PREFIX (no import: keep --help fast)
+# the signed path's own ids, those of a MAVSDK ground station: system 245,
+# MAV_COMP_ID_MISSIONPLANNER (acks addressed to it, or to everyone, are ours)
+_GCS_SYSTEM_ID = 245
+_GCS_COMPONENT_ID = 190
 
 
 class GcsError(RuntimeError):
@@ -210,7 +214,9 @@ class _PymavlinkBackend:
         if not verbose:  # one "rejected …" warning per frame signed with another key: no
             logging.getLogger("drivers.mavlink.link").setLevel(logging.ERROR)
 
-        self.conn = open_connection(url, source_system=245, source_component=190, signing_key=key)
+        self.conn = open_connection(
+            url, source_system=_GCS_SYSTEM_ID, source_component=_GCS_COMPONENT_ID, signing_key=key
+        )
         self.ts, self.tc = target_system, target_component
         self._cbs: dict[str, list[Callable[[str, dict[str, Any]], None]]] = {}
         self._acks: dict[int, int] = {}
@@ -221,12 +227,14 @@ class _PymavlinkBackend:
         self._thread.start()
 
     def _rx(self) -> None:
+        from drivers.mavlink import ids
+
         next_hb = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
             if now >= next_hb:  # 1 Hz, as a GCS: udpout peers answer whom they hear
                 next_hb = now + 1.0
-                self.conn.mav.heartbeat_send(6, 8, 0, 0, 0)
+                self.conn.mav.heartbeat_send(ids.MAV_TYPE_GCS, ids.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             m = self.conn.recv_match(blocking=True, timeout=0.05)
             if m is None:
                 continue
@@ -234,7 +242,7 @@ class _PymavlinkBackend:
                 continue
             self._heard.set()
             t = m.get_type()
-            if t == "COMMAND_ACK" and m.target_system in (0, 245):
+            if t == "COMMAND_ACK" and m.target_system in (0, _GCS_SYSTEM_ID):
                 with self._lock:
                     self._acks[m.command] = m.result
             d = m.to_dict()

@@ -73,6 +73,7 @@ from companion.params import (
     encode_param_value,
     looks_bytewise,
 )
+from drivers.mavlink import ids
 
 __all__ = [
     "ArmComponent",
@@ -85,15 +86,25 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 DEFAULT_COMPONENT_ID = 25  # MAV_COMP_ID_USER1
-MAV_TYPE_ARM = 18  # MAV_TYPE_ONBOARD_CONTROLLER
-_MAV_AUTOPILOT_INVALID = 8
-_MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-_MAV_AUTOPILOT_PX4 = 12
+MAV_TYPE_ARM = ids.MAV_TYPE_ONBOARD_CONTROLLER
+_MAV_AUTOPILOT_INVALID = ids.MAV_AUTOPILOT_INVALID
+_MAV_AUTOPILOT_ARDUPILOTMEGA = ids.MAV_AUTOPILOT_ARDUPILOTMEGA
+_MAV_AUTOPILOT_PX4 = ids.MAV_AUTOPILOT_PX4
 _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 _MAV_STATE_BOOT, _MAV_STATE_STANDBY, _MAV_STATE_ACTIVE, _MAV_STATE_CRITICAL = 1, 3, 4, 5
 _SEV_CRITICAL, _SEV_WARNING, _SEV_NOTICE, _SEV_INFO = 2, 4, 5, 6
-# HEARTBEAT (the autopilot's flavour), PARAM_REQUEST_READ/LIST, PARAM_SET, COMMAND_INT/LONG
-WANTED_IDS = frozenset({0, 20, 21, 23, 75, 76})
+# the messages the component handles (handle_message): the autopilot's HEARTBEAT (its
+# flavour), parameter requests and sets, commands
+WANTED_IDS = frozenset(
+    {
+        ids.HEARTBEAT,
+        ids.PARAM_REQUEST_READ,
+        ids.PARAM_REQUEST_LIST,
+        ids.PARAM_SET,
+        ids.COMMAND_INT,
+        ids.COMMAND_LONG,
+    }
+)
 _OWN_COMMANDS = frozenset(int(c) for c in ArmCommand)
 STATUSTEXT_PREFIX = "ARM: "
 _STATUSTEXT_MAX = 200  # bytes of one logical text (4 chunks)
@@ -220,15 +231,15 @@ class ArmComponent:
         """One decoded message (from ``poll`` or from a shared reader). Never raises."""
         try:
             mid = msg.get_msgId()
-            if mid == 0:
+            if mid == ids.HEARTBEAT:
                 self._on_heartbeat(msg)
-            elif mid in (75, 76):
-                self._on_command(msg, mid == 75)
-            elif mid == 21:
+            elif mid in (ids.COMMAND_INT, ids.COMMAND_LONG):
+                self._on_command(msg, mid == ids.COMMAND_INT)
+            elif mid == ids.PARAM_REQUEST_LIST:
                 self._on_param_list(msg)
-            elif mid == 20:
+            elif mid == ids.PARAM_REQUEST_READ:
                 self._on_param_read(msg)
-            elif mid == 23:
+            elif mid == ids.PARAM_SET:
                 self._on_param_set(msg)
         except Exception:  # noqa: BLE001 - a bad message must never stop the service
             log.exception("error handling %s", getattr(msg, "get_type", lambda: "?")())

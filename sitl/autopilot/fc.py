@@ -68,7 +68,8 @@ MAX_PEERS = 8
 MAX_BAD_FRAMES_PER_DATAGRAM = 8
 MAX_DRAIN_S = 0.002
 MAX_FRAMES_PER_DATAGRAM = 256
-_MAGIC = re.compile(b"[\xfd\xfe]")
+_MAGIC = re.compile(b"[\xfd\xfe]")  # PROTOCOL_MARKER_V2, PROTOCOL_MARKER_V1
+_STX_V2 = mavlink.PROTOCOL_MARKER_V2
 # Mocap message choice (param SIM_MOC_MSG): ODOMETRY, ATT_POS_MOCAP, or both.
 MOCAP_MESSAGES = {"odometry": 0, "att_pos_mocap": 1, "both": 2}
 
@@ -79,6 +80,22 @@ UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 FAILED = mavlink.MAV_RESULT_FAILED
 
 _MAX_INTERVAL_US = 2**31 - 1
+
+# SET_POSITION_TARGET_*: the type_mask bits that ignore the position, and the yaw
+_POSITION_IGNORED = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+)
+_YAW_IGNORED = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+# the global frames a position target may use; the first two are AMSL, the others
+# relative to home (the terrain is flat at home's altitude)
+_AMSL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
+_GLOBAL_FRAMES = (
+    *_AMSL_FRAMES,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+)
 
 # Earth model for the geodetic fields (flat earth around home is plenty for a hover).
 _EARTH_R_M = 6378137.0
@@ -324,7 +341,7 @@ class FlightController:
                 break
             i = found.start()
             b = data[i]
-            if b == 0xFD:
+            if b == _STX_V2:
                 if i + 3 > n:
                     break
                 length = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
@@ -419,16 +436,17 @@ class FlightController:
         elif mtype == "SET_MODE":
             self._set_mode_custom(int(msg.base_mode), int(msg.custom_mode))
         elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
-            if msg.coordinate_frame == 1 and not (msg.type_mask & 0x7):
-                self._goto(
-                    np.array([msg.x, msg.y, msg.z]), msg.yaw if not msg.type_mask & 0x400 else None
-                )
+            if msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and not (
+                msg.type_mask & _POSITION_IGNORED
+            ):
+                yaw = msg.yaw if not msg.type_mask & _YAW_IGNORED else None
+                self._goto(np.array([msg.x, msg.y, msg.z]), yaw)
         elif mtype == "SET_POSITION_TARGET_GLOBAL_INT":
-            if not (msg.type_mask & 0x7) and msg.coordinate_frame in (5, 6, 0, 11):
+            if not (msg.type_mask & _POSITION_IGNORED) and msg.coordinate_frame in _GLOBAL_FRAMES:
                 ned = self._geodetic_to_ned(
                     msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt, msg.coordinate_frame
                 )
-                self._goto(ned, msg.yaw if not msg.type_mask & 0x400 else None)
+                self._goto(ned, msg.yaw if not msg.type_mask & _YAW_IGNORED else None)
 
     def _request_data_stream(self, link: UdpLink, msg: Any) -> None:
         groups = self.flavor.data_stream_groups
@@ -615,8 +633,8 @@ class FlightController:
             * _EARTH_R_M
             * math.cos(math.radians(self.home_lat_deg))
         )
-        # frame 0/5 (GLOBAL, GLOBAL_INT) AMSL; 6/11 relative to home.
-        d = -(alt - self.home_alt_m) if frame in (0, 5) else -alt
+        # GLOBAL, GLOBAL_INT: AMSL; GLOBAL_RELATIVE_ALT_INT, GLOBAL_TERRAIN_ALT_INT: from home
+        d = -(alt - self.home_alt_m) if frame in _AMSL_FRAMES else -alt
         return np.array([n, e, d])
 
     # ------------------------------------------------------------------ builders
@@ -654,7 +672,7 @@ def _timesync_target(frame: bytes) -> tuple[int, int]:
     """target_system/component of a MAVLink 2 TIMESYNC frame: the extension bytes 16, 17 of
     the payload (current common.xml; pymavlink 2.4.50's dialect lacks them), 0 when absent
     (trimmed zeros, an old sender)."""
-    if len(frame) < 12 or frame[0] != 0xFD:
+    if len(frame) < 12 or frame[0] != _STX_V2:
         return 0, 0
     plen = frame[1]
     p = frame[10 : 10 + plen]

@@ -116,14 +116,14 @@ class Telemetry:
         fc = self.fc
         st = fc.sim.flight_state
         if not fc.sim.in_air:
-            landed = 1
+            landed = mavlink.MAV_LANDED_STATE_ON_GROUND
         elif st is FlightState.TAKEOFF:
-            landed = 3
+            landed = mavlink.MAV_LANDED_STATE_TAKEOFF
         elif st is FlightState.LAND:
-            landed = 4
+            landed = mavlink.MAV_LANDED_STATE_LANDING
         else:
-            landed = 2
-        return mavlink.MAVLink_extended_sys_state_message(0, landed)
+            landed = mavlink.MAV_LANDED_STATE_IN_AIR
+        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
 
     def euler(self) -> tuple[float, float, float]:
         fc = self.fc
@@ -178,7 +178,7 @@ class Telemetry:
         cog = int(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100) % 36000
         return mavlink.MAVLink_gps_raw_int_message(
             self.boot_us(),
-            6,
+            mavlink.GPS_FIX_TYPE_RTK_FIXED,
             int(lat * 1e7),
             int(lon * 1e7),
             int(alt * 1e3),
@@ -320,7 +320,7 @@ class Telemetry:
             e.velocity_ned_m_s,
             e.rates_frd_rad_s,
             fc.sim.estimator.settings.pos_noise_m,
-            8,
+            mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT,
         )
 
     def mocap_messages(self, which: int | None = None) -> list[Any]:
@@ -334,7 +334,9 @@ class Telemetry:
         out = []
         if kind in (0, 2):
             sigma = est.settings.mocap_pos_noise_m
-            out.append(_odometry_msg(t_us, pos, q, vel, rates, sigma, 6))
+            out.append(
+                _odometry_msg(t_us, pos, q, vel, rates, sigma, mavlink.MAV_ESTIMATOR_TYPE_MOCAP)
+            )
         if kind in (1, 2):
             pv = max(est.settings.mocap_pos_noise_m, 1e-4) ** 2
             av = max(math.radians(est.settings.mocap_att_noise_deg), 1e-4) ** 2
@@ -403,8 +405,8 @@ def _odometry_msg(
         vcov[i] = 1e-4
     return mavlink.MAVLink_odometry_message(
         t_us,
-        1,
-        12,
+        mavlink.MAV_FRAME_LOCAL_NED,
+        mavlink.MAV_FRAME_BODY_FRD,
         p[0],
         p[1],
         p[2],
