@@ -155,7 +155,7 @@ def _make_fc(args: argparse.Namespace) -> tuple[Any, Any, list[Any]]:
         clock_rate=(1.0 + args.clock_ppm * 1e-6) * args.lockstep,
     )  # fmt: skip
     if args.airborne is not None:
-        fc.mode = "GUIDED" if flavor.name == "ardupilot" else "AUTO.LOITER"
+        fc.mode = flavor.after_takeoff_mode  # in the air as after a take-off (GUIDED, AUTO.LOITER)
     for link, out in ((gcs, args.gcs_out), (comp, args.companion_out)):
         if out:
             host, _, port = out.rpartition(":")
