@@ -282,10 +282,17 @@ def band_rmse(
     rate_hz: float = 200.0,
     bands: Sequence[tuple[str, float, float]] = BANDS_HZ,
 ) -> dict[str, list[float]]:
-    """The RMS (per axis, m) of an error series in each frequency band, by Parseval on the
-    FFT of the series resampled at ``rate_hz``: {band name: [x, y, z]}. The mean (0 Hz)
-    counts in the band that starts at 0, so the squares of the bands add up to the square
-    of the whole-spectrum RMSE of the same samples."""
+    """The RMS (per axis, m) of an error series in each frequency band: {band name: [x, y, z]}.
+
+    By Parseval on the FFT of the series resampled at ``rate_hz`` followed by its mirror
+    image (a cosine transform). The FFT of the series alone treats the window as one
+    period, so a drift's end-to-end jump became a sawtooth whose 1/k harmonics leak into
+    every band (a 40 mm drift over 20 s put 2.7 mm into the 0.5–5 Hz band beside a 0.7 mm
+    tone; tests/companion/test_analyze.py); mirrored, the period has no jump. A kink is
+    left where a slow part ends steeply (a 10 mm tone at 0.2 Hz ending at a zero crossing
+    puts 5 % of its RMS into 0.5–5 Hz; a kink's harmonics fall as 1/k², a jump's as 1/k). The mean
+    (0 Hz) counts in the band that starts at 0, so the squares of the bands add up to the
+    square of the whole-spectrum RMSE of the same samples."""
     t = np.asarray(t_s, float)
     e = np.asarray(err, float)
     ok = np.all(np.isfinite(e), axis=1) & np.isfinite(t)
@@ -293,14 +300,16 @@ def band_rmse(
     if len(t) < 4 or t[-1] <= t[0]:
         return {name: [math.nan] * 3 for name, _, _ in bands}
     u = _uniform(t, e, rate_hz)
-    n = len(u)
-    spec = np.fft.rfft(u, axis=0)
-    f = np.fft.rfftfreq(n, 1.0 / rate_hz)
+    # the series and its mirror image: one period with no jump at the wrap (the spectrum of
+    # a cosine transform), and the same mean square
+    v = np.concatenate([u, u[::-1]], axis=0)
+    n2 = len(v)
+    spec = np.fft.rfft(v, axis=0)
+    f = np.fft.rfftfreq(n2, 1.0 / rate_hz)
     w = np.full(len(f), 2.0)  # one-sided: every bin but 0 and Nyquist stands for two
     w[0] = 1.0
-    if n % 2 == 0:
-        w[-1] = 1.0
-    power = w[:, None] * np.abs(spec) ** 2 / (n * n)  # Σ power = mean(u²) per axis
+    w[-1] = 1.0  # n2 is even
+    power = w[:, None] * np.abs(spec) ** 2 / (n2 * n2)  # Σ power = mean(u²) per axis
     out: dict[str, list[float]] = {}
     for name, lo, hi in bands:
         m = (f >= lo) & (f < hi) if lo > 0.0 else (f < hi)

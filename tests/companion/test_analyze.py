@@ -117,10 +117,12 @@ def test_tlog_is_readable_by_pymavlink(tmp_path, monkeypatch):
 def test_band_rmse_splits_a_known_spectrum_and_adds_up_to_the_whole():
     from companion.analyze import band_rmse
 
-    t = np.arange(0.0, 20.0, 0.004)  # 250 Hz, 20 s: whole periods of every tone below
-    x = 0.003 + 0.01 * np.sin(2 * np.pi * 0.2 * t)  # mean + slow: < 0.5 Hz
-    y = 0.002 * np.sin(2 * np.pi * 2.0 * t)  # the 0.5–5 Hz band
-    z = 0.001 * np.sin(2 * np.pi * 12.0 * t)  # above 5 Hz
+    # 250 Hz, 20 s: whole periods of every tone below, cosines (flat at both ends: the
+    # mirror image has no kink; a slow tone ending at its steepest leaks, see the next test)
+    t = np.arange(0.0, 20.0, 0.004)
+    x = 0.003 + 0.01 * np.cos(2 * np.pi * 0.2 * t)  # mean + slow: < 0.5 Hz
+    y = 0.002 * np.cos(2 * np.pi * 2.0 * t)  # the 0.5–5 Hz band
+    z = 0.001 * np.cos(2 * np.pi * 12.0 * t)  # above 5 Hz
     err = np.column_stack([x, y, z])
     b = band_rmse(t, err)
     amp = np.sqrt(np.array([0.003**2 + 0.01**2 / 2, 0.002**2 / 2, 0.001**2 / 2]))
@@ -130,6 +132,30 @@ def test_band_rmse_splits_a_known_spectrum_and_adds_up_to_the_whole():
     total = np.sqrt(sum(np.square(v) for v in b.values()))
     # (linear resampling at 200 Hz takes < 1 % off the 12 Hz tone)
     assert total == pytest.approx(np.sqrt(np.mean(err**2, axis=0)), rel=1e-2)
+
+
+def test_band_rmse_does_not_leak_a_drift_into_the_gust_band():
+    """A hold's error drifts (the vehicle wanders off the capture point): 40 mm over 20 s,
+    then a 1 mm tone at 2 Hz. The FFT of the series as it stands treats the window as one
+    period, so the drift's end-to-end jump became a sawtooth whose 1/k harmonics put 2 mm
+    into the 0.5–5 Hz band — more than the tone — and made IMU-only look worse than it is."""
+    from companion.analyze import band_rmse
+
+    t = np.arange(0.0, 20.3, 0.005)  # not whole periods of anything
+    drift = 0.04 * (t / t[-1]) ** 1.5  # a slow, smooth wander: below 0.5 Hz
+    tone = 0.001 * np.sin(2 * np.pi * 2.0 * t + 0.3)
+    err = np.column_stack([drift + tone, drift, tone])
+    b = band_rmse(t, err)
+    assert b["0p5_5_hz"][0] == pytest.approx(0.001 / np.sqrt(2), rel=0.05)
+    assert b["0p5_5_hz"][1] < 0.1e-3  # the drift alone: (almost) nothing in the band
+    assert b["0p5_5_hz"][2] == pytest.approx(0.001 / np.sqrt(2), rel=0.02)
+    total = np.sqrt(sum(np.square(v) for v in b.values()))
+    assert total == pytest.approx(np.sqrt(np.mean(err**2, axis=0)), rel=1e-3)
+    # what is left: the mirror's kink where a slow part ends at its steepest (a 10 mm tone
+    # at 0.2 Hz ending at zero crossings) puts 5 % of its RMS into the band (0.36 mm)
+    slow = 0.01 * np.sin(2 * np.pi * 0.2 * np.arange(0.0, 20.0, 0.005))
+    b = band_rmse(np.arange(0.0, 20.0, 0.005), np.column_stack([slow, slow, slow]))
+    assert b["0p5_5_hz"][0] < 0.055 * 0.01 / np.sqrt(2)
 
 
 def _tilting_truth(roll_amp_rad: float):
