@@ -102,6 +102,20 @@ def write_config(path: Path, servo_port: str, url: str, folder: str, extra: str 
     return path
 
 
+def run_once(
+    config: Path, tmp_path: Path, *args: str, timeout_s: float = 30.0
+) -> subprocess.CompletedProcess[str]:
+    """`delta-companion run --config CONFIG ARGS…` to its end (HOME in ``tmp_path``); its
+    exit code and output."""
+    return subprocess.run(
+        [sys.executable, "-m", "companion", "run", "--config", str(config), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        env=dict(os.environ, HOME=str(tmp_path)),
+    )
+
+
 def run_companion(
     cmd_prefix: list[str], config: Path, duration_s: float, tmp_path: Path
 ) -> subprocess.Popen[str]:
@@ -116,4 +130,12 @@ def run_companion(
     )
 
 
-__all__ = ["start_chain", "chain_command", "Gcs", "write_config", "run_companion", "stop_process"]
+__all__ = [
+    "start_chain",
+    "chain_command",
+    "Gcs",
+    "write_config",
+    "run_companion",
+    "run_once",
+    "stop_process",
+]

@@ -3,14 +3,12 @@ no traceback, and nothing opened — no packet to the servos, no datagram to the
 
 from __future__ import annotations
 
-import os
 import socket
-import subprocess
-import sys
 
 import pytest
 
 from companion.config import ConfigError, parse_config
+from tests.companion._run_proc import run_once
 
 chain_mod = pytest.importorskip("sitl.servos.chain")
 
@@ -54,13 +52,7 @@ def _run(tmp_path, chain, ap, extra: str):
         f'[autopilot]\nurl = "udpout:127.0.0.1:{ap.getsockname()[1]}"\n'
         f'[log]\nfolder = "{tmp_path / "logs"}"\n{extra}'
     )
-    return subprocess.run(
-        [sys.executable, "-m", "companion", "run", "--config", str(cfgp), "--duration", "1"],
-        capture_output=True,
-        text=True,
-        timeout=30,
-        env=dict(os.environ, HOME=str(tmp_path)),
-    )
+    return run_once(cfgp, tmp_path, "--duration", "1")
 
 
 def _nothing_opened(chain, ap):

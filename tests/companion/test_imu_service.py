@@ -6,8 +6,6 @@ stale (POSE_LOST) until the device measures again."""
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 import threading
 import time
 import tty
@@ -17,6 +15,7 @@ import pytest
 from drivers.imu.mti import OutputItem, output_configuration
 from sitl.imu import NOISELESS, SimulatedImu
 from tests._toml import write_companion_toml
+from tests.companion._run_proc import run_once
 
 
 def _pty() -> tuple[int, int, str]:
@@ -53,13 +52,7 @@ def _imu_config(tmp_path, servo_port: str, imu_port: str, log=(), **imu):  # typ
 
 def _run(tmp_path, servo_port: str, imu_port: str, timeout: float = 30.0):  # type: ignore[no-untyped-def]
     cfg = _imu_config(tmp_path, servo_port, imu_port)
-    return subprocess.run(
-        [sys.executable, "-m", "companion", "run", "--config", str(cfg), "--duration", "1"],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=dict(os.environ, HOME=str(tmp_path)),
-    )
+    return run_once(cfg, tmp_path, "--duration", "1", timeout_s=timeout)
 
 
 def _error_lines(stderr: str) -> list[str]:

@@ -18,7 +18,7 @@ from companion.commands import ArmMode, GoalFrame, MavResult, TrajectoryKind
 from companion.config import parse_config
 from companion.service import CompanionService, _servos_from_config
 from companion.ticklog import TickLogWriter, read_ticks
-from tests.companion._run_proc import start_chain, stop_process
+from tests.companion._run_proc import run_once, start_chain, stop_process
 
 dyn = pytest.importorskip("kinematics.dynamics")
 
@@ -311,13 +311,7 @@ def test_invalid_config_exits_2_one_line_per_problem_servos_untouched(chain, tmp
         f'[servos]\nport = "{chain.port}"\nbaud = 12\njoint_min_rad = 2.0\n'
         '[control]\nrate_hz = -5\n[pose]\nsource = "gps"\n[bogus]\nx = 1\n'
     )
-    proc = subprocess.run(
-        [sys.executable, "-m", "companion", "run", "--config", str(cfgp)],
-        capture_output=True,
-        text=True,
-        timeout=30,
-        env=dict(os.environ, HOME=str(tmp_path)),
-    )
+    proc = run_once(cfgp, tmp_path)
     assert proc.returncode == 2, proc.stderr
     problems = [ln for ln in proc.stderr.splitlines() if ln.strip().startswith("- ")]
     assert len(problems) >= 5, proc.stderr
