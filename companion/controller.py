@@ -259,30 +259,31 @@ def limit_motion(
     tests are on positions over the tick, so that a short catch-up tick after a late one
     gets the same noise allowance as a full one. Returns (p, v, limited)."""
     e = [target_m[k] - p_m[k] for k in range(3)]
-    known_v = target_v_m_s is not None and _finite(target_v_m_s)
-    tv = target_v_m_s if target_v_m_s is not None and known_v else (0.0, 0.0, 0.0)
+    # the target's own velocity when it is known and finite (a filter's, smooth), else None
+    known = target_v_m_s if target_v_m_s is not None and _finite(target_v_m_s) else None
+    tv = known if known is not None else _ZERO3
     # exact-landing velocity
     v_exact = [e[k] / dt_s for k in range(3)]
     # The tests are on positions (m) over the tick, so that the noise allowance is the same
     # on a 0.8 ms catch-up tick after a late one as on a full tick (as a velocity, a noise
-    # step of 1 mm over 0.8 ms reads 1.25 m/s). Departure from the last velocity:
-    dep = math.sqrt(sum((e[k] - v_m_s[k] * dt_s) ** 2 for k in range(3)))
+    # step of 1 mm over 0.8 ms reads 1.25 m/s). Departure from the last velocity (also the
+    # error the follower below starts from, were the velocity kept: p_k = p_{k-1} + v_k dt):
+    e_pre = [e[k] - v_m_s[k] * dt_s for k in range(3)]
     tol = max(0.0, tolerance_m) * (_ENGAGED_TOLERANCE if engaged else 1.0)
-    ok = dep <= (max_accel_m_s2 * dt_s * dt_s + tol) * (1.0 + 1e-9)
-    # speed: the target's own velocity when it is known (a filter's, smooth: noise does not
-    # read as speed), else the step; the departure test above bounds the step itself
-    vn = math.sqrt(sum(c * c for c in (tv if known_v else v_exact)))
+    allow_m = (max_accel_m_s2 * dt_s * dt_s + tol) * (1.0 + 1e-9)
+    ok = math.sqrt(sum(c * c for c in e_pre)) <= allow_m
+    # speed: the target's own velocity when known (noise does not read as speed), else the
+    # step's; the departure test above bounds the step itself
+    vn = math.sqrt(sum(c * c for c in (known if known is not None else v_exact)))
     ok = ok and vn <= max_speed_m_s * (1.0 + 1e-9)
     if ok and engaged:
         # hand back only near the target's own velocity (within one tick's acceleration and
         # the small engaged allowance): the next tick's exact landing then needs no more
         # than the limits either
-        rel = math.sqrt(sum((e[k] - tv[k] * dt_s) ** 2 for k in range(3)))
-        ok = rel <= (max_accel_m_s2 * dt_s * dt_s + tol) * (1.0 + 1e-9)
+        ok = math.sqrt(sum((e[k] - tv[k] * dt_s) ** 2 for k in range(3))) <= allow_m
     if ok:
-        # the velocity carried to the next tick: the target's own when known (a filter's
-        # velocity, smooth), else the step just made
-        vo = target_v_m_s if target_v_m_s is not None and _finite(target_v_m_s) else v_exact
+        # the velocity carried to the next tick: the target's own when known, else the step
+        vo = known if known is not None else v_exact
         return (
             (float(target_m[0]), float(target_m[1]), float(target_m[2])),
             (float(vo[0]), float(vo[1]), float(vo[2])),
@@ -293,8 +294,6 @@ def limit_motion(
     # is within the limits again it lands exactly (no lag)
     w = _FOLLOW_OMEGA_RAD_S
     ta = target_a_m_s2 if target_a_m_s2 is not None else (0.0, 0.0, 0.0)
-    # error left if the velocity were kept (p_k = p_{k-1} + v_k dt): e_pre = e − v dt
-    e_pre = [e[k] - v_m_s[k] * dt_s for k in range(3)]
     v = [
         v_m_s[k] + (ta[k] + w * w * e_pre[k] + 2.0 * w * (tv[k] - v_m_s[k])) * dt_s
         for k in range(3)
