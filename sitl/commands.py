@@ -6,33 +6,20 @@
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
-import time
-from collections.abc import Mapping
-from pathlib import Path
 
 from companion.cli import add_group
 
 from . import cli as world_cli
 from . import results
 from .bench import estimators, fuzz, kinematics, loop, mavlink, servos, soak, timesync
+from .harness import default_out_dir
 from .servos import cli as servos_cli
 
 __all__ = ["register_demo", "register_sitl", "register_bench", "default_out_dir"]
 
 Subparsers = argparse._SubParsersAction  # type: ignore[type-arg]
-
-
-def default_out_dir(env: Mapping[str, str] | None = None, now: float | None = None) -> Path:
-    """Where `demo` writes unless ``--out`` says: a fresh folder in the per-user state
-    directory, ``$XDG_STATE_HOME/delta-companion/demo-<local time>-<pid>`` (XDG_STATE_HOME
-    defaults to ~/.local/state), never the folder the command was started in."""
-    env = os.environ if env is None else env
-    state = env.get("XDG_STATE_HOME") or str(Path(env.get("HOME") or Path.home()) / ".local/state")
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
-    return Path(state) / "delta-companion" / f"demo-{stamp}-{os.getpid()}"
 
 
 def _demo(args: argparse.Namespace) -> int:

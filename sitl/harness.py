@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "default_out_dir",
     "HarnessError",
     "GcsClient",
     "MOUNT_FRD_M",
@@ -43,6 +44,20 @@ __all__ = [
     "reach_work_point",
     "shut_down",
 ]
+
+
+def default_out_dir(
+    env: Mapping[str, str] | None = None, now: float | None = None, *, kind: str = "demo"
+) -> Path:
+    """Where `demo` (``kind`` "demo") and ``python -m sitl.real`` ("real") write unless
+    ``--out`` says: a fresh folder in the per-user state directory,
+    ``$XDG_STATE_HOME/delta-companion/<kind>-<local time>-<pid>`` (XDG_STATE_HOME defaults
+    to ~/.local/state), never the folder the command was started in."""
+    env = os.environ if env is None else env
+    state = env.get("XDG_STATE_HOME") or str(Path(env.get("HOME") or Path.home()) / ".local/state")
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    return Path(state) / "delta-companion" / f"{kind}-{stamp}-{os.getpid()}"
+
 
 MOUNT_FRD_M = (0.0, 0.0, 0.12)
 Q_FRD_FROM_BASE = (0.0, 1.0, 0.0, 0.0)

@@ -31,6 +31,7 @@ from ..harness import (
     Q_FRD_FROM_BASE,
     WORK_POINT_BASE_M,
     companion_config,
+    default_out_dir,
     write_config,
 )
 from . import autopilots as ap
@@ -307,7 +308,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1, help="seed of the wind schedule")
     p.add_argument("--no-wind", action="store_true", help="ArduPilot: no 5 ± 1 m/s wind")
     p.add_argument("--controller", default="ours", choices=("ours", "thesis", "off"))
-    p.add_argument("--out", default="realsitl-out", help="folder for the logs and summary.json")
+    p.add_argument(
+        "--out",
+        help="folder for the logs and summary.json (default: a new folder "
+        "$XDG_STATE_HOME/delta-companion/real-<time>, ~/.local/state unless set; printed)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.add_argument("--json", action="store_true", help="print the JSON summary only")
     return p
@@ -316,6 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    if args.out is None:  # chosen once: the run in the network namespace writes there too
+        args.out = str(default_out_dir(kind="real"))
+        argv += ["--out", args.out]
     if not 5.0 <= args.hold <= 900.0:
         print("sitl.real: --hold must be in [5, 900] s", file=sys.stderr)
         return 2

@@ -22,6 +22,14 @@ def test_default_out_dir_is_in_the_state_home(tmp_path: Path) -> None:
     assert out.parent == tmp_path / ".local" / "state" / "delta-companion"
 
 
+def test_real_sitl_runs_default_to_the_state_home_too(tmp_path: Path) -> None:
+    from sitl.real.run import build_parser
+
+    out = default_out_dir({"XDG_STATE_HOME": str(tmp_path)}, now=0.0, kind="real")
+    assert out.parent == tmp_path / "delta-companion" and out.name.startswith("real-")
+    assert build_parser().parse_args(["--autopilot", "px4-sitl"]).out is None  # main picks it
+
+
 def test_demo_writes_outside_the_working_folder_and_says_where(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
