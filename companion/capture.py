@@ -10,7 +10,16 @@ A moment later, once estimates from after the capture are in, the point is refin
 sides of it (``refine_world_point``): the hold then rests on a centred fit of 2 × 0.1 s of
 estimates rather than on 50 ms of them carried forward. (The filter's IMU-aided estimates,
 not the raw mocap samples: over six demo seeds the fit through them was 0.07/0.13/0.07 mm RMS
-off, through the raw samples 0.11/0.23/0.10.)
+off, through the raw samples 0.11/0.23/0.10.) The refinement is evaluated at the first tick
+that holds the point (its pose time): that is where the plate is when the hold begins. The
+command was handled a tick earlier, and in a drone drifting at 3 cm/s the 2.5–5 ms between
+them put the held point 0.1–0.15 mm off where the hold began (issue 14).
+
+Which base-frame point: with the load feed-forward on, the servos are driven to stand at their
+reference angles, but a servo standing still stops wherever static friction and its
+quantised error leave it, up to 1.5 encoder ticks off (0.1–0.3 mm at the plate). Its encoder
+says which tick it is in: ``held_joint_angles`` takes the reference where the encoder agrees
+and the nearest edge of the encoder's tick where it does not.
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ from .controller import BodyPose, world_from_base
 
 __all__ = [
     "capture_world_point",
+    "held_joint_angles",
     "refine_world_point",
     "CAPTURE_WINDOW_S",
     "REFINE_HALF_WINDOW_S",
@@ -116,3 +126,17 @@ def refine_world_point(
     if not all(math.isfinite(float(c)) for c in p0):
         return None
     return (float(p0[0]), float(p0[1]), float(p0[2]))
+
+
+def held_joint_angles(
+    theta_ref_rad: Sequence[float], theta_meas_rad: Sequence[float], tick_rad: float
+) -> Vec3:
+    """The joint angles (rad) where servos told to stand at ``theta_ref_rad`` stand, given
+    their encoders' reading ``theta_meas_rad`` (whole ticks of ``tick_rad``): the shaft is
+    within half a tick of the reading, so each reference is clipped into that interval (kept
+    where the encoder agrees with it, moved to the interval's nearer edge where not)."""
+    half = 0.5 * tick_rad
+    out = [
+        min(max(r, m - half), m + half) for r, m in zip(theta_ref_rad, theta_meas_rad, strict=True)
+    ]
+    return (out[0], out[1], out[2])

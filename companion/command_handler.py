@@ -12,10 +12,11 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+from drivers.dynamixel.control_table import RAD_PER_TICK
 from kinematics.transforms import Vec3
 
 from . import kin
-from .capture import capture_world_point
+from .capture import capture_world_point, held_joint_angles
 from .commands import (
     ArmFault,
     ArmMode,
@@ -81,7 +82,10 @@ class ArmCommands:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "pose is stale")
         # what was commanded, not the measured plate: under load the plate sags below its
         # command, and holding the sagged point would command a sag on top of it (issue 13)
-        p = (svc.modes.last_target_m() if svc.torque_on else None) or svc.fk_base
+        target = svc.modes.last_target_m() if svc.torque_on else None
+        p = target or svc.fk_base
+        if target is not None and svc.controller_kind == "ours":
+            p = self._held_plate_m() or p
         note = ""
         if svc.modes.mode == ArmMode.STOWED:
             # the stow point is near the top of the workspace: a small descent would push the
@@ -100,11 +104,29 @@ class ArmCommands:
             mount_b, mount_q = svc.ctl.base_position_frd_m, svc.ctl.q_frd_from_base
             avg = capture_world_point(p, svc.pose.recent, pose.t_s, mount_b, mount_q)
             goal = avg if avg is not None else goal
-            svc.queue_capture_refinement(p, pose.t_s, goal)
+            svc.queue_capture_refinement(p, goal)
         svc.modes.set_goal_world(goal)
         svc.forget_frozen_goal()
         r = svc.modes.request_mode(ArmMode.HOLD_WORLD, pose_fresh=True)
         return accepted(note) if r.ok and note else r
+
+    def _held_plate_m(self) -> Vec3 | None:
+        """Where the plate stands (base frame) while the load feed-forward drives the servos
+        to their reference angles: the reference, corrected by the encoders
+        (``companion.capture.held_joint_angles``). None without that feed-forward (the plate
+        then sags below its reference, and the hold must not command the sag twice) or
+        without a reading from the last transaction."""
+        svc = self.svc
+        st, meas = svc.ctl_state, svc.theta_meas
+        if not (svc.ctl.feedforward and svc.ctl.servo_stiffness_nm_rad > 0.0):
+            return None
+        if st is None or meas is None or svc.stats.consecutive_servo_errors:
+            return None
+        th = held_joint_angles(st.theta_rad, meas, RAD_PER_TICK)
+        try:
+            return kin.fk(svc.geometry, th)
+        except kin.KinematicsError:
+            return None
 
     def start_trajectory(
         self, kind: TrajectoryKind, *, duration_s: float, amplitude_scale: float

@@ -208,8 +208,9 @@ class CompanionService:
         self._lead_s = c.lead_s if c.lead_s >= 0.0 else None
         # a mount change (ARM_MNT_* parameters) waits here for the start of the next tick
         self._pending_mount: tuple[Vec3, tuple[float, float, float, float]] | None = None
-        # a capture to refine once the estimates after it are in: (p_base, t, goal)
-        self._pending_refine: tuple[Vec3, float, Vec3] | None = None
+        # a capture to refine once the estimates after it are in: (p_base, t, goal); t is
+        # None until the first tick that holds it
+        self._pending_refine: tuple[Vec3, float | None, Vec3] | None = None
         self._last_goal: Vec3 | None = None
         self._last_tick_s: float | None = None
         self._reconnects_seen = 0
@@ -397,8 +398,12 @@ class CompanionService:
         else:
             pose, fresh = self.pose.raw_pose(now)
         self.body_pose, self.pose_fresh = pose, fresh
-        if self._pending_refine is not None and now >= self._pending_refine[1] + REFINE_AFTER_S:
-            self._refine_capture(now)
+        if self._pending_refine is not None:
+            p_c, t_c, g_c = self._pending_refine
+            if t_c is None:  # the hold begins on this tick: the point is where the plate is now
+                self._pending_refine = (p_c, pose.t_s if pose is not None else now, g_c)
+            elif now >= t_c + REFINE_AFTER_S:
+                self._refine_capture(now)
         link_ok = True if self.link is None else not bool(getattr(self.link, "link_lost", False))
         # 3. mode → target
         world_target: Sample | None = None
@@ -640,15 +645,17 @@ class CompanionService:
         needs the arm turns it on again (start-up sequence)."""
         self._torque_on = False
 
-    def queue_capture_refinement(self, p_base_m: Vec3, t_s: float, goal_ned_m: Vec3) -> None:
-        """Refine the hold point just captured at ``t_s`` (``companion.capture``) once the
-        estimates on both sides of it are in; dropped if the goal changes meanwhile."""
-        self._pending_refine = (p_base_m, t_s, goal_ned_m)
+    def queue_capture_refinement(self, p_base_m: Vec3, goal_ned_m: Vec3) -> None:
+        """Refine the hold point just captured (``companion.capture``) at the pose time of
+        the next tick, the first that holds it, once the estimates on both sides of that
+        instant are in; dropped if the goal changes meanwhile."""
+        self._pending_refine = (p_base_m, None, goal_ned_m)
 
     def _refine_capture(self, now: float) -> None:
         assert self._pending_refine is not None
         p_base, t_c, captured = self._pending_refine
         self._pending_refine = None
+        assert t_c is not None
         if self.modes.goal_world_ned_m != captured:
             return  # a new goal or mode since: nothing to refine
         mount_b, mount_q = self.ctl.base_position_frd_m, self.ctl.q_frd_from_base

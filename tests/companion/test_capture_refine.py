@@ -78,3 +78,17 @@ def test_no_refinement_without_samples_on_both_sides():
     assert refine_world_point(P_BASE, poses, 0.98, MOUNT_B, MOUNT_Q) is None  # none after
     assert refine_world_point(P_BASE, poses, 0.02, MOUNT_B, MOUNT_Q) is None  # none before
     assert refine_world_point(P_BASE, poses, 0.5, MOUNT_B, MOUNT_Q) is not None
+
+
+def test_held_joint_angles_keep_the_reference_where_the_encoder_agrees():
+    """A servo standing still is within half a tick of its encoder's reading: the reference
+    where it lies inside that interval, else the interval's nearer edge (known numbers)."""
+    from companion.capture import held_joint_angles
+
+    tick = 2 * math.pi / 4096
+    ref = (0.5, 0.5, 0.5)
+    meas = (0.5 + 0.3 * tick, 0.5 + 2.0 * tick, 0.5 - 1.2 * tick)
+    got = held_joint_angles(ref, meas, tick)
+    assert got[0] == 0.5  # the encoder agrees: the reference, finer than a tick
+    assert math.isclose(got[1], 0.5 + 1.5 * tick)  # ref below the reading's tick
+    assert math.isclose(got[2], 0.5 - 0.7 * tick)  # ref above it

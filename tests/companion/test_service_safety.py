@@ -5,7 +5,8 @@ import math
 
 import pytest
 
-from companion.commands import ArmMode
+from companion.commands import ArmMode, GoalFrame
+from companion.controller import base_from_world
 from companion.ticklog import read_ticks
 from drivers.samples import OdometrySample
 from tests.companion._run_proc import run_once
@@ -297,6 +298,102 @@ def test_the_hold_point_is_refined_once_from_both_sides_of_the_capture(chain, tm
     )
     assert math.dist(refined, truth) < 0.0003  # 40 estimates of 0.3 mm-noisy poses
     assert sum("hold point refined" in e for e in _events(tl)) == 1
+
+
+class _Drifting(_Poses):
+    """Poses of a level drone drifting north at a constant speed, 100 Hz."""
+
+    def __init__(self, v_n_m_s: float) -> None:
+        super().__init__()
+        self.v = v_n_m_s
+
+    def add(self, t: float) -> None:
+        self.pending.append(
+            OdometrySample(t, t, (self.v * (t - 1000.0), 0.0, 0.0), Q, None, None, "autopilot")
+        )
+
+
+@pytest.mark.slow
+def test_the_hold_point_is_where_the_plate_is_on_the_first_tick_that_holds_it(chain, tmp_path):  # noqa: F811
+    """Issue 14: HOLD_CURRENT is handled at the end of a tick; the hold begins on the next one.
+    In a drone drifting at 0.2 m/s the plate moves 1 mm between them: the held point (after the
+    refinement) is the plate's world point at the first HOLD_WORLD tick's pose time, not at
+    the pose time of the tick that handled the command."""
+    from companion.controller import BodyPose, world_from_base
+
+    v = 0.2
+    svc, tl = _service(chain, tmp_path, with_filter=True)
+    poses = _Drifting(v)
+    svc.poll_samples = poses
+    t0, dt = 1000.0, 0.005
+    for k in range(300):
+        poses.add(t0 + 0.01 * k)
+    t = t0
+    while t < t0 + 1.0:
+        svc.tick(t)
+        t += dt
+    t_handled = svc.body_pose.t_s  # the pose time of the tick that handles the command
+    assert svc.hold_current().ok
+    p_base = svc.working_pose_m  # from STOWED the hold is taken at the working pose
+    while t < t0 + 1.5:
+        svc.tick(t)
+        t += dt
+    svc.close()
+    assert sum("hold point refined" in e for e in _events(tl)) == 1, _events(tl)
+    first = next(k for k in read_ticks(tl.path) if k.get("mode") == "HOLD_WORLD")
+    assert first["pose_t"] - t_handled > 0.004  # a tick later
+
+    def point(t_s: float):
+        pose = BodyPose(t_s, (v * (t_s - t0), 0.0, 0.0), Q)
+        return world_from_base(p_base, pose, svc.ctl.base_position_frd_m, svc.ctl.q_frd_from_base)
+
+    held = svc.modes.goal_world_ned_m
+    assert math.dist(held, point(first["pose_t"])) < 0.0001, (held, point(first["pose_t"]))
+    assert math.dist(held, point(t_handled)) > 0.0008
+
+
+def test_hold_current_takes_the_servos_encoders_into_account(chain, tmp_path):  # noqa: F811
+    """Issue 14: with the load feed-forward (ours), the held base point is where the servos
+    stand: the reference angles where the encoders agree with them (within half a tick), else
+    the edge of the encoder's tick. Without it (the thesis's way), the commanded target."""
+    from companion import kin
+
+    tick = 2 * math.pi / 4096
+    for controller in ("ours", "thesis"):
+        svc, _ = _service(chain, tmp_path / controller, controller=controller)
+        poses = _Poses()
+        svc.poll_samples = poses
+        t0, dt = 1000.0, 0.005
+        for k in range(100):
+            poses.at(t0 + 0.01 * k)
+        assert svc.set_goal(GoalFrame.BASE, (0.0, 0.0, -0.24)).ok
+        assert svc.set_mode(ArmMode.HOLD_BODY).ok
+        t = t0
+        while t < t0 + 0.4:
+            svc.tick(t)
+            t += dt
+        ref = svc.ctl_state.theta_rad
+        target = svc.modes.last_target_m()
+        got = {}
+        for name, off in (("agrees", (0.3, -0.4, 0.0)), ("disagrees", (2.0, 0.0, -1.2))):
+            svc.theta_meas = tuple(r + o * tick for r, o in zip(ref, off, strict=True))
+            assert svc.hold_current().ok
+            got[name] = base_from_world(
+                svc.modes.goal_world_ned_m,
+                svc.body_pose,
+                svc.ctl.base_position_frd_m,
+                svc.ctl.q_frd_from_base,
+            )
+            assert svc.set_mode(ArmMode.HOLD_BODY).ok
+        svc.close()
+        if controller == "thesis":
+            for name in got:
+                assert math.dist(got[name], target) < 1e-9, (name, got[name], target)
+            continue
+        assert math.dist(got["agrees"], kin.fk(svc.geometry, ref)) < 1e-6
+        moved = (ref[0] + 1.5 * tick, ref[1], ref[2] - 0.7 * tick)
+        assert math.dist(got["disagrees"], kin.fk(svc.geometry, moved)) < 1e-6
+        assert math.dist(got["disagrees"], got["agrees"]) > 1e-4
 
 
 def _still_pose():
