@@ -81,11 +81,10 @@ class ArmCommands:
         if pose is None or not svc.pose_fresh:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "pose is stale")
         # what was commanded, not the measured plate: under load the plate sags below its
-        # command, and holding the sagged point would command a sag on top of it (issue 13)
+        # command, and holding the sagged point would command a sag on top of it (issue 13);
+        # ours, whose load feed-forward takes the sag out, holds where the servos stand
         target = svc.modes.last_target_m() if svc.torque_on else None
         p = target or svc.fk_base
-        if target is not None and svc.controller_kind == "ours":
-            p = self._held_plate_m() or p
         note = ""
         if svc.modes.mode == ArmMode.STOWED:
             # the stow point is near the top of the workspace: a small descent would push the
@@ -95,6 +94,8 @@ class ArmCommands:
                 "from STOWED: moving to the working pose "
                 f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, holding the world point there"
             )
+        elif target is not None and svc.controller_kind == "ours":
+            p = self._held_plate_m() or p
         if p is None:
             return CommandResult(MavResult.TEMPORARILY_REJECTED, "arm position unknown")
         if svc.modes.mode == ArmMode.FAULT:

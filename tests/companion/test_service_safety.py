@@ -300,19 +300,6 @@ def test_the_hold_point_is_refined_once_from_both_sides_of_the_capture(chain, tm
     assert sum("hold point refined" in e for e in _events(tl)) == 1
 
 
-class _Drifting(_Poses):
-    """Poses of a level drone drifting north at a constant speed, 100 Hz."""
-
-    def __init__(self, v_n_m_s: float) -> None:
-        super().__init__()
-        self.v = v_n_m_s
-
-    def add(self, t: float) -> None:
-        self.pending.append(
-            OdometrySample(t, t, (self.v * (t - 1000.0), 0.0, 0.0), Q, None, None, "autopilot")
-        )
-
-
 @pytest.mark.slow
 def test_the_hold_point_is_where_the_plate_is_on_the_first_tick_that_holds_it(chain, tmp_path):  # noqa: F811
     """Issue 14: HOLD_CURRENT is handled at the end of a tick; the hold begins on the next one.
@@ -323,11 +310,11 @@ def test_the_hold_point_is_where_the_plate_is_on_the_first_tick_that_holds_it(ch
 
     v = 0.2
     svc, tl = _service(chain, tmp_path, with_filter=True)
-    poses = _Drifting(v)
+    poses = _Poses()
     svc.poll_samples = poses
     t0, dt = 1000.0, 0.005
-    for k in range(300):
-        poses.add(t0 + 0.01 * k)
+    for k in range(300):  # a level drone drifting north at v, 100 Hz
+        poses.at(t0 + 0.01 * k, (v * 0.01 * k, 0.0, 0.0))
     t = t0
     while t < t0 + 1.0:
         svc.tick(t)
