@@ -56,6 +56,10 @@ _BIG_VAR = 1e6
 _RATE_EXTRAP_S = 0.05  # the gyro's trend carries the rate this far at most
 
 
+def _minus(a: Vec3, b: Vec3) -> Vec3:
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
 def _fit_rate(hist: Sequence[tuple[float, Vec3]], t: float, window_s: float) -> tuple[Vec3, Vec3]:
     """(ω at t, ω̇): the least-squares line through the gyro samples of the last
     ``window_s`` (rad/s, rad/s², FRD); the newest sample and no trend with fewer than 3."""
@@ -90,6 +94,7 @@ class _Checkpoint:
     z: tuple[float, ...]  # measurement (pos, or pos+vel)
     source: str
     state: Snapshot
+    accel_bias_ned: Vec3 = (0.0, 0.0, 0.0)  # the IMU's estimated bias after this checkpoint
 
 
 class PoseFilter:
@@ -110,6 +115,13 @@ class PoseFilter:
                            gyro's): white attitude noise averages out, the motion does not
                            lag (``_smoothed_anchor``). Only for samples that come with rates
                            or after gyro samples; a gap over 0.1 s takes the sample as is.
+    accel_bias_gain        g (1/s², 0 = off): the IMU's acceleration bias (NED) estimated by
+                           integral action on the position innovations, b ← b − g·y at each
+                           accepted pose sample, and taken out of the input (a − b). A constant
+                           bias otherwise biases the estimate: 0.05 m/s² put 0.07 mm into the
+                           position and 2.4 mm/s into the velocity of the mocap filter (σ 0.5
+                           mm, 100 Hz); there g = 1 converges with τ ≈ 7 s (the bias is held
+                           in NED: a hover's slow yaw turns a body-frame bias slowly).
     core                   the position/velocity Kalman core (``estimators._pv_core.PvCore``),
                            a fresh one per filter; None: ``FastPvCore()``. The tests and
                            ``bench estimators`` pass filterpy's (the reference it is checked
@@ -132,6 +144,7 @@ class PoseFilter:
         max_extrapolate_s: float = 0.5,
         attitude_smoothing_s: float = 0.0,
         rate_fit_s: float = 0.0,
+        accel_bias_gain: float = 0.0,
         core: PvCore | None = None,
     ) -> None:
         self._rp = positive_setting("position_sigma_m", position_sigma_m) ** 2
@@ -155,6 +168,11 @@ class PoseFilter:
         if not (math.isfinite(rate_fit_s) and 0.0 <= rate_fit_s <= 0.2):
             raise EstimatorConfigError(f"rate_fit_s must be in [0, 0.2] s, got {rate_fit_s!r}")
         self._rate_fit = float(rate_fit_s)
+        if not (math.isfinite(accel_bias_gain) and 0.0 <= accel_bias_gain <= 10.0):
+            raise EstimatorConfigError(
+                f"accel_bias_gain must be in [0, 10] 1/s², got {accel_bias_gain!r}"
+            )
+        self._bias_gain = float(accel_bias_gain)
         self._rate_dot: Vec3 = (0.0, 0.0, 0.0)  # ω̇ (rad/s², FRD) of the fit; 0 without one
         self.counters = UpdateCounters.new()
         self._core: PvCore = FastPvCore() if core is None else core
@@ -240,7 +258,7 @@ class PoseFilter:
         last = self._hist[-1]
         dt = max(-self._max_extrap, min(self._max_extrap, t_s - last.t_s))
         use_imu = last.imu_valid and (t_s - self._t_imu) <= self._imu_timeout
-        a = last.accel_ned if use_imu else (0.0, 0.0, 0.0)
+        a = _minus(last.accel_ned, last.accel_bias_ned) if use_imu else (0.0, 0.0, 0.0)
         core = self._core
         if dt > 0.0:
             saved = core.snapshot()
@@ -459,7 +477,8 @@ class PoseFilter:
         v = z[3:6] if len(z) == 6 else (0.0, 0.0, 0.0)
         core.init(z[0:3], v, self._rp, self._rv if len(z) == 6 else 1.0)
         imu_ok = (t - self._t_imu) <= self._imu_timeout
-        cp = _Checkpoint(t, "init", self._accel_ned, imu_ok, z, source, core.snapshot())
+        bias = self._hist[-1].accel_bias_ned if self._hist else (0.0, 0.0, 0.0)  # the IMU's
+        cp = _Checkpoint(t, "init", self._accel_ned, imu_ok, z, source, core.snapshot(), bias)
         self._hist = [cp]
         self._times = [t]
         self.initialised = True
@@ -471,26 +490,34 @@ class PoseFilter:
         """Propagate the core from prev to cp and apply cp's measurement; True if accepted."""
         core = self._core
         dt = cp.t_s - prev.t_s
+        bias = prev.accel_bias_ned
         if dt > 0.0:
             use_imu = prev.imu_valid and dt <= self._imu_timeout
-            a = prev.accel_ned if use_imu else (0.0, 0.0, 0.0)
+            a = _minus(prev.accel_ned, bias) if use_imu else (0.0, 0.0, 0.0)
             core.propagate(dt, a, self._imu_var if use_imu else self._cv_var)
         accepted = True
-        if cp.kind == "pos":
+        if cp.kind in ("pos", "posvel"):
             r = (self._rp, self._rp, self._rp)
-            d2 = core.pos_mahalanobis(cp.z, r)
-            if math.isfinite(d2) and d2 <= self._gate:
-                core.update_pos(cp.z, r)
+            p_prior = core.mean()[0] if self._bias_gain > 0.0 else None
+            if cp.kind == "pos":
+                d2 = core.pos_mahalanobis(cp.z, r)
+                accepted = math.isfinite(d2) and d2 <= self._gate
+                if accepted:
+                    core.update_pos(cp.z, r)
             else:
-                accepted = False
-        elif cp.kind == "posvel":
-            r = (self._rp, self._rp, self._rp)
-            rv = (self._rv, self._rv, self._rv)
-            d2 = core.posvel_mahalanobis(cp.z[0:3], cp.z[3:6], r, rv)
-            if math.isfinite(d2) and d2 <= self._gate * 2.0:
-                core.update_posvel(cp.z[0:3], cp.z[3:6], r, rv)
-            else:
-                accepted = False
+                rv = (self._rv, self._rv, self._rv)
+                d2 = core.posvel_mahalanobis(cp.z[0:3], cp.z[3:6], r, rv)
+                accepted = math.isfinite(d2) and d2 <= self._gate * 2.0
+                if accepted:
+                    core.update_posvel(cp.z[0:3], cp.z[3:6], r, rv)
+            if accepted and p_prior is not None and prev.imu_valid:
+                g = self._bias_gain  # integral action on the innovation z − p⁻
+                bias = (
+                    bias[0] - g * (cp.z[0] - p_prior[0]),
+                    bias[1] - g * (cp.z[1] - p_prior[1]),
+                    bias[2] - g * (cp.z[2] - p_prior[2]),
+                )
+        cp.accel_bias_ned = bias
         if cp.kind != "imu":
             # measurements and coasts carry the input held before them
             cp.accel_ned = prev.accel_ned

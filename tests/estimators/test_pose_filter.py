@@ -9,10 +9,10 @@ import pytest
 
 from drivers.samples import AttitudeSample, ImuSample, OdometrySample, PositionSample
 from estimators.attitude_ekf import AttitudeEkf
-from estimators.common import EstimatorConfigError, UpdateStatus
+from estimators.common import GRAVITY_M_S2, EstimatorConfigError, UpdateStatus
 from estimators.imu_translation import ImuTranslation
 from estimators.pose_filter import PoseFilter
-from kinematics.transforms import from_axis_angle, multiply
+from kinematics.transforms import Q_IDENTITY, from_axis_angle, multiply
 from sitl.bench.estimators_baseline import FilterpyPvCore
 from sitl.evaluate import prediction_goal
 
@@ -258,3 +258,35 @@ def test_a_pose_without_rates_does_not_stop_a_late_gyro(last: str) -> None:
     assert (
         math.degrees(2.0 * math.asin(min(1.0, math.sqrt(d[1] ** 2 + d[2] ** 2 + d[3] ** 2)))) < 0.01
     )
+
+
+def test_the_imus_acceleration_bias_is_learnt_from_the_pose_samples():
+    """Issue 14: a constant accelerometer bias (0.03/−0.02/0.05 m/s², the turn-on class) biases
+    the estimate of a still drone seen by a mocap (0.3 mm white, 100 Hz): 0.05–0.07 mm and
+    2 mm/s. With ``accel_bias_gain`` the bias is learnt from the position innovations and
+    taken out: the last 5 s of 40 s are unbiased within noise."""
+    bias = np.array([0.03, -0.02, 0.05])
+    out = {}
+    for gain in (0.0, 1.0):
+        f = PoseFilter(position_sigma_m=0.0005, accel_bias_gain=gain)
+        rng = np.random.default_rng(0)
+        err = []
+        for k in range(200 * 40):
+            t = 0.005 * k
+            accel = np.array([0.0, 0.0, -GRAVITY_M_S2]) + bias + rng.normal(0.0, 0.03, 3)
+            gyro = rng.normal(0.0, 0.003, 3)
+            f.update(ImuSample(t, t, tuple(accel), tuple(gyro), "frd", "autopilot"))
+            if k % 2 == 0:
+                p = tuple(rng.normal(0.0, 0.0003, 3))
+                f.update(OdometrySample(t, t, p, Q_IDENTITY, None, None, "mocap"))
+            if t > 35.0 and k % 4 == 0:
+                e = f.estimate_at(t)
+                err.append((*e.position_ned_m, *e.velocity_ned_m_s))
+        out[gain] = np.mean(err, axis=0)
+    off, on = out[0.0], out[1.0]
+    # here: off 0.04–0.05 mm and 1.3 mm/s (z: 2 mm/s); on ≤ 0.017 mm (a 5 s mean's noise)
+    # and ≤ 0.11 mm/s
+    assert np.all(np.abs(off[0:3]) > 0.03e-3) and np.all(np.abs(off[3:6]) > 0.7e-3), off
+    assert np.all(np.abs(on[0:3]) < 0.025e-3) and np.all(np.abs(on[3:6]) < 0.3e-3), on
+    with pytest.raises(EstimatorConfigError):
+        PoseFilter(accel_bias_gain=-1.0)
