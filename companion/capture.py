@@ -15,6 +15,13 @@ that holds the point (its pose time): that is where the plate is when the hold b
 command was handled a tick earlier, and in a drone drifting at 3 cm/s the 2.5–5 ms between
 them put the held point 0.1–0.15 mm off where the hold began (issue 14).
 
+Half a second after the hold began, the point is smoothed once more
+(``smoothed_world_point``): from the pose source's samples and the IMU over 2 × 0.5 s
+(``estimators.pose_smoother``), the gyro and the accelerometer carrying the drone's motion
+so that 100 mocap samples average down rather than 20: over eight demo seeds the pose's part
+of the held point's error fell from 0.23/0.21/0.08 to 0.07/0.08/0.05 mm RMS (x/y/z; the
+mocap attitude's noise times the 0.26 m lever arm was most of it).
+
 Which base-frame point: with the load feed-forward on, the servos are driven to stand at their
 reference angles, but a servo standing still stops wherever static friction and its
 quantised error leave it, up to 1.5 encoder ticks off (0.1–0.3 mm at the plate). Its encoder
@@ -29,6 +36,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from estimators.pose_smoother import SMOOTH_HALF_WINDOW_S, Smoothed
 from kinematics import transforms as tf
 from kinematics.transforms import Vec3
 
@@ -42,6 +50,9 @@ __all__ = [
     "REFINE_HALF_WINDOW_S",
     "REFINE_WAIT_S",
     "REFINE_MAX_SHIFT_M",
+    "SMOOTH_HALF_WINDOW_S",
+    "SMOOTH_WAIT_S",
+    "smoothed_world_point",
 ]
 
 
@@ -126,6 +137,24 @@ def refine_world_point(
     if not all(math.isfinite(float(c)) for c in p0):
         return None
     return (float(p0[0]), float(p0[1]), float(p0[2]))
+
+
+SMOOTH_WAIT_S = 0.05  # the IMU's samples arrive 10–20 ms late
+
+
+def smoothed_world_point(
+    p_base_m: Sequence[float],
+    smoothed: Smoothed | None,
+    t_s: float,
+    base_position_frd_m: Sequence[float],
+    q_frd_from_base: Sequence[float],
+) -> Vec3 | None:
+    """The world point (NED, m) of ``p_base_m`` in the smoothed pose at ``t_s`` (position
+    NED, q_ned_from_frd: ``estimators.pose_smoother``); None without one."""
+    if smoothed is None:
+        return None
+    pose = BodyPose(t_s, smoothed[0], smoothed[1])
+    return world_from_base(p_base_m, pose, base_position_frd_m, q_frd_from_base)
 
 
 def held_joint_angles(

@@ -33,7 +33,7 @@ import logging
 import math
 import select
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -43,12 +43,21 @@ from drivers.dynamixel.bus import (
     HardwareAlarmError,
     ServoTimeoutError,
 )
+from estimators.pose_smoother import Smoothed
 from kinematics import transforms as tf
 from kinematics.geometry import Geometry
 from kinematics.transforms import Quat, Vec3
 
 from . import kin
-from .capture import REFINE_HALF_WINDOW_S, REFINE_MAX_SHIFT_M, REFINE_WAIT_S, refine_world_point
+from .capture import (
+    REFINE_HALF_WINDOW_S,
+    REFINE_MAX_SHIFT_M,
+    REFINE_WAIT_S,
+    SMOOTH_HALF_WINDOW_S,
+    SMOOTH_WAIT_S,
+    refine_world_point,
+    smoothed_world_point,
+)
 from .command_handler import ArmCommands
 from .commands import ArmMode, ArmStateReport, CommandResult, GoalFrame, TrajectoryKind
 from .config import Config, working_pose_of
@@ -76,7 +85,10 @@ __all__ = ["ServoPort", "LoopStats", "CompanionService"]
 log = logging.getLogger("companion.service")  # the loop's messages, as before
 
 
-REFINE_AFTER_S = REFINE_HALF_WINDOW_S + REFINE_WAIT_S  # capture → its refinement
+# capture → its refinements: 0, the fit through the estimates; 1, the smoothing of the samples
+REFINE_AFTER_S = (REFINE_HALF_WINDOW_S + REFINE_WAIT_S, SMOOTH_HALF_WINDOW_S + SMOOTH_WAIT_S)
+# a smoothing under way: (p_base, t, the goal it refines, its steps)
+_Smoothing = tuple[Vec3, float, Vec3, Generator[None, None, Smoothed | None]]
 
 
 class ServoPort(Protocol):
@@ -208,9 +220,11 @@ class CompanionService:
         self._lead_s = c.lead_s if c.lead_s >= 0.0 else None
         # a mount change (ARM_MNT_* parameters) waits here for the start of the next tick
         self._pending_mount: tuple[Vec3, tuple[float, float, float, float]] | None = None
-        # a capture to refine once the estimates after it are in: (p_base, t, goal); t is
-        # None until the first tick that holds it
-        self._pending_refine: tuple[Vec3, float | None, Vec3] | None = None
+        # a capture to refine once the samples after it are in: (p_base, t, goal, stage); t
+        # is None until the first tick that holds it; stage indexes REFINE_AFTER_S
+        self._pending_refine: tuple[Vec3, float | None, Vec3, int] | None = None
+        # the smoothing under way, a slice per tick
+        self._smoothing: _Smoothing | None = None
         self._last_goal: Vec3 | None = None
         self._last_tick_s: float | None = None
         self._reconnects_seen = 0
@@ -399,10 +413,10 @@ class CompanionService:
             pose, fresh = self.pose.raw_pose(now)
         self.body_pose, self.pose_fresh = pose, fresh
         if self._pending_refine is not None:
-            p_c, t_c, g_c = self._pending_refine
+            p_c, t_c, g_c, stage = self._pending_refine
             if t_c is None:  # the hold begins on this tick: the point is where the plate is now
-                self._pending_refine = (p_c, pose.t_s if pose is not None else now, g_c)
-            elif now >= t_c + REFINE_AFTER_S:
+                self._pending_refine = (p_c, pose.t_s if pose is not None else now, g_c, stage)
+            elif now >= t_c + REFINE_AFTER_S[stage]:
                 self._refine_capture(now)
         link_ok = True if self.link is None else not bool(getattr(self.link, "link_lost", False))
         # 3. mode → target
@@ -478,6 +492,8 @@ class CompanionService:
         self.stats.ticks += 1
         self.stats.add_compute(t_write - t_begin)
         # 5. telemetry and log
+        if self._smoothing is not None:
+            self._smoothing_slice(now)
         while self.log_events:
             self._event(now, self.log_events.popleft())
         if self.component is not None:
@@ -647,29 +663,67 @@ class CompanionService:
 
     def queue_capture_refinement(self, p_base_m: Vec3, goal_ned_m: Vec3) -> None:
         """Refine the hold point just captured (``companion.capture``) at the pose time of
-        the next tick, the first that holds it, once the estimates on both sides of that
-        instant are in; dropped if the goal changes meanwhile."""
-        self._pending_refine = (p_base_m, None, goal_ned_m)
+        the next tick, the first that holds it: once the estimates on both sides of that
+        instant are in (a fit through them, before that tick's target), then once the pose
+        source's samples and the IMU of ``SMOOTH_HALF_WINDOW_S`` on both sides are (their
+        smoothing, a slice per tick after the servo transaction); each dropped if the goal
+        changes meanwhile."""
+        self._pending_refine = (p_base_m, None, goal_ned_m, 0)
+        self._smoothing = None
 
     def _refine_capture(self, now: float) -> None:
+        """The pending refinement, due now: stage 0 fits the estimates; stage 1 starts the
+        smoothing of the samples (``_smoothing_slice`` finishes it)."""
         assert self._pending_refine is not None
-        p_base, t_c, captured = self._pending_refine
+        p_base, t_c, captured, stage = self._pending_refine
         self._pending_refine = None
         assert t_c is not None
         if self.modes.goal_world_ned_m != captured:
             return  # a new goal or mode since: nothing to refine
+        if stage == 1:
+            steps = self.pose.smoothing(t_c)
+            if steps is None:
+                self._event(now, "hold point not smoothed (no pose samples to smooth)")
+            else:
+                self._smoothing = (p_base, t_c, captured, steps)
+            return
         mount_b, mount_q = self.ctl.base_position_frd_m, self.ctl.q_frd_from_base
         got = refine_world_point(p_base, self.pose.recent, t_c, mount_b, mount_q)
         if got is None:
-            self._event(now, "hold point kept as captured (too few estimates to refine it)")
+            self._event(now, "hold point not refined (too few estimates around it)")
+        else:
+            self._move_hold_point(now, got, captured, "refined", "from the estimates")
+        if self.pose.source != "imu":  # then smoothed from the samples, if there are
+            self._pending_refine = (p_base, t_c, self.modes.goal_world_ned_m, 1)
+
+    def _smoothing_slice(self, now: float) -> None:
+        """One slice of the running smoothing (``estimators.pose_smoother.smoothing_steps``);
+        the last moves the hold point (on the next tick's target)."""
+        assert self._smoothing is not None
+        p_base, t_c, captured, steps = self._smoothing
+        try:
+            next(steps)
             return
-        shift = [got[k] - captured[k] for k in range(3)]
+        except StopIteration as done:
+            smoothed = done.value
+        self._smoothing = None
+        if self.modes.goal_world_ned_m != captured:
+            return  # a new goal or mode since
+        mount_b, mount_q = self.ctl.base_position_frd_m, self.ctl.q_frd_from_base
+        got = smoothed_world_point(p_base, smoothed, t_c, mount_b, mount_q)
+        if got is None:
+            self._event(now, "hold point not smoothed (too few samples around it)")
+            return
+        self._move_hold_point(now, got, captured, "smoothed", "from the pose samples and the IMU")
+
+    def _move_hold_point(self, now: float, got: Vec3, held: Vec3, verb: str, source: str) -> None:
+        shift = [got[k] - held[k] for k in range(3)]
         if max(abs(c) for c in shift) > REFINE_MAX_SHIFT_M:
-            self._event(now, f"hold point kept as captured (refinement off by {shift} m)")
+            self._event(now, f"hold point not {verb} (off by {shift} m)")
             return
         if self.modes.refine_goal_world(got):
             mm = ", ".join(f"{1000 * c:+.2f}" for c in shift)
-            self._event(now, f"hold point refined by ({mm}) mm from the estimates around it")
+            self._event(now, f"hold point {verb} by ({mm}) mm {source} around it")
 
     def forget_frozen_goal(self) -> None:
         """Controller ``off``: drop the base-frame goal frozen on entering HOLD_WORLD; the next

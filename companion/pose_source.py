@@ -3,7 +3,9 @@
 :class:`PoseKeeper` takes every sample the link and the IMU deliver (tick step 1 of
 ``companion.loop``) and feeds those of the configured pose source to the estimator made by
 :func:`make_estimator`; it keeps the latest pose as received (the thesis's way), the
-autopilot's armed and landed state, and the recent fresh estimates (for a capture).
+autopilot's armed and landed state, the recent fresh estimates, and the last
+``SAMPLE_HISTORY_S`` of the pose source's samples and of the IMU beside it (both for a
+capture: ``companion.capture``, ``estimators.pose_smoother``).
 """
 
 from __future__ import annotations
@@ -11,8 +13,11 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
 
 from drivers.samples import (
     AttitudeSample,
@@ -23,17 +28,47 @@ from drivers.samples import (
     OdometrySample,
     PositionSample,
 )
+from estimators.pose_smoother import Smoothed, smoothing_steps
 from kinematics import transforms as tf
 from kinematics.transforms import Vec3
 
 from .config import Config
 from .controller import BodyPose
 
-__all__ = ["PoseKeeper", "make_estimator"]
+__all__ = ["PoseKeeper", "SampleRing", "make_estimator", "SAMPLE_HISTORY_S"]
 
 log = logging.getLogger("companion.service")  # the loop's messages, as before
 
 AP_ORIENTATION_MAX_AGE_S = 0.05  # the autopilot's attitude beside its IMU sample, at most
+SAMPLE_HISTORY_S = 1.5  # raw samples kept for a capture's smoothing (its window and wait)
+
+
+class SampleRing:
+    """The newest rows of ``width`` floats (time first), at most ``capacity``; ``rows()``
+    gives those of the last ``SAMPLE_HISTORY_S`` before the newest, in arrival order.
+    Appending is one row copy: cheap enough for every sample on the loop's thread."""
+
+    def __init__(self, width: int, capacity: int) -> None:
+        self._buf = np.zeros((capacity, width))
+        self._n = 0
+
+    def append(self, row: tuple[float, ...]) -> None:
+        self._buf[self._n % len(self._buf)] = row
+        self._n += 1
+
+    def rows(self) -> NDArray[np.float64]:
+        cap = len(self._buf)
+        if self._n <= cap:
+            out = self._buf[: self._n].copy()
+        else:
+            i = self._n % cap
+            out = np.concatenate((self._buf[i:], self._buf[:i]))
+        if len(out):
+            out = out[out[:, 0] >= out[-1, 0] - SAMPLE_HISTORY_S]
+        return out
+
+    def clear(self) -> None:
+        self._n = 0
 
 
 class PoseKeeper:
@@ -76,6 +111,11 @@ class PoseKeeper:
         self._ap_q: tuple[float, float, float, float] | None = None
         self._ap_q_t = -math.inf
         self.recent: deque[BodyPose] = deque(maxlen=64)  # fresh estimates, for a capture
+        # the pose source's samples and the IMU beside it, for a capture's smoothing; rings
+        # long enough for SAMPLE_HISTORY_S of a 250 Hz pose and a 1 kHz IMU
+        self.attitude_rows = SampleRing(5, 512)  # t, q_ned_from_frd
+        self.position_rows = SampleRing(4, 512)  # t, p NED
+        self.imu_rows = SampleRing(7, 2048)  # t, specific force FRD, rates FRD
 
     def feed(self, s: Any) -> None:
         if isinstance(s, HeartbeatSample):
@@ -95,6 +135,8 @@ class PoseKeeper:
                 use = True
                 self.raw_q, self.raw_q_t, self.raw_q_rx = s.q_ned_from_frd, s.t_s, s.rx_t_s
                 self.raw_p, self.raw_p_t, self.raw_p_rx = s.position_ned_m, s.t_s, s.rx_t_s
+                self.attitude_rows.append((s.t_s, *s.q_ned_from_frd))
+                self.position_rows.append((s.t_s, *s.position_ned_m))
         elif isinstance(s, AttitudeSample):
             # only the configured source's attitude: autopilot, the attitude of the pose;
             # imu, the autopilot's attitude is that of its own IMU, the raw attitude the
@@ -105,10 +147,13 @@ class PoseKeeper:
             if s.source == "autopilot":
                 self._ap_q, self._ap_q_t = s.q_ned_from_frd, s.t_s
             use = src == "autopilot"
+            if use:
+                self.attitude_rows.append((s.t_s, *s.q_ned_from_frd))
         elif isinstance(s, PositionSample):
             if src == "autopilot" and s.source == "autopilot":
                 use = True
                 self.raw_p, self.raw_p_t, self.raw_p_rx = s.position_ned_m, s.t_s, s.rx_t_s
+                self.position_rows.append((s.t_s, *s.position_ned_m))
         elif isinstance(s, ImuSample):
             if s.frame != self.imu_frame:
                 return  # a second IMU stream would feed the filter twice
@@ -126,6 +171,8 @@ class PoseKeeper:
                 # samples (its gyro carries the delayed attitude to now, its accelerometer the
                 # position: a mocap system measures the pose only)
                 use = True
+                if s.frame == "frd":
+                    self.imu_rows.append((s.t_s, *s.accel_m_s2, *s.gyro_rad_s))
         if not use:
             return
         self.n_samples += 1
@@ -151,6 +198,17 @@ class PoseKeeper:
         if abs(s.t_s - self._ap_q_t) > AP_ORIENTATION_MAX_AGE_S:
             return s
         return ImuSample(s.t_s, s.rx_t_s, s.accel_m_s2, s.gyro_rad_s, s.frame, s.source, self._ap_q)
+
+    def smoothing(self, t_s: float) -> Generator[None, None, Smoothed | None] | None:
+        """The steps of the pose's smoothing at ``t_s`` from the pose source's samples and the
+        IMU around it, as they are now (``estimators.pose_smoother.smoothing_steps``: the pose
+        NED, q_ned_from_frd, or None without enough samples); None for the IMU-only source,
+        which has no pose samples."""
+        if self.source == "imu":
+            return None
+        return smoothing_steps(
+            t_s, self.attitude_rows.rows(), self.position_rows.rows(), self.imu_rows.rows()
+        )
 
     def raw_pose(self, now_s: float) -> tuple[BodyPose | None, bool]:
         """The latest pose as received (thesis): (pose, fresh)."""
@@ -210,9 +268,15 @@ def make_estimator(cfg: Config) -> Any:
     # error) blended out over 40 ms, the sample's rates carrying the motion
     # (tests/estimators/test_pose_filter.py); the autopilot's attitude is an EKF's, smooth
     smoothing = 0.04 if cfg.pose.source == "mocap" else 0.0
+    # mocap: the autopilot's IMU's acceleration bias learnt from the mocap (τ ≈ 7 s): the
+    # turn-on bias (0.02 m/s² class) otherwise puts 0.05–0.08 mm into the position and 2 mm/s
+    # into the velocity (issue 14). Not on the autopilot's estimate: an EKF output wanders on
+    # its own, and would be learnt as a bias of the IMU
+    bias_gain = 1.0 if cfg.pose.source == "mocap" else 0.0
     return PoseFilter(
         position_sigma_m=sigma,
         stale_after_s=cfg.safety.pose_stale_s,
         attitude_smoothing_s=smoothing,
         rate_fit_s=0.03,
+        accel_bias_gain=bias_gain,
     )

@@ -11,6 +11,7 @@ import sys
 import time
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from companion.analyze import tracking_series
@@ -50,11 +51,12 @@ def chain(servo_chain):
     return servo_chain((1, 2, 3), load_torque_fn=_load, initial_positions_rad=[math.pi - 0.4] * 3)
 
 
-def _service(chain, tmp_path, *, with_filter=False, **control):
+def _service(chain, tmp_path, *, with_filter=False, source="autopilot", **control):
     """A service on the simulated chain; ``with_filter``: with the pose filter the composition
-    root gives ours (without it ours reads the raw pose)."""
+    root gives ours (without it ours reads the raw pose); ``source``: the pose source."""
     cfg = parse_config(
         {
+            "pose": {"source": source},
             # the simulated chain shares this process (and 2 cores): its replies can be a
             # scheduler slice late, which real XM430s never are
             "servos": {"port": chain.port, "timeout_s": 0.02},
@@ -251,6 +253,38 @@ def test_pose_keeper_keeps_to_the_configured_source_attitude():
     pa.feed(ImuSample(3.0, 3.0, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0), "frd", "autopilot"))
     pa.feed(AttitudeSample(3.001, 3.001, q_ap, (0.0, 0.0, 0.0), "autopilot"))
     assert pa.raw_pose(3.002)[0].q_ned_from_frd == q_ap
+
+
+def test_pose_keeper_keeps_the_configured_source_samples_for_a_capture():
+    """Issue 14: the samples a capture is smoothed from are the configured source's only (the
+    autopilot's odometry and attitude are not the mocap's; a second IMU stream is not the
+    autopilot's), the newest SAMPLE_HISTORY_S of them, through the rings' wrap-around."""
+    from companion.pose_source import SAMPLE_HISTORY_S, PoseKeeper, SampleRing
+    from drivers.samples import AttitudeSample, ImuSample, OdometrySample
+
+    q = (1.0, 0.0, 0.0, 0.0)
+    pk = PoseKeeper("mocap", None, stale_s=0.1)
+    for k in range(300):  # 3 s at 100 Hz, of which the last SAMPLE_HISTORY_S are kept
+        t = 0.01 * k
+        pk.feed(OdometrySample(t, t, (t, 0.0, 0.0), q, None, None, "mocap"))
+        pk.feed(OdometrySample(t, t, (9.0, 9.0, 9.0), q, None, None, "autopilot"))
+        pk.feed(AttitudeSample(t, t, (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 0.0), "autopilot"))
+        pk.feed(ImuSample(t, t, (0.0, 0.0, -9.8), (0.0, 0.0, 0.1), "frd", "autopilot"))
+        pk.feed(ImuSample(t, t, (1.0, 0.0, -9.8), (0.0, 0.0, 0.0), "imu", "xsens"))
+    pos, att, imu = pk.position_rows.rows(), pk.attitude_rows.rows(), pk.imu_rows.rows()
+    assert pos[:, 1] == pytest.approx(pos[:, 0])  # the mocap's positions only
+    assert np.all(att[:, 1] == 1.0)  # the mocap's attitude, never the autopilot's
+    assert np.all(imu[:, 1] == 0.0) and np.all(imu[:, 6] == 0.1)  # the autopilot's IMU only
+    for rows in (pos, att, imu):
+        assert rows[-1, 0] == pytest.approx(2.99)
+        assert rows[0, 0] == pytest.approx(2.99 - SAMPLE_HISTORY_S, abs=0.011)
+    # a ring that wrapped: still the newest rows, oldest first
+    ring = SampleRing(2, 8)
+    for k in range(21):
+        ring.append((0.1 * k, float(k)))
+    assert list(ring.rows()[:, 1]) == list(range(13, 21))
+    ring.clear()
+    assert len(ring.rows()) == 0
 
 
 def test_exception_in_the_loop_torques_off_even_with_stop_policy_hold(chain, tmp_path):

@@ -383,6 +383,80 @@ def test_hold_current_takes_the_servos_encoders_into_account(chain, tmp_path):  
         assert math.dist(got["disagrees"], got["agrees"]) > 1e-4
 
 
+class _MocapAndImu:
+    """A still, level drone at the origin as a mocap system (100 Hz, 0.3 mm and 0.05° white
+    noise, 5 ms late) and the autopilot's IMU (200 Hz, 0.03 m/s² and 0.003 rad/s white
+    noise, 10 ms late) report it."""
+
+    def __init__(self, t0: float, duration_s: float, seed: int) -> None:
+        import numpy as np
+
+        from drivers.samples import ImuSample
+        from estimators.common import GRAVITY_M_S2, integrate_quat
+
+        rng = np.random.default_rng(seed)
+        self.pending: list = []
+        for k in range(int(duration_s * 100)):
+            t = t0 + 0.01 * k
+            p = tuple(rng.normal(0.0, 0.0003, 3))
+            q = integrate_quat(Q, tuple(rng.normal(0.0, math.radians(0.05), 3)), 1.0)
+            self.pending.append(OdometrySample(t, t + 0.005, p, q, None, None, "mocap"))
+        for k in range(int(duration_s * 200)):
+            t = t0 + 0.005 * k + 0.002
+            f = tuple(rng.normal(0.0, 0.03, 3) + (0.0, 0.0, -GRAVITY_M_S2))
+            w = tuple(rng.normal(0.0, 0.003, 3))
+            self.pending.append(ImuSample(t, t + 0.01, f, w, "frd", "autopilot"))
+        self.pending.sort(key=lambda s: s.rx_t_s)
+
+    def __call__(self, now: float) -> list:
+        n = sum(1 for s in self.pending if s.rx_t_s <= now)
+        out, self.pending = self.pending[:n], self.pending[n:]
+        return out
+
+
+@pytest.mark.slow
+def test_the_hold_point_is_smoothed_from_the_mocap_and_the_imu_around_it(chain, tmp_path):  # noqa: F811
+    """Issue 14: half a second after the hold began the point is smoothed once more, from the
+    mocap samples and the IMU of ±0.5 s around that instant (``estimators.pose_smoother``):
+    100 samples rather than the 20 the first refinement fits; the hold stays in HOLD_WORLD.
+    Over eight noise draws the smoothed point is 40 % nearer the truth than the refined one
+    on average, and always within 0.2 mm of it."""
+    from companion.controller import world_from_base
+
+    refined_err, smoothed_err = [], []
+    for seed in range(8):
+        svc, tl = _service(chain, tmp_path / str(seed), with_filter=True, source="mocap")
+        t0, dt = 1000.0, 0.005
+        svc.poll_samples = _MocapAndImu(t0, 2.5, seed)
+        t = t0
+        while t < t0 + 1.0:
+            svc.tick(t)
+            t += dt
+        assert svc.hold_current().ok
+        t_hold = t
+        p_base = svc.working_pose_m  # from STOWED the hold is taken at the working pose
+        truth = world_from_base(
+            p_base, _still_pose(), svc.ctl.base_position_frd_m, svc.ctl.q_frd_from_base
+        )
+        while t < t_hold + 0.3:  # the first refinement (0.13 s), not yet the smoothing
+            svc.tick(t)
+            t += dt
+        refined = svc.modes.goal_world_ned_m
+        while t < t_hold + 0.8:
+            svc.tick(t)
+            t += dt
+        svc.close()
+        events = _events(tl)
+        assert svc.modes.mode == ArmMode.HOLD_WORLD
+        assert sum("hold point refined" in e for e in events) == 1, events
+        assert sum("hold point smoothed" in e for e in events) == 1, events
+        refined_err.append(math.dist(refined, truth))
+        smoothed_err.append(math.dist(svc.modes.goal_world_ned_m, truth))
+    # here: refined 0.11–0.32 mm, smoothed 0.05–0.15 mm (0.42 × on average)
+    assert max(smoothed_err) < 0.0002, smoothed_err
+    assert sum(smoothed_err) < 0.6 * sum(refined_err), (smoothed_err, refined_err)
+
+
 def _still_pose():
     from companion.controller import BodyPose
 
