@@ -25,8 +25,13 @@ mocap attitude's noise times the 0.26 m lever arm was most of it).
 Which base-frame point: with the load feed-forward on, the servos are driven to stand at their
 reference angles, but a servo standing still stops wherever static friction and its
 quantised error leave it, up to 1.5 encoder ticks off (0.1–0.3 mm at the plate). Its encoder
-says which tick it is in: ``held_joint_angles`` takes the reference where the encoder agrees
-and the nearest edge of the encoder's tick where it does not.
+says which tick it is in: ``held_joint_angles`` takes the reference where the encoder agrees,
+and the centre of the encoder's tick where it does not. (The nearest edge of the tick, as
+until issue 14's last session, assumed the servo stopped as near its reference as the reading
+allows; servos coming to rest against friction stop past it — 0.2–0.7 ticks on every demo
+seed — and the edge left the held point 0.06–0.11 mm high in z on all of them. Rescored on
+the same 15 runs, the centre kept every axis within 0.35 × the thesis's way, worst 0.33; the
+edge missed one, 0.354.)
 """
 
 from __future__ import annotations
@@ -162,10 +167,11 @@ def held_joint_angles(
 ) -> Vec3:
     """The joint angles (rad) where servos told to stand at ``theta_ref_rad`` stand, given
     their encoders' reading ``theta_meas_rad`` (whole ticks of ``tick_rad``): the shaft is
-    within half a tick of the reading, so each reference is clipped into that interval (kept
-    where the encoder agrees with it, moved to the interval's nearer edge where not)."""
+    within half a tick of the reading. Where the reference lies in that interval, the servo
+    stands where it was driven: the reference (finer than a tick). Where it does not, the
+    servo did not get there and the reading is all that is known: the tick's centre."""
     half = 0.5 * tick_rad
     out = [
-        min(max(r, m - half), m + half) for r, m in zip(theta_ref_rad, theta_meas_rad, strict=True)
+        r if abs(r - m) <= half else m for r, m in zip(theta_ref_rad, theta_meas_rad, strict=True)
     ]
     return (out[0], out[1], out[2])

@@ -82,7 +82,7 @@ def test_no_refinement_without_samples_on_both_sides():
 
 def test_held_joint_angles_keep_the_reference_where_the_encoder_agrees():
     """A servo standing still is within half a tick of its encoder's reading: the reference
-    where it lies inside that interval, else the interval's nearer edge (known numbers)."""
+    where it lies inside that interval, else the reading, the tick's centre (known numbers)."""
     from companion.capture import held_joint_angles
 
     tick = 2 * math.pi / 4096
@@ -90,5 +90,7 @@ def test_held_joint_angles_keep_the_reference_where_the_encoder_agrees():
     meas = (0.5 + 0.3 * tick, 0.5 + 2.0 * tick, 0.5 - 1.2 * tick)
     got = held_joint_angles(ref, meas, tick)
     assert got[0] == 0.5  # the encoder agrees: the reference, finer than a tick
-    assert math.isclose(got[1], 0.5 + 1.5 * tick)  # ref below the reading's tick
-    assert math.isclose(got[2], 0.5 - 0.7 * tick)  # ref above it
+    assert got[1] == meas[1]  # ref below the reading's tick: where in it, the reading's centre
+    assert got[2] == meas[2]  # ref above it
+    near_edge = held_joint_angles(ref, (0.5 + 0.49 * tick, 0.5 - 0.49 * tick, 0.5), tick)
+    assert near_edge == ref  # just inside the interval the reference still agrees

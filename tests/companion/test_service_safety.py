@@ -342,7 +342,8 @@ def test_the_hold_point_is_where_the_plate_is_on_the_first_tick_that_holds_it(ch
 def test_hold_current_takes_the_servos_encoders_into_account(chain, tmp_path):  # noqa: F811
     """Issue 14: with the load feed-forward (ours), the held base point is where the servos
     stand: the reference angles where the encoders agree with them (within half a tick), else
-    the edge of the encoder's tick. Without it (the thesis's way), the commanded target."""
+    the encoder's reading (its tick's centre). Without it (the thesis's way), the commanded
+    target."""
     from companion import kin
 
     tick = 2 * math.pi / 4096
@@ -378,7 +379,7 @@ def test_hold_current_takes_the_servos_encoders_into_account(chain, tmp_path):  
                 assert math.dist(got[name], target) < 1e-9, (name, got[name], target)
             continue
         assert math.dist(got["agrees"], kin.fk(svc.geometry, ref)) < 1e-6
-        moved = (ref[0] + 1.5 * tick, ref[1], ref[2] - 0.7 * tick)
+        moved = (ref[0] + 2.0 * tick, ref[1], ref[2] - 1.2 * tick)
         assert math.dist(got["disagrees"], kin.fk(svc.geometry, moved)) < 1e-6
         assert math.dist(got["disagrees"], got["agrees"]) > 1e-4
 
