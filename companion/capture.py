@@ -36,12 +36,11 @@ edge missed one, 0.354.)
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
 
-from estimators.pose_smoother import SMOOTH_HALF_WINDOW_S, Smoothed
+from estimators.pose_smoother import SMOOTH_HALF_WINDOW_S, Smoothed, fit_at_zero
 from kinematics import transforms as tf
 from kinematics.transforms import Vec3
 
@@ -135,13 +134,7 @@ def refine_world_point(
     before = sum(1 for d in ts if d < 0.0)
     if before < _MIN_EACH_SIDE or len(ts) - before < _MIN_EACH_SIDE:
         return None
-    tau = np.asarray(ts) / half_window_s  # scaled: a well-conditioned fit
-    a = np.column_stack([np.ones_like(tau), tau, tau * tau])
-    coef, *_ = np.linalg.lstsq(a, np.asarray(pts), rcond=None)
-    p0 = coef[0]
-    if not all(math.isfinite(float(c)) for c in p0):
-        return None
-    return (float(p0[0]), float(p0[1]), float(p0[2]))
+    return fit_at_zero(np.asarray(ts), np.asarray(pts), 2, half_window_s)
 
 
 SMOOTH_WAIT_S = 0.05  # the IMU's samples arrive 10–20 ms late

@@ -41,6 +41,7 @@ from kinematics.transforms import Quat, Vec3, rotation_matrices
 __all__ = [
     "smoothed_pose_at",
     "smoothing_steps",
+    "fit_at_zero",
     "Smoothed",
     "SMOOTH_HALF_WINDOW_S",
     "MAX_IMU_GAP_S",
@@ -207,7 +208,7 @@ def _attitude(
             lag = float(coef[6]) / scale
             if not (math.isfinite(lag) and abs(lag) <= MAX_IMU_LAG_S):
                 lag = 0.0
-    a_att = _fit_at_zero(ta, vecs, 1, w_s)
+    a_att = fit_at_zero(ta, vecs, 1, w_s)
     if a_att is None:
         return None
     q_ref = tuple(float(c) for c in carried[i_ref])
@@ -239,7 +240,7 @@ def _position(
     keep = _inliers(tp, rest, 2, w_s, OUTLIER_M)
     if int(np.count_nonzero(keep)) < 2 * MIN_EACH_SIDE:
         return None
-    a_pos = _fit_at_zero(tp[keep], rest[keep], 2, w_s)
+    a_pos = fit_at_zero(tp[keep], rest[keep], 2, w_s)
     if a_pos is None:
         return None
     return (a_pos[0] + s_0[0], a_pos[1] + s_0[1], a_pos[2] + s_0[2])
@@ -333,10 +334,12 @@ def _inliers(
     return keep
 
 
-def _fit_at_zero(
+def fit_at_zero(
     taus: NDArray[np.float64], ys: NDArray[np.float64], degree: int, scale_s: float
 ) -> Vec3 | None:
-    """The least-squares polynomial of ``degree`` in τ through the 3-vectors ``ys``, at τ = 0."""
+    """The least-squares polynomial of ``degree`` in τ through the 3-vectors ``ys``, at τ = 0
+    (τ scaled by ``scale_s``); None if not finite. Also the capture's fit through the
+    estimates (``companion.capture.refine_world_point``)."""
     c = _polyfit(taus, ys, degree, scale_s)[0]
     if not _finite(float(c[0]), float(c[1]), float(c[2])):
         return None
