@@ -26,7 +26,6 @@ import collections
 import errno
 import json
 import logging
-import math
 import os
 import signal
 import sys
@@ -37,10 +36,11 @@ from typing import Any
 from companion.config import Config, config_to_dict, working_pose_of
 from companion.control.arm_api import ArmMode
 from companion.control.arm_commands import ArmCommands
-from companion.control.controller import ControllerSettings, servo_stiffness_nm_rad
+from companion.control.controller import ControllerSettings
 from companion.control.loop import ControlLoop, LoopStats, ServoPort
 from companion.control.modes import ModeMachine, ModeSettings
 from companion.control.pose_source import PoseKeeper, make_estimator
+from companion.control.servo_ff import servo_model_ff
 from companion.control.touch import DATASHEET_STALL_CURRENT_A, TouchSession, TouchSettings
 from companion.logs.ticklog import TickLogWriter, TlogWriter
 from companion.logs.writer import WriterThread
@@ -155,7 +155,7 @@ def build_loop(cfg: Config, servos: ServoPort, *, estimator: Any = None, **kw: A
         joint_max_rad=cfg.servos.joint_max_rad,
         feedforward=c.feedforward and ours,
         motion_limit=c.controller != "thesis",  # the thesis's way has no limiter
-        **(_servo_model_ff(cfg) if ours else {}),
+        **(servo_model_ff(cfg) if ours else {}),
     )
     modes = ModeMachine(
         ModeSettings(
@@ -195,32 +195,6 @@ def build_loop(cfg: Config, servos: ServoPort, *, estimator: Any = None, **kw: A
 def _kt(cfg: Config) -> float:
     """The servos' torque per ampere (N·m/A) from the datasheet's stall point."""
     return cfg.servos.stall_torque_nm / DATASHEET_STALL_CURRENT_A
-
-
-def _servo_model_ff(cfg: Config) -> dict[str, Any]:
-    """Feed-forward terms from the servo model: K = stiffness of the position loop,
-    τ₁ = b/K with b = τ_stall/ω_no_load (back-EMF) less what the servos' own FF1 takes up
-    (FF1/4 PWM per pulse/ms of the profile's velocity), τ₂ = J/K (rotor inertia)."""
-    s, c = cfg.servos, cfg.control
-    # the mean joint's stiffness (the model's terms are one for all three)
-    k = servo_stiffness_nm_rad(sum(s.position_p_gain) / 3.0, s.stall_torque_nm)
-    if k <= 0.0:
-        return {
-            "servo_lag_s": max(c.servo_lag_s, 0.0),
-            "servo_accel_ff_s2": max(c.servo_accel_ff_s2, 0.0),
-        }
-    b = s.stall_torque_nm / (s.no_load_speed_rpm * 2.0 * math.pi / 60.0)
-    if min(s.profile_velocity) > 0:  # FF1 on the profile's velocity takes up part of the lag
-        ff1 = sum(s.feedforward_1st_gain) / 3.0
-        b = max(0.0, b - (ff1 / 4.0) * (s.stall_torque_nm / 885.0) * 1e-3 * 4096 / (2 * math.pi))
-    return {
-        "servo_lag_s": c.servo_lag_s if c.servo_lag_s >= 0.0 else b / k,
-        "servo_accel_ff_s2": (
-            c.servo_accel_ff_s2 if c.servo_accel_ff_s2 >= 0.0 else s.rotor_inertia_kg_m2 / k
-        ),
-        "servo_stiffness_nm_rad": k if c.load_feedforward else 0.0,
-        "friction_nm": s.friction_nm if c.load_feedforward else 0.0,
-    }
 
 
 def build_service(cfg: Config, *, log_dir: str | None = None) -> ControlLoop:

@@ -176,6 +176,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "--servo-ids", type=_servo_ids, default="1,2,3", help="ids of the simulated servos"
     )
     w.add_argument("--servo-baud", type=int_in(9600, 4_500_000), default=1_000_000)
+    w.add_argument(
+        "--servo-draw",
+        type=int_in(0, 2**31 - 1),
+        default=None,
+        metavar="SEED",
+        help="draw each servo's motor and friction figures from SEED, as `sitl servos --draw` "
+        "(default: the datasheet's)",
+    )
     w.add_argument("--no-servos", action="store_true", help="no simulated servo chain")
     w.add_argument("--no-imu", action="store_true", help="no simulated IMU")
     w.add_argument(
@@ -315,7 +323,7 @@ def _world(args: argparse.Namespace) -> int:
         from sitl.world import make_servo_chain
 
         chain, servo_port, note = make_servo_chain(
-            world, args.servo_ids, args.servo_baud, serve_in_thread=False
+            world, args.servo_ids, args.servo_baud, serve_in_thread=False, draw=args.servo_draw
         )
         if chain is not None:
             world.servos = chain
@@ -340,6 +348,7 @@ def _world(args: argparse.Namespace) -> int:
         "flavor": args.flavor,
         "boot_monotonic_s": fc.boot_t_s,
         "clock_rate": fc.clock_rate,
+        "servo_draw": args.servo_draw,
     }
     if notes:
         ready["notes"] = notes

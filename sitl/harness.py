@@ -202,9 +202,11 @@ def world_args(
     mocap_hz: float | None = None,
     mount: bool = True,
     imu: bool = True,
+    servo_draw: int | None = None,
 ) -> list[str]:
     """`sitl world` with the demo's settings: airborne 5 m, servo bus at 4 Mbaud, the demo's
-    mount (``mount=False``: the world's default), ``--duration`` as given."""
+    mount (``mount=False``: the world's default), ``--duration`` as given; ``servo_draw``:
+    the servos' figures drawn from that seed (``--servo-draw``)."""
     args = ["sitl", "world"]
     if flavor is not None:
         args += ["--flavor", flavor]
@@ -215,6 +217,8 @@ def world_args(
         args += ["--mocap-hz", f"{mocap_hz:g}"]
     if not imu:
         args += ["--no-imu"]
+    if servo_draw is not None:
+        args += ["--servo-draw", str(servo_draw)]
     if mount:
         args += ["--mount", ",".join(str(v) for v in (*MOUNT_FRD_M, *Q_FRD_FROM_BASE))]
     return [*args, "--duration", str(duration_s)]

@@ -546,10 +546,17 @@ def _reader(fc: FlightController | None, link: UdpLink) -> Callable[[], None]:
 
 # ----------------------------------------------------------------------------- plug-ins
 def make_servo_chain(
-    world: World, ids_text: str, baudrate: int, *, serve_in_thread: bool = True
+    world: World,
+    ids_text: str,
+    baudrate: int,
+    *,
+    serve_in_thread: bool = True,
+    draw: int | None = None,
 ) -> tuple[Any, str | None, str]:
     """The simulated servo chain of ``sitl.servos`` on a pty, or (None, None, why).
-    ``serve_in_thread=False``: ``run_realtime`` serves its pty in its own select."""
+    ``serve_in_thread=False``: ``run_realtime`` serves its pty in its own select. ``draw``:
+    each servo's figures drawn from that seed (``draw_motor_params``, the same chain as
+    ``sitl servos --draw``), else the datasheet's."""
     try:
         ids = [int(v) for v in ids_text.split(",")]
     except ValueError:
@@ -561,9 +568,14 @@ def make_servo_chain(
 
     if len(ids) != 3:
         return None, None, "the Delta arm needs exactly 3 servo ids"
+    motors = None
+    if draw is not None:
+        from sitl.servos.model import draw_motor_params
+
+        motors = draw_motor_params(draw, len(ids), 1030)
     chain = SimulatedServoChain(
         ids, baudrate=baudrate, model_number=1030, clock=time.monotonic,
-        load_torque_fn=world.servo_load_torques_nm,
+        load_torque_fn=world.servo_load_torques_nm, motors=motors,
     )  # fmt: skip
     # Present Current with each servo's own torque law and the reading's noise
     from sitl.servos.current import CurrentSense

@@ -48,6 +48,7 @@ import numpy as np
 from companion.control.trajectories import THESIS_SINUSOID, min_jerk
 from companion.offline import tune_fit as tf
 from companion.offline.tune_bus import FACTORY, FAR_RAD, ServoIO, Trace, TuneFault
+from companion.offline.tune_ours import FeedForwardPath, choose_common_gains
 from drivers.dynamixel.bus import DynamixelError
 from drivers.dynamixel.control_table import SUPPORTED_MODELS, XM430
 from kinematics import dynamics
@@ -82,6 +83,11 @@ class TuneSettings:
     verify_factory: bool = True
     models: tuple[int, ...] = SUPPORTED_MODELS
     target: tf.Target = field(default_factory=tf.Target)
+    # "thesis": the verification goals streamed as they are (the thesis's way);
+    # "ours": with ours' feed-forward at the gains tried (``feedforward``: the three
+    # servos' gains → ``companion.control.servo_ff.servo_model_ff`` of the config)
+    controller: str = "thesis"
+    feedforward: Callable[[Sequence[tf.PidGains]], dict[str, float]] | None = None
 
 
 def _smoothstep(x: float) -> float:
@@ -251,6 +257,47 @@ class Tuner(ServoIO):
 
         return 2 * fade + hold, goal_at, (fade, fade + hold)
 
+    def for_controller(
+        self,
+        plan: Any,
+        gains: Sequence[tf.PidGains],
+        *,
+        step: bool = False,
+        lag_s: float | None = None,
+    ) -> Any:
+        """``plan`` as the configured controller sends it at ``gains``: the thesis's way
+        as planned; ours with its feed-forward θ + τ₁θ̇ + τ₂θ̈ + (τ_load + τ_fric)/K
+        (``ControllerSettings``; θ̇, θ̈ by central differences of the planned path; a
+        step's path has none, so only its holding load); ``lag_s``: τ₁ as chosen, else
+        the service's own from the gains)."""
+        ff = self.s.feedforward
+        if self.s.controller != "ours" or ff is None:
+            return plan
+        terms = ff(gains)
+        if lag_s is not None:
+            terms = {**terms, "servo_lag_s": lag_s}
+        dur, goal_at, window = plan
+
+        def goal_ff(t: float) -> tuple[Sequence[float], tuple[float, float, float]]:
+            path = self.ff_path(goal_at, [t], step)
+            return [float(v) for v in path.goals(terms)[0]], goal_at(t)[1]
+
+        return dur, goal_ff, window
+
+    def ff_path(self, goal_at: Any, ts: Sequence[float], step: bool = False) -> FeedForwardPath:
+        """The planned joint path at ``ts`` with its rates and accelerations (central
+        differences, ±2.5 ms; none on a step's path) and the arm's load along it."""
+        h = 2.5e-3
+        th = np.array([goal_at(t)[0] for t in ts], float)
+        if step:
+            wd = ac = np.zeros_like(th)
+        else:
+            lo = np.array([goal_at(t - h)[0] for t in ts], float)
+            hi = np.array([goal_at(t + h)[0] for t in ts], float)
+            wd, ac = (hi - lo) / (2 * h), (hi - 2 * th + lo) / (h * h)
+        load = np.array([self.arm_torques(a, w, b) for a, w, b in zip(th, wd, ac, strict=True)])
+        return FeedForwardPath(th, wd, ac, load)
+
     def predict(
         self,
         fits: Sequence[tf.JointFit],
@@ -367,13 +414,18 @@ class Tuner(ServoIO):
         }
 
     def verify_set(
-        self, fits: Sequence[tf.JointFit], gains: Sequence[tf.PidGains], work: Sequence[float]
+        self,
+        fits: Sequence[tf.JointFit],
+        gains: Sequence[tf.PidGains],
+        work: Sequence[float],
+        lag_s: float | None = None,
     ) -> dict[str, Any]:
         out: dict[str, Any] = {"gains": [g.as_dict() for g in gains]}
         self.write_gains(gains)
         self.move_to(work)
-        out["step"] = self.verify(fits, gains, self.step_plan())
-        sin = self.sinusoid_plan()
+        step = self.for_controller(self.step_plan(), gains, step=True, lag_s=lag_s)
+        out["step"] = self.verify(fits, gains, step)
+        sin = self.for_controller(self.sinusoid_plan(), gains, lag_s=lag_s)
         self.move_to(sin[1](0.0)[0])
         out["sinusoid"] = self.verify(fits, gains, sin)
         return out
@@ -420,23 +472,42 @@ class Tuner(ServoIO):
         self._goal_pwm(round(self.pwm_limit))  # verified at the full PWM, as the service runs
         sin, step = self.sinusoid_plan(), self.step_plan()
         chosen, predicted = [], []
+        lag_s: float | None = None  # ours' τ₁, chosen with its gains
         ts_s, goals_s, _ = self.predict(fits, [FACTORY] * 3, sin)
         ts_t, goals_t, _ = self.predict(fits, [FACTORY] * 3, step)
         edge = [k for k, t in enumerate(ts_t) if t < _STEP_BACK_S]  # the step down only
         ts_t, goals_t = [ts_t[k] for k in edge], [goals_t[k] for k in edge]
-        for j in range(3):
-            gj = [g[j] for g in goals_s]
-            gt = [g[j] for g in goals_t]
-            g, pr = tf.choose_gains(
-                fits[j],
-                (ts_s, gj, self._disturbance(fits[j], j, ts_s, goals_s)),
-                (ts_t, gt, gt[0], self._disturbance(fits[j], j, ts_t, goals_t)),
+        if s.controller == "ours" and s.feedforward is not None:  # one set for the three
+            common, lag_s, figs = choose_common_gains(
+                fits,
+                self.ff_path(sin[1], ts_s),
+                ts_s,
+                [self._disturbance(fits[j], j, ts_s, goals_s) for j in range(3)],
+                [
+                    (ts_t, [g[j] for g in goals_t], goals_t[0][j],
+                     self._disturbance(fits[j], j, ts_t, goals_t))
+                    for j in range(3)
+                ],
+                s.feedforward,
                 target=s.target,
                 pwm_limit=self.pwm_limit,
                 current=FACTORY,
-            )
-            chosen.append(g)
-            predicted.append(pr)
+            )  # fmt: skip
+            chosen, predicted = [common] * 3, figs
+        else:  # the thesis's way: each servo its own
+            for j in range(3):
+                gj = [g[j] for g in goals_s]
+                gt = [g[j] for g in goals_t]
+                g, pr = tf.choose_gains(
+                    fits[j],
+                    (ts_s, gj, self._disturbance(fits[j], j, ts_s, goals_s)),
+                    (ts_t, gt, gt[0], self._disturbance(fits[j], j, ts_t, goals_t)),
+                    target=s.target,
+                    pwm_limit=self.pwm_limit,
+                    current=FACTORY,
+                )
+                chosen.append(g)
+                predicted.append(pr)
         self.log(
             "chosen: "
             + ", ".join(
@@ -452,7 +523,7 @@ class Tuner(ServoIO):
                 f_res["sinusoid"],
             )
         self.log("verify: tuned gains")
-        t_res = self.verify_set(fits, chosen, work)
+        t_res = self.verify_set(fits, chosen, work, lag_s)
         verified["step"]["tuned"], verified["sinusoid"]["tuned"] = t_res["step"], t_res["sinusoid"]
         self.move_to(work)
         tuned_e = _norm(verified["sinusoid"]["tuned"]["rmse_m"])
@@ -469,7 +540,10 @@ class Tuner(ServoIO):
         return {
             "accepted": accepted,
             "duration_s": self.clock() - t_start,
-            "gains": [{"id": sid, **g.as_dict()} for sid, g in zip(s.ids, chosen, strict=True)],
+            "gains": [
+                {"id": sid, **g.as_dict(), **({} if lag_s is None else {"servo_lag_s": lag_s})}
+                for sid, g in zip(s.ids, chosen, strict=True)
+            ],
             "found_gains": [{"id": sid, **self.found_gains(sid).as_dict()} for sid in s.ids],
             "identified": [
                 {
@@ -492,8 +566,14 @@ class Tuner(ServoIO):
             ],
             "predicted": [{"id": sid, **pr} for sid, pr in zip(s.ids, predicted, strict=True)],
             "verified": verified,
+            "controller": s.controller,
             "target": {
-                "objective": "least predicted RMS joint error on the verification sinusoid",
+                "objective": "least predicted RMS joint error on the verification sinusoid"
+                + (
+                    " as ours sends it (its feed-forward at each candidate's gains)"
+                    if s.controller == "ours"
+                    else " streamed as planned (the thesis's way)"
+                ),
                 "max_overshoot": s.target.max_overshoot,
                 "max_position_d_gain": s.target.max_d,
             },

@@ -101,6 +101,21 @@ def _run(args: argparse.Namespace) -> int:
             print(f"servos tune: {name} must be in [{lo}, {hi}], got {v}", file=sys.stderr)
             return 2
     s = cfg.servos
+    feedforward = None
+    if args.controller == "ours":
+        from dataclasses import replace
+
+        from companion.control.servo_ff import servo_model_ff
+
+        def feedforward(gains: Any) -> dict[str, float]:
+            sv = replace(
+                s,
+                position_p_gain=tuple(g.position_p_gain for g in gains),
+                feedforward_1st_gain=tuple(g.feedforward_1st_gain for g in gains),
+                profile_velocity=tuple(g.profile_velocity for g in gains),
+            )
+            return servo_model_ff(replace(cfg, servos=sv))
+
     settings = TuneSettings(
         ids=s.ids,
         zero_offset_ticks=s.zero_offset_ticks,
@@ -115,6 +130,8 @@ def _run(args: argparse.Namespace) -> int:
         verify_factory=not args.no_factory,
         max_deviation_rad=args.max_deviation_rad,
         models=s.model_numbers,
+        controller=args.controller,
+        feedforward=feedforward,
     )
     port = args.port or s.port
     baud = args.baud or s.baud
@@ -174,6 +191,13 @@ def register(servos: argparse._SubParsersAction) -> None:  # type: ignore[type-a
         default=0.2,
         help="stop when a joint is this far (plus half its predicted tracking error) from "
         "where the model predicted it (0.2)",
+    )
+    sp.add_argument(
+        "--controller",
+        choices=("thesis", "ours"),
+        default="thesis",
+        help="the controller the gains are for: the thesis's way streams the goals as they "
+        "are, ours adds its feed-forward (default: thesis)",
     )
     sp.add_argument(
         "--no-factory", action="store_true", help="verify the tuned gains only (a re-run)"

@@ -91,6 +91,7 @@ def run_demo_cli(args: argparse.Namespace) -> int:
             view=view,
             foxglove=foxglove,
             log_format=args.log_format,
+            gains=args.gains,
         )
     except HarnessError as e:
         print(f"delta-companion demo: {e}", file=sys.stderr)

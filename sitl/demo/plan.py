@@ -26,6 +26,7 @@ from .runs import (
     run_one,
 )
 from .score import band_ratios, ratio, score_fk_vs_truth, score_hold, score_tracking
+from .tuning import config_extra, tune_for, tuning_summary
 
 RUN_OVERHEAD_S = 12.0  # a run's start-up and shutdown beyond its settle and scored window
 
@@ -100,7 +101,7 @@ def run_plan(
                 f.cancel()
             raise
         for sp, f in futures:
-            key = f"{sp.scenario}-{sp.pose_source}-{sp.controller}"
+            key = sp.key
             try:
                 results[key] = f.result()
             except HarnessError as e:
@@ -139,7 +140,12 @@ def run_demo(
     view: str | None = None,
     foxglove: str | None = None,
     log_format: str = "jsonl",
+    gains: str = "factory",
 ) -> dict[str, Any]:
+    """The plan for ``scenarios`` run and scored. Every world's servos are drawn from
+    ``seed``. ``gains``: factory (the servos' own), tuned (hold_world and tracking with
+    each controller at the gains ``servos tune`` chose for it, as ``hold_world_tuned`` /
+    ``tracking_tuned``) or both."""
     from companion.offline.analyze import THESIS_TABLES
 
     t_start = time.monotonic()
@@ -150,8 +156,21 @@ def run_demo(
         "duration_s": duration_s,
         "flavor": flavor,
         "parallel": parallel,
+        "gains": gains,
+        "servo_draw": seed,
     }
     results: dict[str, RunResult] = {}
+    tuned_cfg: dict[str, str] = {}
+    want_tuned = gains != "factory" and ("hold_world" in scenarios or "tracking" in scenarios)
+    if want_tuned:  # on the bench first, as a builder would: each controller its own gains
+        summary["tuning"] = {}
+        for c in ("thesis", "ours"):
+            if progress:
+                progress(f"tuning the servos for {c} (servos tune on a chain drawn from {seed})")
+            rep = tune_for(c, seed, out / "tuning")
+            tuned_cfg[c] = json.dumps(config_extra(rep))
+            summary["tuning"][c] = tuning_summary(rep)
+    draw = seed
 
     holds = [
         ("hold_world", "mocap"),
@@ -167,23 +186,37 @@ def run_demo(
         # so that all of them are scored over the same stretch of the seeded wind.
         plan.append(
             RunSpec("hold", "off", OFF_POSE_SOURCE, duration_s, seed, wind, flavor, False,
-                    imu_settle_s)
+                    imu_settle_s, draw)
         )  # fmt: skip
-        for _name, src in reversed(wanted_holds):  # the IMU runs (slowest start) first
+        for name, src in reversed(wanted_holds):  # the IMU runs (slowest start) first
+            if name == "hold_world" and gains == "tuned":
+                continue
             plan += [
-                RunSpec("hold", c, src, duration_s, seed, wind, flavor, False, imu_settle_s)
+                RunSpec("hold", c, src, duration_s, seed, wind, flavor, False, imu_settle_s, draw)
                 for c in ("thesis", "ours")
             ]
     if "hold_world_gust_step" in scenarios:
         plan += [
-            RunSpec("gust", c, "mocap", duration_s, seed, wind, flavor, False, imu_settle_s)
+            RunSpec("gust", c, "mocap", duration_s, seed, wind, flavor, False, imu_settle_s, draw)
             for c in ("off", "thesis", "ours")
         ]
-    if "tracking" in scenarios or "fk_vs_truth" in scenarios:
+    factory_tracking = "fk_vs_truth" in scenarios or ("tracking" in scenarios and gains != "tuned")
+    if factory_tracking:
         plan += [
-            RunSpec("tracking", c, "autopilot", duration_s, seed, wind, flavor, True, imu_settle_s)
+            RunSpec("tracking", c, "autopilot", duration_s, seed, wind, flavor, True,
+                    imu_settle_s, draw)
             for c in ("thesis", "ours")
-        ]
+        ]  # fmt: skip
+    for scn, src, name, calib in (
+        ("hold", "mocap", "hold_world", False),
+        ("tracking", "autopilot", "tracking", True),
+    ):
+        if want_tuned and name in scenarios:
+            plan += [
+                RunSpec(scn, c, src, duration_s, seed, wind, flavor, calib, imu_settle_s, draw,
+                        "tuned", tuned_cfg[c])
+                for c in ("thesis", "ours")
+            ]  # fmt: skip
     companion: dict[str, Any] = {}
     if foxglove is not None:
         companion["foxglove"] = foxglove
@@ -192,28 +225,42 @@ def run_demo(
     one_at_a_time = view is not None or foxglove is not None  # one port for every run
     run_plan(plan, out, 1 if one_at_a_time else parallel, results, progress, view, **companion)
 
-    def run_all(scn: str, ctls: tuple[str, ...], src: str) -> dict[str, RunResult]:
-        return {c: results[f"{scn}-{src}-{c}"] for c in ctls}
+    def run_all(scn: str, ctls: tuple[str, ...], src: str, tag: str = "") -> dict[str, RunResult]:
+        return {c: results[f"{scn}-{src}-{c}{tag}"] for c in ctls}
 
-    if "tracking" in scenarios or "fk_vs_truth" in scenarios:
+    def tracking_section(tr: dict[str, RunResult]) -> dict[str, Any]:
+        sec: dict[str, Any] = {c: score_tracking(r) for c, r in tr.items()}
+        sec["off"] = dict(sec["thesis"], note="base-frame tracking: off ≡ thesis")
+        sec["thesis_table_6_1_rmse_m"] = list(THESIS_TABLES["tracking"])
+        sec["ratio_ours_to_table_6_1"] = ratio(
+            sec["ours"]["rmse_m"], list(THESIS_TABLES["tracking"])
+        )
+        sec["ratio_ours_to_thesis_way"] = ratio(sec["ours"]["rmse_m"], sec["thesis"]["rmse_m"])
+        sec["disturbance_rms_m"] = sec["ours"]["disturbance_rms_m"]
+        sec["rmse_m"] = sec["ours"]["rmse_m"]
+        return sec
+
+    if factory_tracking:
         tr = run_all("tracking", ("thesis", "ours"), "autopilot")
-        if "tracking" in scenarios:
-            sec: dict[str, Any] = {c: score_tracking(r) for c, r in tr.items()}
-            sec["off"] = dict(sec["thesis"], note="base-frame tracking: off ≡ thesis")
-            sec["thesis_table_6_1_rmse_m"] = list(THESIS_TABLES["tracking"])
-            sec["ratio_ours_to_table_6_1"] = ratio(
-                sec["ours"]["rmse_m"], list(THESIS_TABLES["tracking"])
-            )
-            sec["ratio_ours_to_thesis_way"] = ratio(sec["ours"]["rmse_m"], sec["thesis"]["rmse_m"])
-            sec["disturbance_rms_m"] = sec["ours"]["disturbance_rms_m"]
-            sec["rmse_m"] = sec["ours"]["rmse_m"]
-            summary["tracking"] = sec
+        if "tracking" in scenarios and gains != "tuned":
+            summary["tracking"] = tracking_section(tr)
         if "fk_vs_truth" in scenarios:
             fk = score_fk_vs_truth(tr["ours"], seed)
             fk["thesis_table_6_2_rmse_m"] = list(THESIS_TABLES["fk_vs_truth"])
             summary["fk_vs_truth"] = fk
+    if want_tuned and "tracking" in scenarios:
+        sec = tracking_section(run_all("tracking", ("thesis", "ours"), "autopilot", "-tuned"))
+        sec["gains"] = {c: json.loads(tuned_cfg[c]) for c in ("thesis", "ours")}
+        summary["tracking_tuned"] = sec
+    if want_tuned and "hold_world" in scenarios:
+        runs = {"off": results[f"hold-{OFF_POSE_SOURCE}-off"]}
+        runs.update(run_all("hold", ("thesis", "ours"), "mocap", "-tuned"))
+        sec = hold_section(runs, "mocap", THESIS_TABLES["hold_world"])
+        sec["off"]["note"] = "the one run of off (it uses no pose, at the servos' own gains)"
+        sec["gains"] = {c: json.loads(tuned_cfg[c]) for c in ("thesis", "ours")}
+        summary["hold_world_tuned"] = sec
     for name, src in holds:
-        if name not in scenarios:
+        if name not in scenarios or (name == "hold_world" and gains == "tuned"):
             continue
         runs = {"off": results[f"hold-{OFF_POSE_SOURCE}-off"]}
         runs.update(run_all("hold", ("thesis", "ours"), src))

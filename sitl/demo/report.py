@@ -85,9 +85,21 @@ def print_tables(s: dict[str, Any]) -> None:
         "RMSE per axis in mm (x y z); disturbance = RMS of the base's true motion; holds "
         "are scored against where the plate truly was when the companion took the point"
     )
-    if "tracking" in s:
-        t = s["tracking"]
-        print("\n1. Tracking the thesis sinusoid: commanded vs FK of measured (Table 6.1)")
+    for c, t in s.get("tuning", {}).items():
+        g = t["gains"]["servos"]
+        lag = t["gains"].get("control", {}).get("servo_lag_s")
+        print(f"tuned for {c}: P {g['position_p_gain']} I {g['position_i_gain']} "
+              f"D {g['position_d_gain']} FF1 {g['feedforward_1st_gain']}"
+              + ("" if lag is None else f", τ₁ {lag * 1e3:.1f} ms")
+              + ("" if t["accepted"] else " (rejected: the servos' own gains kept)"))  # fmt: skip
+    for key, title in (
+        ("tracking", "1. Tracking the thesis sinusoid: commanded vs FK of measured (Table 6.1)"),
+        ("tracking_tuned", "1t. Tracking the thesis sinusoid, each controller at its tuned gains"),
+    ):
+        if key not in s:
+            continue
+        t = s[key]
+        print(f"\n{title}")
         print(f"   thesis Table 6.1     {_fmt3(t['thesis_table_6_1_rmse_m'])}")
         print(f"   thesis way (here)    {_fmt3(t['thesis']['rmse_m'])}")
         print(f"   ours                 {_fmt3(t['ours']['rmse_m'])}")
@@ -103,6 +115,7 @@ def print_tables(s: dict[str, Any]) -> None:
         print(f"   after least squares  {_fmt3(f['calibrated']['rmse_m'])}  (held-out half)")
     for name, title in (
         ("hold_world", "3. Hold a world point, mocap-grade pose (Table 6.3)"),
+        ("hold_world_tuned", "3t. Hold a world point, mocap, each controller at its tuned gains"),
         ("hold_world_autopilot", "3b. Hold a world point, the autopilot's estimate"),
         ("hold_world_imu_only", "3c. Hold a world point, IMU only"),
         ("hold_world_gust_step", "3d. Hold a world point, mocap, the wind steps up a third in"),

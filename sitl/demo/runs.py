@@ -65,6 +65,15 @@ class RunSpec:
     flavor: str
     calib_error: bool = False
     settle_s: float = 2.5
+    servo_draw: int | None = None  # the world's servos drawn from this seed (None: datasheet)
+    gains: str = "factory"  # factory | tuned (then ``tuned_config``: the config's tables)
+    tuned_config: str = ""  # JSON of the tuned gains' config tables (``tuning.config_extra``)
+
+    @property
+    def key(self) -> str:
+        """``scenario-source-controller`` (``-tuned`` at tuned gains): the run's folder."""
+        k = f"{self.scenario}-{self.pose_source}-{self.controller}"
+        return k + ("-tuned" if self.gains == "tuned" else "")
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,6 +133,9 @@ def run_config(
     # the simulated chain is a process on a shared machine: a reply can be a scheduler
     # slice late, which real XM430s never are (3 missed in a row is a FAULT)
     extra["servos"] = {"zero_offset_ticks": offsets}
+    if spec.tuned_config:
+        for table, keys in json.loads(spec.tuned_config).items():
+            extra.setdefault(table, {}).update(keys)
     return companion_config(
         servo_port=world["servo_port"],
         autopilot_url=world["companion"],
@@ -153,7 +165,7 @@ def run_one(
     ``threading.Event``): once set, the run ends within 0.2 s and its processes are stopped."""
     from companion.control.arm_api import ArmCommand, ArmMode, GoalFrame, TrajectoryKind
 
-    folder = out / f"{spec.scenario}-{spec.pose_source}-{spec.controller}"
+    folder = out / spec.key
     folder.mkdir(parents=True, exist_ok=True)
     for old in folder.glob(f"ticks-*.{log_format}"):
         old.unlink()
@@ -168,6 +180,7 @@ def run_one(
         flavor=spec.flavor,
         truth_log=truth,
         mocap_hz=100 if spec.pose_source == "mocap" else None,
+        servo_draw=spec.servo_draw,
     )
     t_hold: float | None = None
     t_step: float | None = None
@@ -186,7 +199,7 @@ def run_one(
                     + (["--view", view] if view else [])
                     + (["--foxglove", foxglove] if foxglove else []),
                     comment=f"by delta-companion demo: {spec.scenario}, {spec.controller}, "
-                    f"{spec.pose_source}",
+                    f"{spec.pose_source}, {spec.gains} gains",
                 )
             )
             comp = run.companion
