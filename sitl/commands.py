@@ -25,6 +25,7 @@ from .bench import (
     soak,
     timesync,
     touch,
+    tune,
 )
 from .harness import DEMO_SETTLE_S, default_out_dir
 from .servos import cli as servos_cli
@@ -159,6 +160,7 @@ def register_bench(subparsers: Subparsers) -> None:
         soak,
         fuzz,
         touch,
+        tune,
         results,
     ):
         module.register(group)  # results: bench table (the README's figures, docs/results)

@@ -46,7 +46,8 @@ def progress_line(
     def mmss(x: float) -> str:
         return f"{int(x) // 60}:{int(x) % 60:02d}"
 
-    return (f"run {n}/{total}: {spec.scenario} / {spec.pose_source} / {spec.controller} — "
+    tag = " (tuned)" if spec.gains == "tuned" else ""
+    return (f"run {n}/{total}: {spec.scenario} / {spec.pose_source} / {spec.controller}{tag} — "
             f"{mmss(elapsed_s)} elapsed, about {mmss(left)} left")  # fmt: skip
 
 

@@ -1,0 +1,245 @@
+"""``delta-companion bench tune``: the servo tuner on drawn chains, and the world's mocap
+hold at the factory gains and at each controller's tuned gains.
+
+1. **Tuner**: for every seed of ``--seeds``, ``servos tune`` on ``sitl servos --arm-load
+   --draw SEED`` for the thesis's way and for ours, and the thesis's tuning again (a re-run
+   on the same chain: how much its choice moves). Per tuning: accepted, tries, duration,
+   the verified sinusoid's plate RMSE at factory and tuned gains and their ratio.
+2. **Hold**: for every seed of ``--hold-seeds``, ``demo --gains both --scenarios
+   hold_world`` (the world's servos drawn from the seed): each controller's mocap hold at
+   factory and at its tuned gains, ours / thesis at each.
+3. **Robustness**: the gains tuned on the chain of ``--robust-from`` (for each
+   controller) held on the chains of ``--hold-seeds``, beside each chain's own tuned figure.
+
+Everything moves in real time: run it on a quiet machine (the load is in ``machine``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from .results import add_out_option, run_and_report
+
+__all__ = ["register", "run"]
+
+CONTROLLERS = ("thesis", "ours")
+
+
+def _progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _ratio(a: Any, b: Any) -> list[float]:
+    return [x / y if y else math.nan for x, y in zip(a, b, strict=True)]
+
+
+def _tuning_row(rep: dict[str, Any]) -> dict[str, Any]:
+    sin = rep.get("verified", {}).get("sinusoid", {})
+    fac, tun = sin.get("factory", {}).get("rmse_m"), sin.get("tuned", {}).get("rmse_m")
+    return {
+        "accepted": rep.get("accepted"),
+        "attempts": rep.get("attempts"),
+        "duration_s": rep.get("duration_s"),
+        "fault": rep.get("fault"),
+        "p_gains": [g["position_p_gain"] for g in rep.get("gains", [])],
+        "gains": rep.get("gains"),
+        "sinusoid_factory_rmse_m": fac,
+        "sinusoid_tuned_rmse_m": tun,
+        "sinusoid_tuned_to_factory": _ratio(tun, fac) if fac and tun else None,
+        "max_pwm": sin.get("tuned", {}).get("max_pwm"),
+    }
+
+
+def tuner_part(seeds: list[int], folder: Path) -> dict[str, Any]:
+    from sitl.demo.runs import DemoError
+    from sitl.demo.tuning import tune_for
+
+    rows: dict[str, Any] = {}
+    reports: dict[int, dict[str, Any]] = {}
+    for seed in seeds:
+        row: dict[str, Any] = {}
+        for c, tag in (("thesis", "thesis"), ("ours", "ours"), ("thesis", "thesis_rerun")):
+            _progress(f"tuning seed {seed}: {tag}")
+            try:
+                rep = tune_for(c, seed, folder / f"seed{seed}-{tag}")
+            except DemoError as e:
+                rep = {"accepted": False, "fault": str(e)}
+            row[tag] = _tuning_row(rep)
+            if tag != "thesis_rerun":
+                reports.setdefault(seed, {})[c] = rep
+        a, b = row["thesis"]["p_gains"], row["thesis_rerun"]["p_gains"]
+        row["rerun_p_change"] = (
+            [y / x - 1.0 for x, y in zip(a, b, strict=True)] if a and b else None
+        )
+        rows[str(seed)] = row
+    ok = [r[c] for r in rows.values() for c in ("thesis", "ours")]
+    ratios = [max(r["sinusoid_tuned_to_factory"]) for r in ok if r["sinusoid_tuned_to_factory"]]
+    summary = {
+        "tunings": len(ok),
+        "accepted": sum(bool(r["accepted"]) for r in ok),
+        "faulted": sum(r["fault"] is not None for r in ok),
+        "duration_s_max": max((r["duration_s"] or 0.0) for r in ok),
+        "worst_axis_tuned_to_factory": {
+            c: [
+                max(r[c]["sinusoid_tuned_to_factory"])
+                for r in rows.values()
+                if r[c]["sinusoid_tuned_to_factory"]
+            ]
+            for c in CONTROLLERS
+        },
+        "worst_axis_tuned_to_factory_max": max(ratios) if ratios else None,
+        "rerun_p_change_abs_max": max(
+            (abs(v) for r in rows.values() for v in (r["rerun_p_change"] or [])), default=None
+        ),
+    }
+    return {"per_seed": rows, "summary": summary, "_reports": reports}
+
+
+def hold_part(
+    seeds: list[int], folder: Path, duration_s: float, settle_s: float, wind: str
+) -> dict[str, Any]:
+    from sitl.demo.plan import run_demo
+    from sitl.harness import HarnessError
+
+    out: dict[str, Any] = {}
+    for seed in seeds:
+        try:
+            s = run_demo(seed=seed, wind=wind, duration_s=duration_s, flavor="ardupilot",
+                         out=folder / f"hold-seed{seed}", scenarios=("hold_world",),
+                         plots=False, imu_settle_s=settle_s, gains="both",
+                         progress=_progress)  # fmt: skip
+        except HarnessError as e:  # a world that fell behind real time: said, not scored
+            out[str(seed)] = {"error": str(e)}
+            continue
+        f, t = s["hold_world"], s["hold_world_tuned"]
+        out[str(seed)] = {
+            "factory": {c: f[c]["rmse_m"] for c in ("off", *CONTROLLERS)},
+            "tuned": {c: t[c]["rmse_m"] for c in CONTROLLERS},
+            "ratio_ours_to_thesis_factory": f["ratio_ours_to_thesis_way"],
+            "ratio_ours_to_thesis_tuned": t["ratio_ours_to_thesis_way"],
+            "mean_m": {"ours_factory": f["ours"]["mean_m"], "ours_tuned": t["ours"]["mean_m"]},
+            "disturbance_rms_m": f["disturbance_rms_m"],
+            "tuning": s["tuning"],
+            "health": {c: t[c].get("health") for c in CONTROLLERS},
+        }
+    return out
+
+
+def robust_part(
+    source: dict[str, Any],
+    from_seed: int,
+    seeds: list[int],
+    holds: dict[str, Any],
+    folder: Path,
+    duration_s: float,
+    settle_s: float,
+    wind: str,
+) -> dict[str, Any]:
+    from sitl.demo.plan import run_plan
+    from sitl.demo.runs import RunSpec
+    from sitl.demo.score import score_hold
+    from sitl.demo.tuning import config_extra
+    from sitl.harness import HarnessError
+
+    out: dict[str, Any] = {"gains_from_seed": from_seed, "per_seed": {}}
+    for c in CONTROLLERS:
+        cfg = json.dumps(config_extra(source[c]))
+        plan = [
+            RunSpec("hold", c, "mocap", duration_s, seed, wind, "ardupilot", False, settle_s,
+                    seed, "tuned", cfg)
+            for seed in seeds
+        ]  # fmt: skip
+        results: dict[str, Any] = {}
+        for spec in plan:  # one world each, its own folder
+            if "tuned" not in holds.get(str(spec.seed), {}):
+                continue
+            try:
+                run_plan([spec], folder / f"robust-{c}-seed{spec.seed}", 1, results, _progress)
+                r = score_hold(results[spec.key])
+            except HarnessError as e:
+                out["per_seed"].setdefault(str(spec.seed), {})[c] = {"error": str(e)}
+                continue
+            own = holds[str(spec.seed)]["tuned"][c]
+            out["per_seed"].setdefault(str(spec.seed), {})[c] = {
+                "rmse_m": r["rmse_m"],
+                "own_tuned_rmse_m": own,
+                "to_own_tuned": _ratio(r["rmse_m"], own),
+                "health": r.get("health"),
+            }
+    out["worst_to_own_tuned"] = {
+        c: max(
+            (
+                max(v[c]["to_own_tuned"])
+                for v in out["per_seed"].values()
+                if "rmse_m" in v.get(c, {})
+            ),
+            default=None,
+        )
+        for c in CONTROLLERS
+    }
+    return out
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+    hold_seeds = [int(x) for x in args.hold_seeds.split(",") if x.strip()]
+    folder = Path(args.folder or tempfile.mkdtemp(prefix="bench-tune-"))
+    t0 = time.monotonic()
+    _progress(f"bench tune: logs in {folder}")
+    tuner = tuner_part(seeds, folder)
+    reports = tuner.pop("_reports")
+    result: dict[str, Any] = {"folder": str(folder), "tuner": tuner}
+    if hold_seeds:
+        holds = hold_part(hold_seeds, folder, args.duration_s, args.settle_s, args.wind)
+        result["hold"] = holds
+        done = [h for h in holds.values() if "tuned" in h]
+        worst = {
+            "seeds_scored": len(done),
+            "ours_tuned_rmse_m_max": max((max(h["tuned"]["ours"]) for h in done), default=None),
+            "ratio_tuned_max": max(
+                (max(h["ratio_ours_to_thesis_tuned"]) for h in done), default=None
+            ),
+            "ours_factory_rmse_m_max": max((max(h["factory"]["ours"]) for h in done), default=None),
+            "ratio_factory_max": max(
+                (max(h["ratio_ours_to_thesis_factory"]) for h in done), default=None
+            ),
+        }
+        result["hold_summary"] = worst
+        if args.robust_from is not None:
+            src = reports.get(args.robust_from)
+            if src is None or not all(k in src for k in CONTROLLERS):
+                raise ValueError(f"--robust-from {args.robust_from} must be one of --seeds")
+            result["robust"] = robust_part(src, args.robust_from, hold_seeds, holds, folder,
+                                           args.duration_s, args.settle_s, args.wind)  # fmt: skip
+    result["elapsed_s"] = time.monotonic() - t0
+    return result
+
+
+def _handler(args: argparse.Namespace) -> int:
+    return run_and_report(args, "tune", lambda: run(args))
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = subparsers.add_parser(
+        "tune",
+        help="servos tune on drawn chains; the mocap hold at factory and tuned gains",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--json", action="store_true", help="print JSON")
+    add_out_option(p)
+    p.add_argument("--seeds", default="1,2,3,4,5,6,7,8,9,10", help="chains to tune (1…10)")
+    p.add_argument("--hold-seeds", default="1,2,3,4,5", help="worlds to hold in ('' none)")
+    p.add_argument("--robust-from", type=int, default=6, help="the chain whose gains go round")
+    p.add_argument("--duration-s", type=float, default=20.0, help="scored hold (20 s)")
+    p.add_argument("--settle-s", type=float, default=8.0, help="settle before the hold (8 s)")
+    p.add_argument("--wind", default="moderate", choices=("calm", "light", "moderate", "gusty"))
+    p.add_argument("--folder", help="where the runs' logs go (default: a temporary folder)")
+    p.set_defaults(handler=_handler)
