@@ -1,8 +1,9 @@
 """`delta-companion servos tune` against simulated chains (`sitl servos --arm-load --draw
 SEED`, real processes over ptys), each servo's figures drawn from its seed.
 
-One module-wide round: a chain drawn from a seed tuned, tuned again (its first gains in RAM:
-a re-run), and a second chain whose second servo stops answering during the identification.
+One module-wide round: a chain drawn from a seed tuned for the thesis's way, tuned again for
+ours (the first gains in RAM: a re-run, whose identification must repeat the first), and a
+second chain whose second servo stops answering during the identification.
 Every tuning moves the arm in real time (approach, 1 s identification, a step and the 1.3 s
 sinusoid at two gain sets, about 10 s), one chain at a time, so the suite tunes one seed;
 the spread over seeds is the command's, run by hand on three (docs/servos.md).
@@ -142,7 +143,7 @@ def round_(tmp_path_factory: pytest.TempPathFactory) -> Any:
             _tune(a.port, "--write-ram", "--write-config", str(results["config"]))
         )
         results["ram_p"] = [a.read(i, "position_p_gain") for i in (1, 2, 3)]
-        results["rerun"] = _finish(_tune(a.port, "--no-factory"))
+        results["rerun"] = _finish(_tune(a.port, "--no-factory", "--controller", "ours"))
         stop_process(a.proc)
         for seed in SEEDS[1:]:
             c = start(seed)
@@ -203,16 +204,28 @@ def test_accepted_gains_land_in_the_config_and_ram_and_a_rerun_changes_little(
     rc, again, err = round_["rerun"]
     assert rc == 0 and again["accepted"], (again, err)
     assert [g["position_p_gain"] for g in again["found_gains"]] == round_["ram_p"]
-    for a, b in zip(first["gains"], again["gains"], strict=True):
-        assert b["position_p_gain"] == pytest.approx(a["position_p_gain"], rel=0.2)
-        assert abs(b["position_d_gain"] - a["position_d_gain"]) <= 1500
     for a, b in zip(first["identified"], again["identified"], strict=True):
         assert b["inertia_pwm_s2"] == pytest.approx(a["inertia_pwm_s2"], rel=0.15)
         assert b["damping_pwm_s"] == pytest.approx(a["damping_pwm_s"], rel=0.1)
-    # the verified figure moves with the host's load more than with the gains: a factor 2
-    e1 = _norm(first["verified"]["sinusoid"]["tuned"]["rmse_m"])
-    e2 = _norm(again["verified"]["sinusoid"]["tuned"]["rmse_m"])
-    assert 0.5 * e1 <= e2 <= 2.0 * e1
+
+
+def test_ours_gets_one_gain_set_with_its_lag_term_and_tracks_better(round_: Any) -> None:
+    """The re-run tuned for ours: one set for the three servos (its feed-forward is the
+    mean servo's) with its own τ₁, verified on the goals ours sends: its sinusoid well
+    below the thesis's way at the thesis's own tuned gains, as the model predicted."""
+    _, first, _ = round_[SEEDS[0]]
+    _, ours, _ = round_["rerun"]
+    assert ours["controller"] == "ours"
+    assert (
+        len({tuple(sorted((k, v) for k, v in g.items() if k != "id")) for g in ours["gains"]}) == 1
+    )
+    lag = ours["gains"][0]["servo_lag_s"]
+    assert 0.0 < lag < 0.2  # the config's range for [control] servo_lag_s
+    sin = ours["verified"]["sinusoid"]["tuned"]
+    for meas, pred in zip(sin["rmse_m"], sin["predicted_rmse_m"], strict=True):
+        assert 0.5 * meas - 3e-4 <= pred <= 2.0 * meas + 3e-4, sin
+    thesis = first["verified"]["sinusoid"]["tuned"]["rmse_m"]
+    assert _norm(sin["rmse_m"]) <= 0.6 * _norm(thesis), (sin["rmse_m"], thesis)
 
 
 def test_a_servo_that_stops_answering_mid_tune_stops_it_with_the_arm_held(round_: Any) -> None:
