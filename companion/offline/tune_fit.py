@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -453,6 +454,11 @@ class Target:
     integral_ratios: tuple[float, ...] = (0.0, 0.15)  # ωi/ωn
     ff1_fractions: tuple[float, ...] = (0.5, 1.0)  # of the FF1 that cancels B'
     profile_speed_factors: tuple[float, ...] = (1.2, 2.5)  # over the sinusoid's top speed
+    # of the candidates within this fraction of the least sinusoid error, the one with the
+    # most integral: the sinusoid does not score the standing error that friction and an
+    # unmodelled load leave a P loop (±F/Kp), which the integral walks out
+    integral_tolerance: float = 0.10
+    i_ratios: tuple[float, ...] = (0.02, 0.05, 0.1)  # ωi/ωn tried on the chosen gains
 
 
 def _candidates(fit: JointFit, target: Target) -> list[PidGains]:
@@ -528,6 +534,29 @@ def choose_gains(
         for factor in target.profile_speed_factors
         for frac in target.ff1_fractions
     ]
-    extra = score(more)
-    best = min(scored + extra, key=lambda c: c[0])
+    ranked = scored + score(more)
+    top = min(ranked, key=lambda c: c[0])[1]
+    ranked += score(integral_variants(top, fit.total_inertia_pwm_s2, target))
+    best = prefer_integral(ranked, target.integral_tolerance)
     return best[1], best[2]
+
+
+def integral_variants(g: PidGains, inertia_pwm_s2: float, target: Target) -> list[PidGains]:
+    """``g`` with an integral term: ωi = ratio · ωn for each of ``target.i_ratios``, ωn the
+    loop's natural frequency on the fitted inertia (I capped at its 16383)."""
+    kp = g.position_p_gain / 128.0 / RAD_PER_PULSE
+    wn = math.sqrt(kp / max(inertia_pwm_s2, 1e-6))
+    out = []
+    for r in target.i_ratios:
+        i = min(16383, round(kp * wn * r * 65536.0 * _CYCLE_S * RAD_PER_PULSE))
+        if i > 0:
+            out.append(replace(g, position_i_gain=i))
+    return out
+
+
+def prefer_integral(scored: Sequence[tuple[float, PidGains, Any]], tolerance: float) -> Any:
+    """Of ``scored`` (error, gains, figures), the one with the largest I gain among those
+    within ``tolerance`` of the least error (ties: the least error)."""
+    least = min(c[0] for c in scored)
+    near = [c for c in scored if c[0] <= least * (1.0 + tolerance)]
+    return min(near, key=lambda c: (-c[1].position_i_gain, c[0]))

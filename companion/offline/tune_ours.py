@@ -129,5 +129,9 @@ def choose_common_gains(
         for factor in target.profile_speed_factors
         for frac in target.ff1_fractions
     ]
-    best = min(scored + score(more), key=lambda c: c[0])
+    ranked = scored + score(more)
+    top = min(ranked, key=lambda c: c[0])[1]
+    j = sum(f.total_inertia_pwm_s2 for f in fits) / len(fits)
+    ranked += score(tf.integral_variants(top, j, target))
+    best = tf.prefer_integral(ranked, target.integral_tolerance)
     return best[1], best[2][0]["servo_lag_s"], best[2]

@@ -30,6 +30,7 @@ from .results import add_out_option, run_and_report
 __all__ = ["register", "run"]
 
 CONTROLLERS = ("thesis", "ours")
+STARVED_PERIOD_S = 0.006  # a verification streamed slower than this (5 ms asked) was starved
 
 
 def _progress(msg: str) -> None:
@@ -54,6 +55,9 @@ def _tuning_row(rep: dict[str, Any]) -> dict[str, Any]:
         "sinusoid_tuned_rmse_m": tun,
         "sinusoid_tuned_to_factory": _ratio(tun, fac) if fac and tun else None,
         "max_pwm": sin.get("tuned", {}).get("max_pwm"),
+        # the stream's period (goal: 5 ms): a starved host sends late, and its figures show it
+        "mean_period_s": {k: v.get("mean_period_s") for k, v in sin.items()},
+        "starved": any((v.get("mean_period_s") or 0.0) > STARVED_PERIOD_S for v in sin.values()),
     }
 
 
@@ -95,6 +99,15 @@ def tuner_part(seeds: list[int], folder: Path) -> dict[str, Any]:
             for c in CONTROLLERS
         },
         "worst_axis_tuned_to_factory_max": max(ratios) if ratios else None,
+        "starved": sum(bool(r["starved"]) for r in ok),
+        "worst_axis_tuned_to_factory_unstarved": {
+            c: [
+                max(r[c]["sinusoid_tuned_to_factory"])
+                for r in rows.values()
+                if r[c]["sinusoid_tuned_to_factory"] and not r[c]["starved"]
+            ]
+            for c in CONTROLLERS
+        },
         "rerun_p_change_abs_max": max(
             (abs(v) for r in rows.values() for v in (r["rerun_p_change"] or [])), default=None
         ),
@@ -219,7 +232,41 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             result["robust"] = robust_part(src, args.robust_from, hold_seeds, holds, folder,
                                            args.duration_s, args.settle_s, args.wind)  # fmt: skip
     result["elapsed_s"] = time.monotonic() - t0
+    result.update(flat(result))
     return result
+
+
+def flat(result: dict[str, Any]) -> dict[str, Any]:
+    """The headline figures as top-level keys (the README's table reads these)."""
+    t = result["tuner"]["summary"]
+    out: dict[str, Any] = {
+        "tune_count": t["tunings"],
+        "tune_accepted": t["accepted"],
+        "tune_duration_s_max": t["duration_s_max"],
+        "tune_starved": t.get("starved"),
+    }
+    for c in CONTROLLERS:
+        w = t["worst_axis_tuned_to_factory"][c]
+        out[f"tune_{c}_tuned_to_factory_median"] = sorted(w)[len(w) // 2] if w else None
+        out[f"tune_{c}_tuned_to_factory_max"] = max(w) if w else None
+    hs = result.get("hold_summary")
+    if hs:
+        out.update({f"hold_{k}": v for k, v in hs.items()})
+        done = [h for h in result["hold"].values() if "tuned" in h]
+        for g in ("factory", "tuned"):
+            for c in CONTROLLERS:
+                out[f"hold_{g}_{c}_rmse_m_max"] = max((max(h[g][c]) for h in done), default=None)
+        out["hold_ours_mean_z_m_factory_max"] = max(
+            (abs(h["mean_m"]["ours_factory"][2]) for h in done), default=None
+        )
+        out["hold_ours_mean_z_m_tuned_max"] = max(
+            (abs(h["mean_m"]["ours_tuned"][2]) for h in done), default=None
+        )
+    rb = result.get("robust")
+    if rb:
+        for c in CONTROLLERS:
+            out[f"robust_{c}_to_own_tuned_max"] = rb["worst_to_own_tuned"][c]
+    return out
 
 
 def _handler(args: argparse.Namespace) -> int:
