@@ -151,6 +151,7 @@ def test_run_plan_reports_every_failed_run(monkeypatch, tmp_path):
     [
         ([], {("hold", "off"), ("hold", "thesis"), ("hold", "ours")}),  # the short default
         (["--all"], None),
+        (["--gains", "both"], None),
     ],
 )
 def test_default_demo_is_the_mocap_hold_and_all_runs_every_scenario(
@@ -165,11 +166,34 @@ def test_default_demo_is_the_mocap_hold_and_all_runs_every_scenario(
         seen.append(spec)
         raise demo.DemoError("stop here")
 
+    tuned: list[str] = []
+
+    def fake_tune_for(controller, draw, folder):  # the tuner's report, as it prints it
+        tuned.append(controller)
+        g = dict.fromkeys(("position_i_gain", "position_d_gain", "feedforward_1st_gain",
+                           "feedforward_2nd_gain", "profile_velocity"), 0)  # fmt: skip
+        g["position_p_gain"] = 2000 + draw
+        lag = {"servo_lag_s": 0.02} if controller == "ours" else {}
+        return {"accepted": True, "gains": [{"id": i, **g, **lag} for i in (1, 2, 3)]}
+
     monkeypatch.setattr(demo.plan, "run_one", fake_run_one)
+    monkeypatch.setattr(demo.plan, "tune_for", fake_tune_for)
     monkeypatch.setenv("DELTA_DEMO_PARALLEL", "1")
-    assert main(["demo", *argv, "--out", str(tmp_path)]) == 1
+    assert main(["demo", *argv, "--seed", "4", "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err
-    if runs is not None:
+    assert all(s.servo_draw == 4 for s in seen)  # every world's servos drawn from the seed
+    if "--gains" in argv:  # each controller tuned once, its own gains in its tuned runs
+        assert tuned == ["thesis", "ours"]
+        assert [(s.controller, s.gains) for s in seen if s.gains == "tuned"] == [
+            ("thesis", "tuned"), ("ours", "tuned")]  # fmt: skip
+        for s in seen:
+            cfg = json.loads(s.tuned_config) if s.tuned_config else {}
+            assert cfg.get("servos", {}).get("position_p_gain", [800] * 3) == (
+                [2004] * 3 if s.gains == "tuned" else [800] * 3
+            )
+            assert ("control" in cfg) == (s.gains == "tuned" and s.controller == "ours")
+        assert len(seen) == 5  # the factory three and the two tuned
+    elif runs is not None:
         assert {(s.scenario, s.controller) for s in seen} == runs
         assert "run 1/3: hold / " in err and "elapsed, about" in err and "left" in err
     else:  # every scenario of the full set: 1 shared off + 3 sources x 2 + gust 3 + tracking 2
