@@ -106,13 +106,13 @@ def register_demo(subparsers: Subparsers) -> None:
         "(the IMU filter's settling after the world releases the drone into the wind; the "
         "same for all runs so all face the same wind; default 15)",
     )
+    gains_help = (
+        "the servos' position-loop gains: factory (default: the plain demo within its 3 "
+        "minutes), tuned (each controller at the gains `servos tune` chooses for it on a chain "
+        "drawn like the world's: hold_world_tuned, tracking_tuned) or both"
+    )
     d.add_argument(
-        "--gains",
-        default="factory",
-        choices=("factory", "tuned", "both"),
-        help="the servos' position-loop gains: factory (default: the plain demo within its "
-        "3 minutes), tuned (each controller at the gains `servos tune` chooses for it on a "
-        "chain drawn like the world's: hold_world_tuned, tracking_tuned) or both",
+        "--gains", default="factory", choices=("factory", "tuned", "both"), help=gains_help
     )
     d.add_argument("--no-plots", action="store_true")
     d.add_argument(

@@ -274,12 +274,9 @@ def _handler(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = subparsers.add_parser(
-        "tune",
-        help="servos tune on drawn chains; the mocap hold at factory and tuned gains",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    what = "servos tune on drawn chains; the mocap hold at factory and tuned gains"
+    p = subparsers.add_parser("tune", help=what, description=__doc__)
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("--json", action="store_true", help="print JSON")
     add_out_option(p)
     p.add_argument("--seeds", default="1,2,3,4,5,6,7,8,9,10", help="chains to tune (1…10)")

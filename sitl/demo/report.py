@@ -78,6 +78,11 @@ def _print_disturbance_note(s: dict[str, Any], sec: dict[str, Any]) -> None:
         )
 
 
+def _present(s: dict[str, Any], titled: Any) -> list[tuple[dict[str, Any], str]]:
+    """(section, title) for each (key, title) whose section the summary has, in order."""
+    return [(s[k], title) for k, title in titled if k in s]
+
+
 def print_tables(s: dict[str, Any]) -> None:
     print(f"delta-companion demo — seed {s['seed']}, wind {s['wind']}, {s['flavor']}, "
           f"{s['duration_s']:.0f} s per run ({s['elapsed_s']:.0f} s in all)")  # fmt: skip
@@ -88,17 +93,18 @@ def print_tables(s: dict[str, Any]) -> None:
     for c, t in s.get("tuning", {}).items():
         g = t["gains"]["servos"]
         lag = t["gains"].get("control", {}).get("servo_lag_s")
-        print(f"tuned for {c}: P {g['position_p_gain']} I {g['position_i_gain']} "
-              f"D {g['position_d_gain']} FF1 {g['feedforward_1st_gain']}"
+
+        def per(k: str, g: dict[str, Any] = g) -> str:
+            return "/".join(str(v) for v in g[k])
+
+        print(f"tuned for {c}: P {per('position_p_gain')} I {per('position_i_gain')} "
+              f"D {per('position_d_gain')} FF1 {per('feedforward_1st_gain')}"
               + ("" if lag is None else f", τ₁ {lag * 1e3:.1f} ms")
               + ("" if t["accepted"] else " (rejected: the servos' own gains kept)"))  # fmt: skip
-    for key, title in (
+    for t, title in _present(s, (
         ("tracking", "1. Tracking the thesis sinusoid: commanded vs FK of measured (Table 6.1)"),
         ("tracking_tuned", "1t. Tracking the thesis sinusoid, each controller at its tuned gains"),
-    ):
-        if key not in s:
-            continue
-        t = s[key]
+    )):  # fmt: skip
         print(f"\n{title}")
         print(f"   thesis Table 6.1     {_fmt3(t['thesis_table_6_1_rmse_m'])}")
         print(f"   thesis way (here)    {_fmt3(t['thesis']['rmse_m'])}")
@@ -113,16 +119,13 @@ def print_tables(s: dict[str, Any]) -> None:
         print(f"   thesis Table 6.2     {_fmt3(f['thesis_table_6_2_rmse_m'])}")
         print(f"   before calibration   {_fmt3(f['rmse_m'])}")
         print(f"   after least squares  {_fmt3(f['calibrated']['rmse_m'])}  (held-out half)")
-    for name, title in (
+    for h, title in _present(s, (
         ("hold_world", "3. Hold a world point, mocap-grade pose (Table 6.3)"),
         ("hold_world_tuned", "3t. Hold a world point, mocap, each controller at its tuned gains"),
         ("hold_world_autopilot", "3b. Hold a world point, the autopilot's estimate"),
         ("hold_world_imu_only", "3c. Hold a world point, IMU only"),
         ("hold_world_gust_step", "3d. Hold a world point, mocap, the wind steps up a third in"),
-    ):
-        if name not in s:
-            continue
-        h = s[name]
+    )):  # fmt: skip
         print(f"\n{title}")
         print(f"   disturbance          {_fmt3(h['disturbance_rms_m'])}")
         _print_disturbance_note(s, h)

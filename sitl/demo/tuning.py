@@ -20,20 +20,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from companion.offline.tune_cli import GAIN_KEYS
+
 from ..harness import read_json_line, start, stop
 from .runs import DemoError
 
 __all__ = ["TUNE_ATTEMPTS", "config_extra", "tune_for", "tuning_summary"]
 
 TUNE_ATTEMPTS = 3  # a loaded host can starve the chain mid-tune (the tuner then stops)
-GAIN_KEYS = (
-    "position_p_gain",
-    "position_i_gain",
-    "position_d_gain",
-    "feedforward_1st_gain",
-    "feedforward_2nd_gain",
-    "profile_velocity",
-)
 
 
 def tune_for(controller: str, draw: int, folder: Path, timeout_s: float = 120.0) -> dict[str, Any]:
