@@ -473,6 +473,7 @@ class Tuner(ServoIO):
         sin, step = self.sinusoid_plan(), self.step_plan()
         chosen, predicted = [], []
         lag_s: float | None = None  # ours' τ₁, chosen with its gains
+        found = [self.found_gains(sid) for sid in s.ids]  # kept if as good (a re-run)
         ts_s, goals_s, _ = self.predict(fits, [FACTORY] * 3, sin)
         ts_t, goals_t, _ = self.predict(fits, [FACTORY] * 3, step)
         edge = [k for k, t in enumerate(ts_t) if t < _STEP_BACK_S]  # the step down only
@@ -491,7 +492,7 @@ class Tuner(ServoIO):
                 s.feedforward,
                 target=s.target,
                 pwm_limit=self.pwm_limit,
-                current=FACTORY,
+                current=found[0] if len(set(found)) == 1 else FACTORY,
             )  # fmt: skip
             chosen, predicted = [common] * 3, figs
         else:  # the thesis's way: each servo its own
@@ -504,7 +505,7 @@ class Tuner(ServoIO):
                     (ts_t, gt, gt[0], self._disturbance(fits[j], j, ts_t, goals_t)),
                     target=s.target,
                     pwm_limit=self.pwm_limit,
-                    current=FACTORY,
+                    current=found[j],
                 )
                 chosen.append(g)
                 predicted.append(pr)

@@ -537,7 +537,7 @@ def choose_gains(
     ranked = scored + score(more)
     top = min(ranked, key=lambda c: c[0])[1]
     ranked += score(integral_variants(top, fit.total_inertia_pwm_s2, target))
-    best = prefer_integral(ranked, target.integral_tolerance)
+    best = prefer_integral(ranked, target.integral_tolerance, current)
     return best[1], best[2]
 
 
@@ -554,9 +554,19 @@ def integral_variants(g: PidGains, inertia_pwm_s2: float, target: Target) -> lis
     return out
 
 
-def prefer_integral(scored: Sequence[tuple[float, PidGains, Any]], tolerance: float) -> Any:
-    """Of ``scored`` (error, gains, figures), the one with the largest I gain among those
-    within ``tolerance`` of the least error (ties: the least error)."""
+def prefer_integral(
+    scored: Sequence[tuple[float, PidGains, Any]],
+    tolerance: float,
+    current: PidGains | None = None,
+) -> Any:
+    """Of ``scored`` (error, gains, figures) within ``tolerance`` of the least error: the
+    ``current`` gains (those found on the arm: a re-run on a tuned arm keeps what it need
+    not change; the objective is flat near its least, and a fit's noise would otherwise
+    move the choice between candidates far apart), else the one with the largest I gain
+    (ties: the least error)."""
     least = min(c[0] for c in scored)
     near = [c for c in scored if c[0] <= least * (1.0 + tolerance)]
+    for c in near:
+        if current is not None and c[1] == current:
+            return c
     return min(near, key=lambda c: (-c[1].position_i_gain, c[0]))

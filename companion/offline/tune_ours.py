@@ -133,5 +133,5 @@ def choose_common_gains(
     top = min(ranked, key=lambda c: c[0])[1]
     j = sum(f.total_inertia_pwm_s2 for f in fits) / len(fits)
     ranked += score(tf.integral_variants(top, j, target))
-    best = tf.prefer_integral(ranked, target.integral_tolerance)
+    best = tf.prefer_integral(ranked, target.integral_tolerance, current)
     return best[1], best[2][0]["servo_lag_s"], best[2]

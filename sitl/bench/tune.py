@@ -54,6 +54,13 @@ def _tuning_row(rep: dict[str, Any]) -> dict[str, Any]:
         "sinusoid_factory_rmse_m": fac,
         "sinusoid_tuned_rmse_m": tun,
         "sinusoid_tuned_to_factory": _ratio(tun, fac) if fac and tun else None,
+        # the fitted model's, with the goals at the planned 5 ms: what a host that kept the
+        # period would have measured (the model predicted the measured within a factor 2)
+        "predicted_tuned_to_factory": _ratio(
+            sin["tuned"]["predicted_at_period_rmse_m"], sin["factory"]["predicted_at_period_rmse_m"]
+        )
+        if "factory" in sin and "tuned" in sin
+        else None,
         "max_pwm": sin.get("tuned", {}).get("max_pwm"),
         # the stream's period (goal: 5 ms): a starved host sends late, and its figures show it
         "mean_period_s": {k: v.get("mean_period_s") for k, v in sin.items()},
@@ -69,19 +76,22 @@ def tuner_part(seeds: list[int], folder: Path) -> dict[str, Any]:
     reports: dict[int, dict[str, Any]] = {}
     for seed in seeds:
         row: dict[str, Any] = {}
-        for c, tag in (("thesis", "thesis"), ("ours", "ours"), ("thesis", "thesis_rerun")):
-            _progress(f"tuning seed {seed}: {tag}")
+        for c in CONTROLLERS:
+            _progress(f"tuning seed {seed}: {c}" + (" and its re-run" if c == "thesis" else ""))
             try:
-                rep = tune_for(c, seed, folder / f"seed{seed}-{tag}")
+                rep = tune_for(c, seed, folder / f"seed{seed}-{c}", rerun=c == "thesis")
             except DemoError as e:
                 rep = {"accepted": False, "fault": str(e)}
-            row[tag] = _tuning_row(rep)
-            if tag != "thesis_rerun":
-                reports.setdefault(seed, {})[c] = rep
-        a, b = row["thesis"]["p_gains"], row["thesis_rerun"]["p_gains"]
+            row[c] = _tuning_row(rep)
+            reports.setdefault(seed, {})[c] = rep
+            if "rerun" in rep:
+                row[f"{c}_rerun"] = _tuning_row(rep["rerun"])
+        a = row["thesis"]["p_gains"]
+        b = row.get("thesis_rerun", {}).get("p_gains")
         row["rerun_p_change"] = (
             [y / x - 1.0 for x, y in zip(a, b, strict=True)] if a and b else None
         )
+        row["rerun_same_gains"] = bool(b) and row["thesis"]["gains"] == row["thesis_rerun"]["gains"]
         rows[str(seed)] = row
     ok = [r[c] for r in rows.values() for c in ("thesis", "ours")]
     ratios = [max(r["sinusoid_tuned_to_factory"]) for r in ok if r["sinusoid_tuned_to_factory"]]
@@ -108,6 +118,15 @@ def tuner_part(seeds: list[int], folder: Path) -> dict[str, Any]:
             ]
             for c in CONTROLLERS
         },
+        "predicted_worst_axis_tuned_to_factory": {
+            c: [
+                max(r[c]["predicted_tuned_to_factory"])
+                for r in rows.values()
+                if r[c]["predicted_tuned_to_factory"]
+            ]
+            for c in CONTROLLERS
+        },
+        "rerun_same_gains": sum(bool(r["rerun_same_gains"]) for r in rows.values()),
         "rerun_p_change_abs_max": max(
             (abs(v) for r in rows.values() for v in (r["rerun_p_change"] or [])), default=None
         ),
@@ -249,6 +268,8 @@ def flat(result: dict[str, Any]) -> dict[str, Any]:
         w = t["worst_axis_tuned_to_factory"][c]
         out[f"tune_{c}_tuned_to_factory_median"] = sorted(w)[len(w) // 2] if w else None
         out[f"tune_{c}_tuned_to_factory_max"] = max(w) if w else None
+        w = t["predicted_worst_axis_tuned_to_factory"][c]
+        out[f"tune_{c}_predicted_tuned_to_factory_max"] = max(w) if w else None
     hs = result.get("hold_summary")
     if hs:
         out.update({f"hold_{k}": v for k, v in hs.items()})

@@ -30,14 +30,27 @@ __all__ = ["TUNE_ATTEMPTS", "config_extra", "tune_for", "tuning_summary"]
 TUNE_ATTEMPTS = 3  # a loaded host can starve the chain mid-tune (the tuner then stops)
 
 
-def tune_for(controller: str, draw: int, folder: Path, timeout_s: float = 120.0) -> dict[str, Any]:
+def tune_for(
+    controller: str, draw: int, folder: Path, timeout_s: float = 120.0, *, rerun: bool = False
+) -> dict[str, Any]:
     """The tuner's report for ``controller`` on the chain drawn from ``draw`` (up to
     ``TUNE_ATTEMPTS`` tries: a fault on a starved simulator is tried again, a rejection
     is final). Writes ``folder/tune-<controller>.json``; raises ``DemoError`` when every try
-    faulted. The report's ``attempts`` says how many it took."""
+    faulted. The report's ``attempts`` says how many it took. ``rerun``: the accepted
+    gains left in the servos' RAM and the tuner run again on that chain (``--no-factory``),
+    its report under ``rerun``."""
     folder.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
     faults: list[str] = []
+
+    def tune(port: str, *extra: str) -> dict[str, Any]:
+        cmd = [sys.executable, "-m", "companion", "servos", "tune", "--port", port,
+               "--baud", "4000000", "--json", "--timeout", "0.2",
+               "--controller", controller, *extra]  # fmt: skip
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env)
+        lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+        return json.loads(lines[-1]) if lines else {"fault": p.stderr.strip()}
+
     for attempt in range(1, TUNE_ATTEMPTS + 1):
         chain = start(
             ["sitl", "servos", "--arm-load", "--draw", str(draw), "--baud", "4000000"],
@@ -46,17 +59,14 @@ def tune_for(controller: str, draw: int, folder: Path, timeout_s: float = 120.0)
         )
         try:
             port = read_json_line(chain, 20.0)["port"]
-            cmd = [sys.executable, "-m", "companion", "servos", "tune", "--port", port,
-                   "--baud", "4000000", "--json", "--timeout", "0.2",
-                   "--controller", controller]  # fmt: skip
-            p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env)
+            report = tune(port, *(["--write-ram"] if rerun else []))
+            if rerun and "fault" not in report:
+                report["rerun"] = tune(port, "--no-factory")
         except subprocess.TimeoutExpired:
             faults.append(f"no answer in {timeout_s:.0f} s")
             continue
         finally:
             stop(chain)
-        lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
-        report: dict[str, Any] = json.loads(lines[-1]) if lines else {"fault": p.stderr.strip()}
         report["attempts"] = attempt
         (folder / f"tune-{controller}.json").write_text(json.dumps(report, indent=2))
         if "fault" not in report:
