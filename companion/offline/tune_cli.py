@@ -35,8 +35,9 @@ GAIN_KEYS = (
 
 
 def write_gains_to_config(path: str | Path, gains: list[dict[str, int]]) -> None:
-    """Set ``[servos]`` gains (lists in id order) in the TOML file at ``path`` (created if
-    missing), checked by ``parse_config`` before the file is replaced."""
+    """Set ``[servos]`` gains (lists in id order; ours' ``servo_lag_s`` as ``[control]
+    servo_lag_s``) in the TOML file at ``path`` (created if missing), checked by
+    ``parse_config`` before the file is replaced."""
     import tomli_w
 
     from companion.config import parse_config
@@ -47,6 +48,10 @@ def write_gains_to_config(path: str | Path, gains: list[dict[str, int]]) -> None
     for key in GAIN_KEYS:
         servos[key] = [int(g[key]) for g in gains]
     servos["profile_acceleration"] = 0  # the gains were verified with a rectangular profile
+    if "servo_lag_s" in gains[0]:  # ours' own lag term, chosen with its gains
+        data.setdefault("control", {})["servo_lag_s"] = float(gains[0]["servo_lag_s"])
+    else:  # a τ₁ chosen for other gains would not fit these: the service derives it again
+        data.get("control", {}).pop("servo_lag_s", None)
     parse_config(data)  # raises ConfigError: the file stays as it was
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
