@@ -137,30 +137,57 @@ def tuner_part(seeds: list[int], folder: Path) -> dict[str, Any]:
 def hold_part(
     seeds: list[int], folder: Path, duration_s: float, settle_s: float, wind: str
 ) -> dict[str, Any]:
-    from sitl.demo.plan import run_demo
+    """Per seed, the demo's mocap hold: off, each controller at the factory gains and at
+    its own tuned gains (tuned as ``demo --gains both`` tunes), each run scored on its own
+    (a run the loaded host left behind real time is reported as such, the others kept)."""
+    from sitl.demo.plan import run_plan
+    from sitl.demo.runs import OFF_POSE_SOURCE, RunSpec
+    from sitl.demo.score import ratio, score_hold
+    from sitl.demo.tuning import config_extra, tune_for
     from sitl.harness import HarnessError
 
     out: dict[str, Any] = {}
     for seed in seeds:
+        row: dict[str, Any] = {"factory": {}, "tuned": {}, "mean_m": {}, "errors": {}}
+        out[str(seed)] = row
+        tuned: dict[str, str] = {}
+        for c in CONTROLLERS:
+            try:
+                rep = tune_for(c, seed, folder / f"hold-seed{seed}" / "tuning")
+                tuned[c] = json.dumps(config_extra(rep))
+                row.setdefault("tuning", {})[c] = {"accepted": rep.get("accepted"),
+                                                   **config_extra(rep)}  # fmt: skip
+            except HarnessError as e:
+                row["errors"][f"tune-{c}"] = str(e)
+
+        plan = [
+            RunSpec("hold", c, src, duration_s, seed, wind, "ardupilot", False, settle_s, seed,
+                    gains, tuned.get(c, "") if gains == "tuned" else "")
+            for c, src, gains in [("off", OFF_POSE_SOURCE, "factory")]
+            + [(c, "mocap", "factory") for c in CONTROLLERS]
+            + [(c, "mocap", "tuned") for c in CONTROLLERS if c in tuned]
+        ]  # fmt: skip
+        results: dict[str, Any] = {}
         try:
-            s = run_demo(seed=seed, wind=wind, duration_s=duration_s, flavor="ardupilot",
-                         out=folder / f"hold-seed{seed}", scenarios=("hold_world",),
-                         plots=False, imu_settle_s=settle_s, gains="both",
-                         progress=_progress)  # fmt: skip
-        except HarnessError as e:  # a world that fell behind real time: said, not scored
-            out[str(seed)] = {"error": str(e)}
-            continue
-        f, t = s["hold_world"], s["hold_world_tuned"]
-        out[str(seed)] = {
-            "factory": {c: f[c]["rmse_m"] for c in ("off", *CONTROLLERS)},
-            "tuned": {c: t[c]["rmse_m"] for c in CONTROLLERS},
-            "ratio_ours_to_thesis_factory": f["ratio_ours_to_thesis_way"],
-            "ratio_ours_to_thesis_tuned": t["ratio_ours_to_thesis_way"],
-            "mean_m": {"ours_factory": f["ours"]["mean_m"], "ours_tuned": t["ours"]["mean_m"]},
-            "disturbance_rms_m": f["disturbance_rms_m"],
-            "tuning": s["tuning"],
-            "health": {c: t[c].get("health") for c in CONTROLLERS},
-        }
+            run_plan(plan, folder / f"hold-seed{seed}", 1, results, _progress)
+        except HarnessError as e:  # the runs that went are in results
+            row["errors"]["runs"] = str(e)
+        for sp in plan:
+            if sp.key not in results:
+                continue
+            try:
+                r = score_hold(results[sp.key])
+            except HarnessError as e:
+                row["errors"][sp.key] = str(e)
+                continue
+            row[sp.gains][sp.controller] = r["rmse_m"]
+            row["mean_m"][f"{sp.controller}_{sp.gains}"] = r["mean_m"]
+            row.setdefault("health", {})[sp.key] = r.get("health")
+            if sp.controller == "off":
+                row["disturbance_rms_m"] = r["disturbance_rms_m"]
+        for g in ("factory", "tuned"):
+            if all(c in row[g] for c in CONTROLLERS):
+                row[f"ratio_ours_to_thesis_{g}"] = ratio(row[g]["ours"], row[g]["thesis"])
     return out
 
 
@@ -190,7 +217,8 @@ def robust_part(
         ]  # fmt: skip
         results: dict[str, Any] = {}
         for spec in plan:  # one world each, its own folder
-            if "tuned" not in holds.get(str(spec.seed), {}):
+            own = holds.get(str(spec.seed), {}).get("tuned", {}).get(c)
+            if own is None:  # no own tuned hold on that chain to compare with
                 continue
             try:
                 run_plan([spec], folder / f"robust-{c}-seed{spec.seed}", 1, results, _progress)
@@ -198,7 +226,6 @@ def robust_part(
             except HarnessError as e:
                 out["per_seed"].setdefault(str(spec.seed), {})[c] = {"error": str(e)}
                 continue
-            own = holds[str(spec.seed)]["tuned"][c]
             out["per_seed"].setdefault(str(spec.seed), {})[c] = {
                 "rmse_m": r["rmse_m"],
                 "own_tuned_rmse_m": own,
@@ -231,19 +258,25 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if hold_seeds:
         holds = hold_part(hold_seeds, folder, args.duration_s, args.settle_s, args.wind)
         result["hold"] = holds
-        done = [h for h in holds.values() if "tuned" in h]
-        worst = {
-            "seeds_scored": len(done),
-            "ours_tuned_rmse_m_max": max((max(h["tuned"]["ours"]) for h in done), default=None),
-            "ratio_tuned_max": max(
-                (max(h["ratio_ours_to_thesis_tuned"]) for h in done), default=None
-            ),
-            "ours_factory_rmse_m_max": max((max(h["factory"]["ours"]) for h in done), default=None),
-            "ratio_factory_max": max(
-                (max(h["ratio_ours_to_thesis_factory"]) for h in done), default=None
-            ),
+
+        def worst(g: str, c: str) -> float | None:
+            return max((max(h[g][c]) for h in holds.values() if c in h[g]), default=None)
+
+        def worst_ratio(g: str) -> float | None:
+            k = f"ratio_ours_to_thesis_{g}"
+            return max((max(h[k]) for h in holds.values() if k in h), default=None)
+
+        worst_ = {
+            "seeds_scored": {
+                g: sum(all(c in h[g] for c in CONTROLLERS) for h in holds.values())
+                for g in ("factory", "tuned")
+            },  # fmt: skip
+            "ours_tuned_rmse_m_max": worst("tuned", "ours"),
+            "ratio_tuned_max": worst_ratio("tuned"),
+            "ours_factory_rmse_m_max": worst("factory", "ours"),
+            "ratio_factory_max": worst_ratio("factory"),
         }
-        result["hold_summary"] = worst
+        result["hold_summary"] = worst_
         if args.robust_from is not None:
             src = reports.get(args.robust_from)
             if src is None or not all(k in src for k in CONTROLLERS):
@@ -272,17 +305,17 @@ def flat(result: dict[str, Any]) -> dict[str, Any]:
         out[f"tune_{c}_predicted_tuned_to_factory_max"] = max(w) if w else None
     hs = result.get("hold_summary")
     if hs:
-        out.update({f"hold_{k}": v for k, v in hs.items()})
-        done = [h for h in result["hold"].values() if "tuned" in h]
+        out.update({f"hold_{k}": v for k, v in hs.items() if k != "seeds_scored"})
+        holds = result["hold"].values()
         for g in ("factory", "tuned"):
             for c in CONTROLLERS:
-                out[f"hold_{g}_{c}_rmse_m_max"] = max((max(h[g][c]) for h in done), default=None)
-        out["hold_ours_mean_z_m_factory_max"] = max(
-            (abs(h["mean_m"]["ours_factory"][2]) for h in done), default=None
-        )
-        out["hold_ours_mean_z_m_tuned_max"] = max(
-            (abs(h["mean_m"]["ours_tuned"][2]) for h in done), default=None
-        )
+                out[f"hold_{g}_{c}_rmse_m_max"] = max(
+                    (max(h[g][c]) for h in holds if c in h[g]), default=None
+                )
+            out[f"hold_ours_mean_z_m_{g}_max"] = max(
+                (abs(h["mean_m"][f"ours_{g}"][2]) for h in holds if f"ours_{g}" in h["mean_m"]),
+                default=None,
+            )
     rb = result.get("robust")
     if rb:
         for c in CONTROLLERS:
