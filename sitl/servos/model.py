@@ -10,6 +10,8 @@ Position controller (e-manual "Position PID Gain", position control mode), run e
 with e = Position Trajectory − Present Position in pulses, Kp = P/128, Ki = I/65536,
 Kd = D/16, Kff = FF/4, the sum and difference taken per 1 ms control cycle and v, a in
 pulses per ms (the e-manual gives the gains' scale, not the cycle: 1 ms is our assumption).
+Σe is held within ±PWM limit/Ki, and at 0 while I = 0 (assumed: the e-manual says neither;
+an integral kept running at I = 0 would release its windup the moment an I gain is set).
 PWM 885 = 100 % of the input voltage (e-manual: PWM Limit(36) 0–885, 0.113 %).
 The feed-forward acts on the profile's velocity and acceleration (Velocity Trajectory(136));
 with Profile Velocity 0 the e-manual's profile is not used ("step instruction"), so there
@@ -510,6 +512,8 @@ class ServoModel:
             if ki > 0:
                 cap = limit / ki
                 integral = min(max(integral, -cap), cap)
+            else:  # no I gain: nothing integrated (no stored windup for a later I to release)
+                integral = 0.0
             self._integral = integral
             de = (e - self._prev_err) / cycles if cycles > 0 else 0.0
             self._prev_err = e

@@ -76,6 +76,8 @@ class ReferenceServo(ServoModel):
             if ki > 0:
                 cap = limit / ki
                 self._integral = min(max(self._integral, -cap), cap)
+            else:  # no I gain: nothing integrated (no stored windup for a later I to release)
+                self._integral = 0.0
             d = (e - self._prev_err) / cycles if cycles > 0 else 0.0
             self._prev_err = e
             pwm = kp * e + ki * self._integral + kd * d
