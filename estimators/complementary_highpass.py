@@ -23,6 +23,11 @@ Per axis the displacement estimate is p̂ = H(s) p, computed from the accelerati
   between 1 − k and 1 where H is real and near 1; k < 1 where the estimate's own error
   is comparable with the motion (the horizontal axes, whose acceleration carries the
   attitude's tilt error times g).
+- ``set_scale(w)``: a further factor w ∈ [0, 1] per axis on the outputs, set at run time
+  (``estimators.imu_translation``: the Wiener gain of the estimate's noise against the
+  motion); H above is at w = 1, and w H keeps every bound of k H.
+  ``unit_displacement_ned_m`` is the estimate at k w = 1 (the same state), and
+  ``noise_variance(density)`` the variance the accelerometer's white noise puts into it.
 
 Per axis the filter is the 4-state system F(s) = k ω_u s / D(s), D the product of the
 denominators, in controllable canonical form (filterpy's names: state ``x``, 4 × 3, one
@@ -145,6 +150,9 @@ class ComplementaryHighpass:
             for f, b, g in zip(self.crossover_hz, self.dc_block_hz, self.gain, strict=True)
         ]
         self._c = [float(c[1]) for _, _, c in self._sys]  # the output k ω_u x₂
+        self._wu = wu
+        self.scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+        self._cs = list(self._c)  # k ω_u w: the outputs' factor at the current scale
         self._cache: dict[int, list[tuple[list[float], list[float]]]] = {}
         self.reset()
 
@@ -235,15 +243,48 @@ class ComplementaryHighpass:
         self._steady(a_mean)
         self.t_s, self._u = t, u
 
+    def set_scale(self, w: Sequence[float]) -> None:
+        """The outputs' run-time factor per axis (each clipped to [0, 1])."""
+        w0, w1, w2 = w  # plain code: this runs every 200 Hz tick
+        w0 = 0.0 if not w0 > 0.0 else (1.0 if w0 > 1.0 else float(w0))  # NaN → 0
+        w1 = 0.0 if not w1 > 0.0 else (1.0 if w1 > 1.0 else float(w1))
+        w2 = 0.0 if not w2 > 0.0 else (1.0 if w2 > 1.0 else float(w2))
+        self.scale = (w0, w1, w2)
+        c = self._c
+        self._cs = [c[0] * w0, c[1] * w1, c[2] * w2]
+
     @property
     def displacement_ned_m(self) -> Vec3:
-        c = self._c
+        c = self._cs
         return (c[0] * self._x[0][1], c[1] * self._x[1][1], c[2] * self._x[2][1])
 
     @property
     def velocity_ned_m_s(self) -> Vec3:
-        c = self._c
+        c = self._cs
         return (c[0] * self._x[0][2], c[1] * self._x[1][2], c[2] * self._x[2][2])
+
+    @property
+    def unit_displacement_ned_m(self) -> Vec3:
+        """The displacement at k w = 1 (NED, m): the band of the motion the filter sees."""
+        wu = self._wu
+        return (wu * self._x[0][1], wu * self._x[1][1], wu * self._x[2][1])
+
+    def noise_variance(self, density_m_s2_sqrt_hz: float, axis: int = 0) -> float:
+        """The variance (m²) that white acceleration noise of one-sided density
+        ``density_m_s2_sqrt_hz`` (m/s²/√Hz) puts into ``unit_displacement_ned_m``:
+        σ² ∫₀^∞ |F₁(j2πf)|² df, F₁ = H/s² at k = 1 (continuous filter; log-grid trapezoid
+        from f_b/1000 to 100 f_u)."""
+        a, b, _ = self._sys[axis]
+        c1 = np.eye(_N)[1] * self._wu
+        f = np.logspace(
+            math.log10(self.dc_block_hz[axis] / 1000.0), math.log10(100.0 * self.rolloff_hz), 3000
+        )
+        mag2 = np.empty_like(f)
+        for i, fr in enumerate(f):
+            g = c1 @ np.linalg.solve(2j * math.pi * fr * np.eye(_N) - a, b)
+            mag2[i] = abs(g) ** 2
+        integral = float(np.sum(0.5 * (mag2[1:] + mag2[:-1]) * np.diff(f)))
+        return density_m_s2_sqrt_hz**2 * integral
 
     def response(self, f_hz: float, dt_s: float, axis: int = 0) -> complex:
         """H of the discrete filter as it runs at a sample interval dt_s, at f_hz: the

@@ -9,6 +9,15 @@ motion and a gain per axis. The slow band is left alone on purpose: there the ac
 error (the attitude's tilt error times g, the bias wander) integrated twice is larger than
 the drone's motion (docs/estimators.md, ``delta-companion bench imu-hold``).
 
+Per axis the band's output is further scaled by the Wiener gain of its noise against the
+motion it sees, w = max(0, 1 − N/M): N the variance the accelerometer's white noise
+(``accel_noise_m_s2_sqrt_hz``) puts into the unit-gain band estimate
+(``ComplementaryHighpass.noise_variance``), M that estimate's mean square over the last
+``gain_window_s`` (exponential window). Where the motion is below what the estimate's
+own noise would add (a calm hover's vertical), the axis is compensated less, down to not
+at all; where it is well above, w → 1 and the band is k H as configured. The position
+variance reported is the estimate's error from both: (k w)² N + (1 − k w)² max(M − N, 0).
+
 During the first ``settle_s`` the mean acceleration is measured; at its end the filter is
 restarted at that mean's steady state, so the constant part of the bias and of the tilt
 error at the start never moves the estimate. Estimates are healthy from then on. After a
@@ -30,7 +39,7 @@ from estimators.common import (
     UpdateStatus,
 )
 from estimators.complementary_highpass import AccelNed, ComplementaryHighpass
-from kinematics.transforms import Q_IDENTITY, normalize, rotate
+from kinematics.transforms import Q_IDENTITY, Vec3, normalize, rotate
 
 __all__ = ["ImuTranslation"]
 
@@ -53,7 +62,9 @@ class ImuTranslation:
         crossover_hz: float | Sequence[float] = (0.5, 0.5, 1.0),
         dc_block_hz: float | Sequence[float] = (0.025, 0.025, 1.0 / 300.0),
         rolloff_hz: float = 8.0,
-        gain: float | Sequence[float] = (0.25, 0.25, 0.0),
+        gain: float | Sequence[float] = (0.25, 0.25, 0.5),
+        accel_noise_m_s2_sqrt_hz: float = 0.002,
+        gain_window_s: float = 20.0,
         attitude: AttitudeEkf | None = None,
         q_frd_from_sensor: Sequence[float] = Q_IDENTITY,
         max_gap_s: float = 0.1,
@@ -68,6 +79,17 @@ class ImuTranslation:
         )
         if not (math.isfinite(settle_s) and settle_s >= 0.0):
             raise EstimatorConfigError(f"settle_s must be >= 0, got {settle_s!r}")
+        if not (math.isfinite(accel_noise_m_s2_sqrt_hz) and accel_noise_m_s2_sqrt_hz >= 0.0):
+            raise EstimatorConfigError(
+                f"accel_noise_m_s2_sqrt_hz must be >= 0, got {accel_noise_m_s2_sqrt_hz!r}"
+            )
+        if not (math.isfinite(gain_window_s) and gain_window_s > 0.0):
+            raise EstimatorConfigError(f"gain_window_s must be > 0, got {gain_window_s!r}")
+        self._gain_window = float(gain_window_s)
+        # N per axis: the accelerometer's white noise in the unit-gain band estimate (m²)
+        self.noise_var_ned_m2 = tuple(
+            self.band.noise_variance(accel_noise_m_s2_sqrt_hz, a) for a in range(3)
+        )
         self.crossover_hz = self.band.crossover_hz
         self.dc_block_hz = self.band.dc_block_hz
         self._q_frd_from_sensor = normalize(q_frd_from_sensor)
@@ -86,6 +108,10 @@ class ImuTranslation:
         self._sum = [0.0, 0.0, 0.0]
         self._n = 0
         self._settled = False
+        self._ms = [0.0, 0.0, 0.0]  # M per axis: the unit-gain estimate's mean square (m²)
+        self._t_ms = -math.inf
+        self._pos_var = (0.0, 0.0, 0.0)  # the position variance reported (m², NED)
+        self.band.set_scale((0.0, 0.0, 0.0))
 
     @property
     def stale_after_s(self) -> float:
@@ -126,7 +152,42 @@ class ImuTranslation:
             if t - self._t_start >= self._settle:
                 self.band.settle_to([s / self._n for s in self._sum])
                 self._settled = True
+                self._t_ms = t
+            return c.add(st)
+        self._axis_gain(t)
         return c.add(st)
+
+    def _axis_gain(self, t_s: float) -> None:
+        """M ← M + (dt/τ)(u² − M) per axis (u the unit-gain estimate), then w = 1 − N/M."""
+        dt = t_s - self._t_ms
+        self._t_ms = t_s
+        if not (dt > 0.0):
+            return
+        al = dt / self._gain_window if dt < self._gain_window else 1.0
+        u = self.band.unit_displacement_ned_m
+        ms, nv = self._ms, self.noise_var_ned_m2
+        m0 = ms[0] + al * (u[0] * u[0] - ms[0])
+        m1 = ms[1] + al * (u[1] * u[1] - ms[1])
+        m2 = ms[2] + al * (u[2] * u[2] - ms[2])
+        self._ms = [m0, m1, m2]
+        w0 = 1.0 - nv[0] / m0 if m0 > nv[0] else 0.0
+        w1 = 1.0 - nv[1] / m1 if m1 > nv[1] else 0.0
+        w2 = 1.0 - nv[2] / m2 if m2 > nv[2] else 0.0
+        self.band.set_scale((w0, w1, w2))
+        # the estimate's error: its noise at the gain used, and the band's motion it leaves
+        k = self.band.gain
+        g0, g1, g2 = k[0] * w0, k[1] * w1, k[2] * w2
+        self._pos_var = (
+            g0 * g0 * nv[0] + (1.0 - g0) ** 2 * (m0 - nv[0] if m0 > nv[0] else 0.0),
+            g1 * g1 * nv[1] + (1.0 - g1) ** 2 * (m1 - nv[1] if m1 > nv[1] else 0.0),
+            g2 * g2 * nv[2] + (1.0 - g2) ** 2 * (m2 - nv[2] if m2 > nv[2] else 0.0),
+        )
+
+    @property
+    def axis_gain(self) -> Vec3:
+        """w per NED axis: the run-time factor on the band's output (module docstring)."""
+        s = self.band.scale
+        return (s[0], s[1], s[2])
 
     def estimate_at(self, t_s: float) -> Estimate:
         att = self.attitude.estimate_at(t_s)
@@ -139,8 +200,8 @@ class ImuTranslation:
         if not finite:
             self.reset()
             p = v = (0.0, 0.0, 0.0)
-        # the displacement is a band-passed quantity: its variance is not tracked
-        diag = (1e-4, 1e-4, 1e-4, 1e-2, 1e-2, 1e-2, *att.covariance_diag[6:9])
+        pv = self._pos_var
+        diag = (pv[0], pv[1], pv[2], 1e-2, 1e-2, 1e-2, *att.covariance_diag[6:9])
         return Estimate(
             t_s=att.t_s,
             position_ned_m=p,

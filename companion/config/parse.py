@@ -230,6 +230,7 @@ def _pose(c: Checker, data: dict[str, Any]) -> PoseConfig:
             "imu_crossover_vertical_hz",
             "imu_gain_horizontal",
             "imu_gain_vertical",
+            "imu_accel_noise_m_s2_sqrt_hz",
             "imu_settle_s",
         },
     )
@@ -244,6 +245,9 @@ def _pose(c: Checker, data: dict[str, Any]) -> PoseConfig:
             t, "pose", "imu_gain_horizontal", d_p.imu_gain_horizontal, 0.0, 1.0
         ),
         imu_gain_vertical=c.number(t, "pose", "imu_gain_vertical", d_p.imu_gain_vertical, 0.0, 1.0),
+        imu_accel_noise_m_s2_sqrt_hz=c.number(
+            t, "pose", "imu_accel_noise_m_s2_sqrt_hz", d_p.imu_accel_noise_m_s2_sqrt_hz, 0.0, 1.0
+        ),
         imu_settle_s=c.number(t, "pose", "imu_settle_s", d_p.imu_settle_s, 0.0, 120.0),
     )
 

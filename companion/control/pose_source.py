@@ -258,6 +258,7 @@ def make_estimator(cfg: Config) -> Any:
             # excess 2 k f_b/f_c is small (docs/estimators.md, bench imu-hold)
             dc_block_hz=(fh / 20.0, fh / 20.0, fv / 300.0),
             gain=(cfg.pose.imu_gain_horizontal,) * 2 + (cfg.pose.imu_gain_vertical,),
+            accel_noise_m_s2_sqrt_hz=cfg.pose.imu_accel_noise_m_s2_sqrt_hz,
             settle_s=cfg.pose.imu_settle_s,
         )
         est.set_stale_after_s(cfg.safety.pose_stale_s)  # what ARM_POSE_TMO_S shows

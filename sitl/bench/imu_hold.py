@@ -96,14 +96,19 @@ def draw_settings(seed: int) -> Any:
     )
 
 
-def fly(seed: int, duration_s: float, wind: str = "moderate") -> dict[str, F64]:
+def fly(
+    seed: int, duration_s: float, wind: str = "moderate", gust_step_s: float | None = None
+) -> dict[str, F64]:
     """The vehicle's truth and its autopilot's IMU at 200 Hz over ``duration_s``: t, p, q
     (truth at the sample's instant), f, w (as reported, 10 ms old), qa (the autopilot's
-    attitude); the noise constants from ``draw_settings(seed)``."""
+    attitude); the noise constants from ``draw_settings(seed)``. ``gust_step_s``: the mean
+    wind's speed steps up by the demo's ``GUST_STEP_M_S`` that long after the start."""
+    from sitl.demo.runs import GUST_STEP_M_S
     from sitl.vehicle import WIND_PRESETS, SimConfig, VehicleSim
 
     sim = VehicleSim(SimConfig(seed=seed, wind=WIND_PRESETS[wind], estimate=draw_settings(seed)))
     sim.start_airborne(5.0)
+    stepped = gust_step_s is None
     n = int(duration_s * IMU_RATE_HZ)
     out = {k: np.zeros((n, w)) for k, w in (("p", 3), ("q", 4), ("f", 3), ("w", 3), ("qa", 4))}
     out["t"] = np.zeros(n)
@@ -112,6 +117,10 @@ def fly(seed: int, duration_s: float, wind: str = "moderate") -> dict[str, F64]:
     hist_q: list[F64] = []
     t0 = sim.t_s
     for i in range(n):
+        if not stepped and sim.t_s - t0 >= gust_step_s:
+            w = sim.wind.settings
+            sim.set_wind(dataclasses.replace(w, speed_m_s=w.speed_m_s + GUST_STEP_M_S))
+            stepped = True
         t_next = t0 + (i + 1) / IMU_RATE_HZ - 0.5 * sim.dt_s  # 2 or 3 steps of 2 ms
         while sim.t_s < t_next:
             sim.step()
@@ -134,8 +143,9 @@ def fly(seed: int, duration_s: float, wind: str = "moderate") -> dict[str, F64]:
 
 def replay(flight: dict[str, F64], make: Callable[[], Any]) -> dict[str, F64]:
     """The estimator ``make()`` over the flight: p̂ and q̂ at each sample (zeros and the
-    attitude until it reports itself healthy), and the leak: a copy of its band filter fed
-    the tilt error's acceleration alone, (R̂ − R) f (NED)."""
+    attitude until it reports itself healthy), its per-axis run-time gain w, and the leak: a
+    copy of its band filter (at the same w) fed the tilt error's acceleration alone,
+    (R̂ − R) f (NED)."""
     from estimators.complementary_highpass import AccelNed, ComplementaryHighpass
 
     est = make()
@@ -148,6 +158,7 @@ def replay(flight: dict[str, F64], make: Callable[[], Any]) -> dict[str, F64]:
     ph = np.zeros((n, 3))
     qh = np.zeros((n, 4))
     leak = np.zeros((n, 3))
+    wg = np.zeros((n, 3))
     for i in range(n):
         t = float(flight["t"][i])
         s = ImuSample(
@@ -160,8 +171,10 @@ def replay(flight: dict[str, F64], make: Callable[[], Any]) -> dict[str, F64]:
         qh[i] = e.q_ned_from_frd
         da = (_rot(qh[i]) - _rot(flight["q"][i])) @ flight["f"][i]
         leak_f.update(AccelNed(t, (float(da[0]), float(da[1]), float(da[2]))))
+        wg[i] = b.scale
+        leak_f.set_scale(b.scale)
         leak[i] = leak_f.displacement_ned_m
-    return {"p_hat": ph, "q_hat": qh, "leak": leak}
+    return {"p_hat": ph, "q_hat": qh, "leak": leak, "w": wg}
 
 
 def holds(
@@ -182,7 +195,7 @@ def holds(
     rt = np.array([_rot(q) for q in flight["q"]])
     p = flight["p"]
     plate = p + rt @ b
-    res: dict[str, list[dict[str, list[float]]]] = {"off": []}
+    res: dict[str, list[dict[str, list[float]]]] = {"off": [], "body": [], "tilt_off": []}
     if est is not None:
         res.update({"ours": [], "translation": [], "tilt": [], "leak": []})
         rh = np.array([_rot(q) for q in est["q_hat"]])
@@ -199,6 +212,8 @@ def holds(
         i1 = int(np.searchsorted(t, tc + hold_s))
         sl = slice(i0, i1)
         res["off"].append(bands(t[sl], plate[sl] - plate[i0]))
+        res["body"].append(bands(t[sl], p[sl] - p[i0]))
+        res["tilt_off"].append(bands(t[sl], np.einsum("nij,j->ni", rt[sl], b) - rt[i0] @ b))
         if est is not None:
             goal_w = ph[i0] + rh[i0] @ b
             rel = np.einsum("nij,nkj->nik", rt[sl], rh[sl])  # R R̂ᵀ
@@ -221,6 +236,30 @@ def _pool(rows: list[dict[str, list[float]]]) -> dict[str, list[float]]:
     }
 
 
+def _band(part: dict[str, list[float]], names: Sequence[str]) -> list[float]:
+    """The RMS of the bands ``names`` together, per axis."""
+    return [float(math.sqrt(sum(part[k][a] ** 2 for k in names))) for a in range(3)]
+
+
+_SLOW = ("lt_0p05_hz", "0p05_0p1_hz")
+_FAST = ("0p5_1_hz", "1_2_hz", "2_5_hz")
+
+
+def _goals(row: dict[str, Any]) -> dict[str, Any]:
+    """One seed's figures against the goals, per axis: whole spectrum ours / off (``all``)
+    and its horizontal mean, 0.5–5 Hz ours / off, tilt part ours / the plate's own tilt
+    motion, and ``bound_slow_translation``: the body's translation below 0.1 Hz over off,
+    what is left if everything above 0.1 Hz were taken out exactly."""
+    r = row["ratio_ours_to_off"]["all"]
+    return {
+        "all": r,
+        "all_horizontal_mean": 0.5 * (r[0] + r[1]),
+        "band_0p5_5_hz": _ratio(_band(row["ours"], _FAST), _band(row["off"], _FAST)),
+        "tilt_part": _ratio(row["tilt"]["all"], row["tilt_off"]["all"]),
+        "bound_slow_translation": _ratio(_band(row["body"], _SLOW), row["off"]["all"]),
+    }
+
+
 def _ratio(a: Sequence[float], b: Sequence[float]) -> list[float]:
     return [float(x / y) if y > 0 else math.nan for x, y in zip(a, b, strict=True)]
 
@@ -233,16 +272,22 @@ def run(
     wind: str = "moderate",
     start_s: float = 23.0,
     hold_s: float = 25.0,
+    gust_step: bool = False,
 ) -> dict[str, Any]:
     """Per seed the parts' band RMS pooled over the holds and ours / off per band; over the
     seeds the worst (largest) ratio of each band on any axis and the median whole-spectrum
-    ratio per axis."""
+    ratio per axis. ``gust_step``: the mean wind steps up a third into the first hold."""
     per: dict[str, Any] = {}
+    step_s = start_s + hold_s / 3.0 if gust_step else None
     for seed in seeds:
-        fl = fly(seed, duration_s, wind)
-        h = holds(fl, replay(fl, make), start_s=start_s, hold_s=hold_s)
+        fl = fly(seed, duration_s, wind, step_s)
+        est = replay(fl, make)
+        h = holds(fl, est, start_s=start_s, hold_s=hold_s)
         row: dict[str, Any] = {k: _pool(v) for k, v in h.items()}
         row["ratio_ours_to_off"] = {k: _ratio(row["ours"][k], row["off"][k]) for k in row["off"]}
+        row["goals"] = _goals(row)
+        i0 = int(np.searchsorted(fl["t"], start_s))
+        row["axis_gain_median"] = [float(v) for v in np.median(est["w"][i0:], axis=0)]
         st = draw_settings(seed)
         row["drawn"] = {k: getattr(st, k) for k in DRAWN}
         row["holds"] = len(h["off"])
@@ -276,8 +321,18 @@ def run(
         "worst_all_ratio": worst["all"],
         "median_ratio_ours_to_off_all": med,
         "median_ratio_horizontal_all": float(np.median([0.5 * (r[0] + r[1]) for r in alls])),
+        "goals": {
+            "worst_axis_all": max(max(r) for r in alls),
+            "mean_all_horizontal": float(np.mean([0.5 * (r[0] + r[1]) for r in alls])),
+            "worst_band_0p5_5_hz": max(max(r["goals"]["band_0p5_5_hz"]) for r in per.values()),
+            "worst_tilt_part": max(max(r["goals"]["tilt_part"]) for r in per.values()),
+            "mean_bound_slow_translation_horizontal": float(
+                np.mean([np.mean(r["goals"]["bound_slow_translation"][:2]) for r in per.values()])
+            ),
+        },
         "hold_s": hold_s,
         "wind": wind,
+        "gust_step": gust_step,
     }
 
 
@@ -348,7 +403,10 @@ def _handler(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as e:  # ConfigError, EstimatorConfigError, a missing file
         print(f"bench imu-hold: {e}", file=sys.stderr)
         return 2
-    res = run(seeds, make, duration_s=args.duration_s, wind=args.wind, hold_s=args.hold_s)
+    res = run(
+        seeds, make, duration_s=args.duration_s, wind=args.wind, hold_s=args.hold_s,
+        gust_step=args.gust_step,
+    )  # fmt: skip
     write_out(args, res)
     if args.plot:
         plot(res, make().band, args.plot)
@@ -375,6 +433,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--duration-s", type=float, default=90.0, help="flight per seed (90 s)")
     p.add_argument("--hold-s", type=float, default=25.0, help="one hold (25 s, the demo's)")
     p.add_argument("--wind", choices=("calm", "moderate", "strong"), default="moderate")
+    p.add_argument(
+        "--gust-step", action="store_true",
+        help="the mean wind steps up by the demo's gust step a third into the first hold",
+    )  # fmt: skip
     p.add_argument("--plot", metavar="PNG", help="also draw |H|, |1 − H| and the band ratios")
     p.add_argument("--config", help="companion config whose [pose] imu_* settings to use")
     p.add_argument("--settle-s", type=float, default=8.0, help="imu_settle_s (8 s, the demo's)")

@@ -24,6 +24,14 @@ def test_complement_stays_within_the_bound_its_dc_zeros_set(fc: float, ratio: fl
     # the price of the DC zeros is real, and paid below the crossover, not around it
     assert peak > 1.0 + 0.5 * k / ratio
     assert f_peak < fc / 4.0
+    # why no setting reaches 1 + 1e-3 without giving up the DC zeros: H's phase falls from
+    # 270° at DC (its triple zero) through 180° near f_b, where H is real and negative and
+    # |1 − H| = 1 + |H| (docs/estimators.md, "The complement's bound")
+    fb = fc / ratio
+    h = np.array(hp.responses(list(np.logspace(np.log10(fb / 4), np.log10(fb * 4), 400)), DT_S))
+    i = int(np.argmin(np.abs(np.angle(-h))))
+    assert abs(np.angle(-h[i])) < 0.02
+    assert abs(1.0 - h[i]) > 1.0 + 0.99 * abs(h[i]) > 1.0 + 0.2 * k / ratio
 
 
 def test_response_is_what_the_filter_does_to_a_sinusoid() -> None:

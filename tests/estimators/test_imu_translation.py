@@ -27,6 +27,10 @@ def test_settling_takes_the_start_bias_out_and_gates_the_estimate() -> None:
         e = it.estimate_at(t)
         assert e.healthy == (t >= 2.0)
         assert abs(e.position_ned_m[2]) < 1e-6
+    # nothing moves: on every axis the motion seen is below the estimate's own noise, so the
+    # run-time gain is zero, and the reported position variance is what the noise would add
+    assert it.axis_gain == (0.0, 0.0, 0.0)
+    assert e.covariance_diag[:3] == (0.0, 0.0, 0.0)
 
 
 @pytest.mark.slow
@@ -50,10 +54,15 @@ def test_sinusoid_in_band_followed() -> None:
 
 
 def test_gap_restarts_and_bad_input() -> None:
-    it = ImuTranslation(max_gap_s=0.1)
-    for i in range(400):  # at rest, then a push
+    it = ImuTranslation(max_gap_s=0.1, settle_s=0.5)
+    for i in range(400):  # at rest, then a push north
         it.update(_imu(i * 0.005, acc=(0.3 if i > 200 else 0.0, 0.0, -9.80665)))
     assert it.estimate_at(2.0).position_ned_m[0] != 0.0
+    # the pushed axis' motion is far above the noise (gain near 1), the others saw none
+    w = it.axis_gain
+    assert w[0] > 0.9 and w[1] == 0.0 and w[2] == 0.0
+    n_var = it.noise_var_ned_m2[0]
+    assert 0.0 < it.estimate_at(2.0).covariance_diag[0] < 1e-4 and 1e-8 < n_var < 1e-5
     it.update(_imu(5.0))
     assert it.estimate_at(5.0).position_ned_m == (0.0, 0.0, 0.0)
     it.update(_imu(5.005, acc=(math.nan, 0.0, 0.0)))
