@@ -62,7 +62,7 @@ class ImuTranslation:
         crossover_hz: float | Sequence[float] = (0.5, 0.5, 1.0),
         dc_block_hz: float | Sequence[float] = (0.025, 0.025, 1.0 / 300.0),
         rolloff_hz: float = 8.0,
-        gain: float | Sequence[float] = (0.25, 0.25, 0.5),
+        gain: float | Sequence[float] = (0.25, 0.25, 0.0),
         accel_noise_m_s2_sqrt_hz: float = 0.002,
         gain_window_s: float = 20.0,
         attitude: AttitudeEkf | None = None,
@@ -182,6 +182,18 @@ class ImuTranslation:
             g1 * g1 * nv[1] + (1.0 - g1) ** 2 * (m1 - nv[1] if m1 > nv[1] else 0.0),
             g2 * g2 * nv[2] + (1.0 - g2) ** 2 * (m2 - nv[2] if m2 > nv[2] else 0.0),
         )
+
+    @property
+    def world_axis_gain(self) -> Vec3:
+        """Per NED axis, 1 where the arm should compensate the plate's motion (tilt part and
+        translation), 0 where it should leave the axis to the drone: an axis whose
+        translation is not followed (gain 0). There the tilt part's share would be taken out
+        alone, and in wind it is anticorrelated with the translation left (vertically: the
+        plate's rise with the lean, |b| sin θ₀ Δθ, against the heave), so compensating it
+        alone can leave the plate further from the point than the arm off
+        (``companion.control.axis_gain``, docs/estimators.md)."""
+        k = self.band.gain
+        return (1.0 if k[0] > 0.0 else 0.0, 1.0 if k[1] > 0.0 else 0.0, 1.0 if k[2] > 0.0 else 0.0)
 
     @property
     def axis_gain(self) -> Vec3:

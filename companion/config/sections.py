@@ -110,14 +110,15 @@ class PoseConfig:
     source: str = "autopilot"
     max_age_s: float = 0.25
     # IMU only (estimators.complementary_highpass): the first-order crossover of the inertial
-    # translation (horizontal, vertical), and how much of the band above it each compensates
-    # (bench imu-hold: vertical 0.5 keeps every seed's whole-spectrum vertical below off);
-    # the accelerometer's white-noise density sets each axis' run-time Wiener gain
-    # (estimators.imu_translation: less compensation where the motion is below its noise)
+    # translation (horizontal, vertical), and how much of the band above it each compensates;
+    # vertical none by default, and then the vertical is left to the drone altogether, tilt
+    # part included (bench imu-hold: any vertical gain, or the tilt part alone, puts some
+    # seeds above off); the accelerometer's white-noise density sets each axis' run-time
+    # Wiener gain (estimators.imu_translation: less where the motion is below its noise)
     imu_crossover_hz: float = 0.5
     imu_crossover_vertical_hz: float = 1.0
     imu_gain_horizontal: float = 0.25
-    imu_gain_vertical: float = 0.5
+    imu_gain_vertical: float = 0.0
     imu_accel_noise_m_s2_sqrt_hz: float = 0.002
     imu_settle_s: float = 10.0  # IMU only: no compensation before the filter has settled
 

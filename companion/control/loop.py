@@ -50,6 +50,7 @@ from companion.control import tick_cost as tc
 from companion.control.arm_api import (
     ArmMode,
 )
+from companion.control.axis_gain import partial_goal, partial_velocity
 from companion.control.controller import (
     BodyPose,
     Command,
@@ -204,6 +205,10 @@ class ControlLoop:
         self.body_pose: BodyPose | None = None
         self.pose_fresh = False
         self._off_frozen: Vec3 | None = None
+        # per NED axis, how much of a world hold the pose source says to compensate (None:
+        # all of it; companion.control.axis_gain)
+        wg = getattr(pose.estimator, "world_axis_gain", None)
+        self._world_axis_gain: Vec3 | None = None if wg is None or min(wg) >= 1.0 else wg
         self._torque_on = False
         self._stop_requested = False
         self._stopped = False
@@ -431,10 +436,17 @@ class ControlLoop:
                     self._off_frozen = base_from_world(goal_w, pose, mount_b, mount_q)
                 world_target = Sample(self._off_frozen, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             else:
+                w = self._world_axis_gain if self.controller_kind == "ours" else None
+                if w is not None:  # an axis the pose source says to leave to the drone
+                    if self.modes.mode != ArmMode.HOLD_WORLD or self._off_frozen is None:
+                        self._off_frozen = base_from_world(goal_w, pose, mount_b, mount_q)
+                    goal_w = partial_goal(goal_w, self._off_frozen, pose, mount_b, mount_q, w)
                 g = base_from_world(goal_w, pose, mount_b, mount_q)
                 v = None
                 if self.controller_kind == "ours":
                     v = base_velocity_from_world(goal_w, pose, mount_b, mount_q)
+                    if v is not None and w is not None:
+                        v = partial_velocity(v, pose, mount_q, w)
                 world_target = Sample(g, v or (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         out = self.modes.update(
             ModeInputs(
@@ -714,8 +726,9 @@ class ControlLoop:
         self.refiner.queue(p_base_m, goal_ned_m)
 
     def forget_frozen_goal(self) -> None:
-        """Controller ``off``: drop the base-frame goal frozen on entering HOLD_WORLD; the next
-        tick in HOLD_WORLD freezes the (new) world goal again (a new HOLD_CURRENT)."""
+        """Controller ``off`` (and ``ours`` on an axis left to the drone): drop the base-frame
+        goal frozen on entering HOLD_WORLD; the next tick in HOLD_WORLD freezes the (new) world
+        goal again (a new HOLD_CURRENT)."""
         self._off_frozen = None
 
     @property

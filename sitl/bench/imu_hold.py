@@ -13,18 +13,27 @@ per hold and axis (NED, m):
 - ``off``: the plate's true motion since the capture, p(t) + R(t) b − (p(t_c) + R(t_c) b)
   (b: the plate in FRD);
 - ``ours``: the plate with the arm placing it perfectly at the world point from (p̂, q̂):
-  p + R R̂ᵀ (p̂_c + R̂_c b − p̂) − (p_c + R_c b) (the estimator's share: no servo lag);
+  p + R R̂ᵀ (g − p̂) − (p_c + R_c b), g = p̂_c + R̂_c b (the estimator's share: no servo
+  lag); on an axis the estimator leaves to the drone (``world_axis_gain`` 0) g's component
+  is that of p̂ + R̂ b, as ``companion.control.axis_gain.partial_goal`` does;
 - ``translation``: the body's translation since the capture less the estimate's,
   Δp − Δp̂ (what the band filter leaves);
-- ``tilt``: (R R̂ᵀ R̂_c − R_c) b, the tilt part with the attitude used;
+- ``tilt``: (R R̂ᵀ R̂_c − R_c) b, the tilt part with the attitude used ((R − R_c) b on an
+  axis left to the drone);
 - ``leak``: the band filter's answer to the attitude's tilt error alone ((R̂ − R) f through
   a copy of it), the part of the translation error the tilt error puts in.
 
 Each is split into frequency bands (``BANDS_HZ``) by ``companion.offline.analyze.band_rmse``
 on each hold (the squares of the bands add up to the whole-spectrum square).
-RMS over each hold, then RMS over the holds of a run (a seed). The estimate is compared with
-the truth of the IMU sample's own instant (the estimate model's 10 ms latency taken out: the
-prediction's job, not the filter's).
+RMS over each hold, then RMS over the holds of a run (a seed). Per seed ``goals`` gives the
+figures the goals are stated in (whole spectrum per axis and its horizontal mean, 0.5–5 Hz,
+the tilt part against the plate's own tilt motion, and the slow-translation bound: the
+body's translation below 0.1 Hz over off, what an estimate exact above 0.1 Hz would leave),
+``axis_gain_median`` the estimator's run-time gain per axis; the top-level ``goals`` the
+worst or mean of those over the seeds. ``--gust-step``: the mean wind's speed steps up by
+the demo's ``GUST_STEP_M_S`` a third into the first hold (the demo's gust step).
+The estimate is compared with the truth of the IMU sample's own instant (the estimate
+model's 10 ms latency taken out: the prediction's job, not the filter's).
 """
 
 from __future__ import annotations
@@ -174,7 +183,8 @@ def replay(flight: dict[str, F64], make: Callable[[], Any]) -> dict[str, F64]:
         wg[i] = b.scale
         leak_f.set_scale(b.scale)
         leak[i] = leak_f.displacement_ned_m
-    return {"p_hat": ph, "q_hat": qh, "leak": leak, "w": wg}
+    ww = np.array(getattr(est, "world_axis_gain", (1.0, 1.0, 1.0)), dtype=float)
+    return {"p_hat": ph, "q_hat": qh, "leak": leak, "w": wg, "world_w": ww}
 
 
 def holds(
@@ -216,11 +226,17 @@ def holds(
         res["tilt_off"].append(bands(t[sl], np.einsum("nij,j->ni", rt[sl], b) - rt[i0] @ b))
         if est is not None:
             goal_w = ph[i0] + rh[i0] @ b
+            # an axis left to the drone (companion.control.axis_gain.partial_goal): the goal
+            # moves to where the frozen target now is, p̂ + R̂ b
+            frozen = ph[sl] + np.einsum("nij,j->ni", rh[sl], b)
+            goal_w = goal_w + (1.0 - est["world_w"]) * (frozen - goal_w)
             rel = np.einsum("nij,nkj->nik", rt[sl], rh[sl])  # R R̂ᵀ
             ee = p[sl] + np.einsum("nij,nj->ni", rel, goal_w - ph[sl])
             res["ours"].append(bands(t[sl], ee - plate[i0]))
             res["translation"].append(bands(t[sl], (p[sl] - p[i0]) - (ph[sl] - ph[i0])))
             tilt = np.einsum("nij,j->ni", rel, rh[i0] @ b) - rt[i0] @ b
+            ww = est["world_w"]  # on an axis left to the drone, its own tilt motion is left
+            tilt = ww * tilt + (1.0 - ww) * (plate[sl] - plate[i0] - (p[sl] - p[i0]))
             res["tilt"].append(bands(t[sl], tilt))
             lk = est["leak"]
             res["leak"].append(bands(t[sl], lk[sl] - lk[i0]))

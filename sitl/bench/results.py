@@ -243,12 +243,18 @@ ROWS: tuple[Row, ...] = (
         _unit(_f("prediction_latest_sample_rms_m", ".1f", 1e3), "mm (latest sample)"),
         _x(_f("prediction_ratio", ".3f")),
         "〃"),
-    Row("IMU-only hold, ours / arm off: worst band, horizontal / vertical (any seed); whole "
-        "spectrum, horizontal (median)", "≤ 1 ×", "imu_hold",
-        _x(_join(_f("worst_band_ratio_horizontal", ".2f"), _f("worst_band_ratio_vertical", ".2f"))),
-        lambda d: "arm off, same flights",
-        _x(_f("median_ratio_horizontal_all", ".2f")),
-        "delta-companion bench imu-hold --json"),
+    *(
+        Row(f"IMU-only hold, {wind}, ours / arm off, whole spectrum: worst axis of any seed / "
+            "horizontal (median over seeds of the N, E mean)", "≤ 1 × / ≤ 0.8 ×", bench,
+            _x(_join(_f("worst_all_ratio", ".3f"), _f("median_ratio_horizontal_all", ".2f"))),
+            lambda d: "arm off, same flights", None,
+            f"delta-companion bench imu-hold --json{flag}")
+        for wind, bench, flag in (
+            ("moderate wind", "imu_hold", ""),
+            ("strong wind", "imu_hold_strong", " --wind strong"),
+            ("the gust step", "imu_hold_gust", " --gust-step"),
+        )
+    ),
     Row("pose datagram → servo bytes, p50 / p99", "≤ 1 ms / ≤ 3 ms", "loop",
         _unit(_join(_f("pose_to_servo_ms_p50", ".2f"), _f("pose_to_servo_ms_p99", ".2f")), "ms"),
         _unit(_join(_f("baseline_fixed_rate_pose_to_servo_ms_p50", ".2f"),

@@ -458,3 +458,28 @@ def test_no_goal_sequence_leaves_the_controller_unable_to_reach_a_reachable_goal
         if all(math.isfinite(c) for c in goal):
             prev = goal
     assert _reached(s, state, final, dt, _reach_s(s, state.p_m, final)) is not None
+
+
+def test_an_axis_left_to_the_drone_moves_with_it_and_the_others_are_held():
+    from companion.control.axis_gain import partial_goal, partial_velocity
+
+    goal = (1.0, 2.0, 0.34)
+    start = BodyPose(0.0, (1.0, 2.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+    frozen = base_from_world(goal, start, MOUNT_B, Q_HANG)
+    # the drone heaves 5 cm, drifts 3 cm north and leans 5 deg about north
+    q = tf.from_axis_angle((1.0, 0.0, 0.0), math.radians(5.0))
+    now = BodyPose(1.0, (1.03, 2.0, 0.05), q, (0.1, 0.0, 0.2), (0.0, 0.0, 0.0))
+    w = (1.0, 1.0, 0.0)
+    g = partial_goal(goal, frozen, now, MOUNT_B, Q_HANG, w)
+    plate = world_from_base(base_from_world(g, now, MOUNT_B, Q_HANG), now, MOUNT_B, Q_HANG)
+    frozen_now = world_from_base(frozen, now, MOUNT_B, Q_HANG)
+    assert plate[:2] == pytest.approx(goal[:2], abs=1e-12)  # N, E held at the point
+    assert plate[2] == pytest.approx(frozen_now[2], abs=1e-12)  # D: where the arm-off plate is
+    assert partial_goal(goal, frozen, now, MOUNT_B, Q_HANG, (1.0, 1.0, 1.0)) == goal
+    # the feed-forward velocity: its vertical (NED) component gone, the rest kept
+    v = base_velocity_from_world(g, now, MOUNT_B, Q_HANG)
+    assert v is not None
+    qb = tf.multiply(now.q_ned_from_frd, Q_HANG)
+    vn, vp = tf.rotate(qb, v), tf.rotate(qb, partial_velocity(v, now, Q_HANG, w))
+    assert vp[2] == pytest.approx(0.0, abs=1e-12) and abs(vn[2]) > 0.1
+    assert vp[:2] == pytest.approx(vn[:2], abs=1e-12)

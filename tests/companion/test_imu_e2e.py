@@ -90,6 +90,22 @@ def test_run_imu_only_reads_the_xsens_pty_and_compensates(tmp_path):
     # it compensates: the base-frame goal follows the drone's motion (mm-scale, not fixed)
     gb = np.array([k["goal_b"] for k in hold])
     assert gb[:, :2].std(axis=0).max() > 1e-3
+    # ... horizontally only: the vertical is left to the drone (its translation is not
+    # followed, so neither is the tilt part's vertical share: companion.control.axis_gain).
+    # The plate's goal, in the pose each tick used, is the held point in N, E and in D where
+    # the base-frame goal frozen at the hold's first tick now is
+    from companion.config import Config
+    from companion.control.controller import BodyPose, base_from_world, world_from_base
+
+    mount = Config().mount
+    mb, mq = mount.base_position_frd_m, mount.q_frd_from_base
+    first = next(k for k in ticks if k["mode"] == "HOLD_WORLD" and k["t"] >= t_hold - 1.0)
+    frozen = base_from_world(first["goal_w"], BodyPose(0.0, first["pos"], first["q"]), mb, mq)
+    for k in hold:
+        pose_k = BodyPose(0.0, k["pos"], k["q"])
+        at = world_from_base(k["goal_b"], pose_k, mb, mq)
+        assert np.allclose(at[:2], k["goal_w"][:2], atol=1e-6), (at, k["goal_w"])
+        assert abs(at[2] - world_from_base(frozen, pose_k, mb, mq)[2]) < 1e-6
     # the world error beside the base's motion, for the record (IMU-only misses its goal:
     # docs/service.md, 3c; here ~5 s after settling, not asserted)
     goal = truth.at(np.array([t_hold]))
