@@ -30,9 +30,10 @@ def test_imu_only_hold_is_no_worse_than_off() -> None:
     row = {k: imu_hold._pool(v) for k, v in h.items()}
     off, ours = row["off"], row["ours"]
     ratio = {b: [u / o for u, o in zip(ours[b], off[b], strict=True)] for b in off}
-    # every axis over the whole spectrum (vertically half the translation above 1 Hz is
-    # followed, and the tilt part: the two together below off)
-    assert max(ratio["all"]) < 1.0, ratio["all"]
+    # every axis over the whole spectrum; the vertical is left to the drone, so it is off's
+    # up to the attitude error times the horizontal compensation (second order: ≤ 0.2 % on
+    # seeds 1–12, 101–103 in bench imu-hold)
+    assert max(ratio["all"][:2]) < 1.0 and ratio["all"][2] < 1.005, ratio["all"]
     # horizontally in every band, within 1 % (the complement's excess 1 + 2 k f_b / f_c)
     worse = {(b, "NE"[a]): round(rs[a], 3) for b, rs in ratio.items() for a in (0, 1)}
     worse = {k: r for k, r in worse.items() if r > 1.01}
