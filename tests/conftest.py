@@ -12,6 +12,14 @@ A companion config written from dicts is ``tests._toml.write_companion_toml``.
 
 The fast subset is ``python -m pytest -m "not slow"``; ``slow`` marks real-process,
 closed-loop and long tests (README, "Tests").
+
+Run on two workers (``-n 2 --dist loadgroup``, pytest-xdist), the modules that hold a slow
+test and live where the real-time worlds are (tests/companion, sitl, drivers, integration),
+but for tests marked ``offline`` (slow, no real-time part: a simulation run as fast as it goes), go
+to one worker, one after another: two simulated worlds, each with its companion, never share
+the two cores of a small machine, and a module's shared world (and each of ``bench_json``'s
+runs) is made once; the offline tests (kinematics, estimators, the CLI's refusals) run beside
+them on the other worker.
 """
 
 from __future__ import annotations
@@ -26,6 +34,24 @@ from typing import Any
 import pytest
 
 from sitl.servos import SimulatedServoChain
+
+REALTIME_DIRS = ("companion", "sitl", "drivers", "integration")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if not (hasattr(config, "workerinput") or getattr(config.option, "numprocesses", None)):
+        return  # not under pytest-xdist: one process runs everything in order anyway
+    tests = os.path.dirname(__file__)
+    realtime = {
+        item.path
+        for item in items
+        if item.get_closest_marker("slow") is not None
+        and item.get_closest_marker("offline") is None
+        and os.path.relpath(item.path, tests).split(os.sep)[0] in REALTIME_DIRS
+    }
+    for item in items:  # and every user of the session's bench runs: each bench runs once
+        if item.path in realtime or "bench_json" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("realtime"))
 
 
 class ChainFactory:

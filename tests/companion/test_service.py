@@ -189,9 +189,14 @@ def test_run_sigterm_stows_then_torque_off(chain, tmp_path, sig):
         env=env,
     )
     try:
-        time.sleep(2.5)
+        # running once the servos hold (the start's imports take longer on a busy machine)
+        deadline = time.monotonic() + 20.0
+        while not all(chain.field(i, "torque_enable") == 1 for i in (1, 2, 3)):
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline, "the servos were never torqued on"
+            time.sleep(0.05)
+        time.sleep(1.5)  # ticks in HOLD_BODY (the summary's > 200 ticks)
         assert proc.poll() is None, proc.stderr.read()
-        assert all(chain.field(i, "torque_enable") == 1 for i in (1, 2, 3))
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=15)
     finally:
