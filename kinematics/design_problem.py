@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +17,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematics.geometry import Geometry, GeometryError
+from kinematics.geometry import Geometry, GeometryError, read_toml
 
 __all__ = [
     "DesignError",
@@ -378,12 +377,5 @@ def problem_to_toml(problem: DesignProblem) -> str:
 
 def load_problem(path: str | Path) -> DesignProblem:
     """Problem from a TOML file (layout in ``problem_from_mapping``)."""
-    p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as exc:
-        raise ProblemError(f"{p}: cannot read problem file ({exc.strerror})") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ProblemError(f"{p}: not valid TOML ({exc})") from exc
-    return problem_from_mapping(data, where=str(p))
+    data = read_toml(path, "problem file", lambda where, why: ProblemError(f"{where}: {why}"))
+    return problem_from_mapping(data, where=str(Path(path)))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,7 @@ __all__ = [
     "LEG_COS",
     "LEG_SIN",
     "load_geometry",
+    "read_toml",
 ]
 
 LEG_ANGLES_RAD: tuple[float, float, float] = (0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0)
@@ -98,12 +100,21 @@ def load_geometry(path: str | Path | None) -> Geometry:
     """Geometry from a TOML file; the thesis robot when path is None."""
     if path is None:
         return THESIS_GEOMETRY
+    data = read_toml(path, "geometry file", lambda where, why: GeometryError(f"{where}: {why}"))
+    return Geometry.from_mapping(data, where=str(Path(path)))
+
+
+def read_toml(
+    path: str | Path, what: str, error: Callable[[str, str], Exception]
+) -> dict[str, Any]:
+    """The TOML file at ``path`` as a mapping, else ``error(where, why)`` raised: ``where`` the
+    path, ``why`` "cannot read <what> (the OS's reason)" or "not valid TOML (the parser's)"
+    (the geometry, design-problem and companion config files are all read this way)."""
     p = Path(path)
     try:
         with p.open("rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except OSError as exc:
-        raise GeometryError(f"{p}: cannot read geometry file ({exc.strerror})") from exc
+        raise error(str(p), f"cannot read {what} ({exc.strerror})") from exc
     except tomllib.TOMLDecodeError as exc:
-        raise GeometryError(f"{p}: not valid TOML ({exc})") from exc
-    return Geometry.from_mapping(data, where=str(p))
+        raise error(str(p), f"not valid TOML ({exc})") from exc

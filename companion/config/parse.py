@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from kinematics.geometry import THESIS_GEOMETRY, Geometry, GeometryError
+from kinematics.geometry import THESIS_GEOMETRY, Geometry, GeometryError, read_toml
 from kinematics.transforms import Vec3
 
 from .checks import Checker, ConfigError
@@ -444,15 +443,9 @@ def parse_config(
 
 def load_config(path: str | Path) -> Config:
     """Read and validate a TOML config; ConfigError (one line per problem) when invalid."""
-    p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as exc:
-        raise ConfigError([f"cannot read the file ({exc.strerror})"], str(p)) from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError([f"not valid TOML ({exc})"], str(p)) from exc
-    return parse_config(data, source=str(p), source_path=str(p))
+    src = str(Path(path))
+    data = read_toml(src, "the file", lambda where, why: ConfigError([why], where))
+    return parse_config(data, source=src, source_path=src)
 
 
 def config_to_dict(cfg: Config) -> dict[str, Any]:
