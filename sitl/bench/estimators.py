@@ -26,12 +26,10 @@ the worst case ``attitude_worst_*`` and ``attitude_goal_met_all_seeds`` (1/0).
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 import time
 
 from companion.cli import int_in
-from sitl.bench.results import add_out_option, write_out
+from sitl.bench.results import add_output_options, report
 
 __all__ = ["register", "run_bench"]
 
@@ -186,22 +184,14 @@ def _handler(args: argparse.Namespace) -> int:
     res = run_bench(ticks=args.ticks, seed=args.seed)
     if args.goals:
         res.update(run_goals(attitude_seeds=args.goal_seeds))
-    write_out(args, res)
-    if args.json:
-        json.dump(res, sys.stdout, indent=2, sort_keys=True)
-        sys.stdout.write("\n")
-    else:
-        for k in sorted(res):
-            print(f"{k:45s} {res[k]:12.4f}")
-    return 0
+    return report(args, res, width=45)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = subparsers.add_parser(
         "estimators", help="filter cost per update and per 200 Hz tick (and --goals accuracy)"
     )
-    p.add_argument("--json", action="store_true", help="print JSON")
-    add_out_option(p)
+    add_output_options(p)
     p.add_argument(
         "--ticks",
         type=int_in(10, 10_000_000),

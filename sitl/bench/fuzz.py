@@ -48,7 +48,7 @@ from typing import Any
 
 from companion.cli import float_in, int_in
 from sitl import harness
-from sitl.bench.results import add_out_option, run_and_report
+from sitl.bench.results import add_output_options, run_and_report
 
 __all__ = ["register", "bench_fuzz"]
 
@@ -344,8 +344,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p = subparsers.add_parser(
         "fuzz", help="junk datagrams at the companion's socket while it holds: gaps, losses"
     )
-    p.add_argument("--json", action="store_true")
-    add_out_option(p)
+    add_output_options(p)
     p.add_argument(
         "--datagrams", type=int_in(1, 10_000_000), default=10_000, help="junk datagrams to send"
     )

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 from collections.abc import Callable, Sequence
@@ -41,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drivers.samples import ImuSample
-from sitl.bench.results import add_out_option, write_out
+from sitl.bench.results import add_output_options, report
 
 __all__ = ["BANDS_HZ", "draw_settings", "fly", "holds", "register", "replay", "run"]
 
@@ -349,19 +348,19 @@ def _handler(args: argparse.Namespace) -> int:
         print(f"bench imu-hold: {e}", file=sys.stderr)
         return 2
     res = run(seeds, make, duration_s=args.duration_s, wind=args.wind, hold_s=args.hold_s)
-    write_out(args, res)
     if args.plot:
         plot(res, make().band, args.plot)
-    if args.json:
-        json.dump(res, sys.stdout, indent=2, sort_keys=True)
-        sys.stdout.write("\n")
-        return 0
-    print(f"ours / off per band, worst axis over seeds {seeds} ({args.hold_s:g} s holds):")
-    for k, v in res["worst_ratio_ours_to_off"].items():
-        print(f"  {k:14s} {v:6.2f}")
-    print("median whole-spectrum ratio N, E, D:",
-          " ".join(f"{v:.2f}" for v in res["median_ratio_ours_to_off_all"]))  # fmt: skip
-    return 0
+    return report(args, res, text=lambda r: _text(r, seeds, args.hold_s))
+
+
+def _text(res: dict[str, Any], seeds: list[int], hold_s: float) -> list[str]:
+    """The worst ours / off ratio per band, then the median whole-spectrum ratio per axis."""
+    return [
+        f"ours / off per band, worst axis over seeds {seeds} ({hold_s:g} s holds):",
+        *(f"  {k:14s} {v:6.2f}" for k, v in res["worst_ratio_ours_to_off"].items()),
+        "median whole-spectrum ratio N, E, D: "
+        + " ".join(f"{v:.2f}" for v in res["median_ratio_ours_to_off_all"]),
+    ]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -369,8 +368,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "imu-hold",
         help="IMU-only hold replayed: ours / arm-off per frequency band, seeds with drawn noise",
     )
-    p.add_argument("--json", action="store_true", help="print JSON")
-    add_out_option(p)
+    add_output_options(p)
     p.add_argument("--seeds", default="1,2,3", help="comma-separated seeds (1,2,3)")
     p.add_argument("--duration-s", type=float, default=90.0, help="flight per seed (90 s)")
     p.add_argument("--hold-s", type=float, default=25.0, help="one hold (25 s, the demo's)")

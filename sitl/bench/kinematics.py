@@ -9,14 +9,13 @@ the same per point with small numpy arrays. All figures are medians of repeated 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
 from collections.abc import Callable
 from typing import Any
 
-from sitl.bench.results import add_out_option, write_out
+from sitl.bench.results import add_output_options, report
 
 __all__ = ["register", "run_benchmark"]
 
@@ -106,13 +105,7 @@ def _handler(args: argparse.Namespace) -> int:
         print("delta-companion: --points must be >= 1000 and --repeat >= 1", file=sys.stderr)
         return 2
     r = run_benchmark(points=args.points, repeat=args.repeat)
-    write_out(args, r)
-    if args.json:
-        print(json.dumps(r))
-    else:
-        for k, v in r.items():
-            print(f"{k:40s} {v:.4g}" if isinstance(v, float) else f"{k:40s} {v}")
-    return 0
+    return report(args, r)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -121,6 +114,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     )
     p.add_argument("--points", type=int, default=1_000_000, help="batch size (1,000,000)")
     p.add_argument("--repeat", type=int, default=7, help="timed repetitions (median)")
-    p.add_argument("--json", action="store_true", help="print JSON")
-    add_out_option(p)
+    add_output_options(p)
     p.set_defaults(handler=_handler)

@@ -46,7 +46,7 @@ from typing import Any
 from companion.cli import float_in, int_in
 from companion.control.tick_cost import StageTimes, lap_cost_s
 from sitl import harness
-from sitl.bench.results import add_out_option, run_and_report
+from sitl.bench.results import add_output_options, run_and_report
 
 __all__ = ["register", "bench_loop"]
 
@@ -274,8 +274,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p = subparsers.add_parser(
         "loop", help="the control loop with everything running: latency, overruns, CPU"
     )
-    p.add_argument("--json", action="store_true")
-    add_out_option(p)
+    add_output_options(p)
     p.add_argument(
         "--seconds",
         type=float_in(0.0, 3600.0, lo_open=True),

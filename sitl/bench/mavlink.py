@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import multiprocessing as mp
 import os
 import select
@@ -40,7 +39,7 @@ import time
 from typing import Any
 
 from companion.cli import float_in, int_in
-from sitl.bench.results import add_out_option, write_out
+from sitl.bench.results import add_output_options, report
 
 __all__ = ["register", "run_bench"]
 
@@ -357,8 +356,7 @@ def run_bench(
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = subparsers.add_parser("mavlink", help="pose ingest latency and flood, vs mavutil")
-    p.add_argument("--json", action="store_true")
-    add_out_option(p)
+    add_output_options(p)
     p.add_argument("--pose-hz", type=float_in(1.0, 2000.0), default=250.0)
     p.add_argument(
         "--flood-rate", type=float_in(0.0, 100_000.0), default=5000.0, help="unrelated messages/s"
@@ -380,14 +378,7 @@ def _handler(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         repeat=max(1, args.repeat),
     )
-    write_out(args, r)
-    if args.json:
-        print(json.dumps(r, indent=2))
-    else:
-        for k, v in r.items():
-            if k != "rounds":
-                print(f"{k:38s} {v}")
-    return 0
+    return report(args, r, text=lambda r: (f"{k:38s} {v}" for k, v in r.items() if k != "rounds"))
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ import math
 import os
 import platform
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +28,7 @@ from typing import Any
 __all__ = [
     "ROWS",
     "Row",
-    "add_out_option",
+    "add_output_options",
     "machine_block",
     "register",
     "render_table",
@@ -46,8 +46,10 @@ NOT_MEASURED = "not measured"
 
 
 # ------------------------------------------------------------------ writing (bench --out)
-def add_out_option(parser: argparse.ArgumentParser) -> None:
-    """The ``--out FILE`` option every bench command takes."""
+def add_output_options(parser: argparse.ArgumentParser) -> None:
+    """The ``--json`` and ``--out FILE`` options every bench command takes (what
+    :func:`report` reads)."""
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
     parser.add_argument(
         "--out",
         metavar="FILE",
@@ -105,16 +107,28 @@ def write_out(args: argparse.Namespace, result: dict[str, Any]) -> None:
     out.path.write_text(json.dumps(doc, indent=2, sort_keys=True, allow_nan=True) + "\n")
 
 
-def report(args: argparse.Namespace, result: dict[str, Any], *, width: int = 40) -> int:
+def report(
+    args: argparse.Namespace,
+    result: dict[str, Any],
+    *,
+    width: int = 40,
+    text: Callable[[dict[str, Any]], Iterable[str]] | None = None,
+) -> int:
     """A bench handler's last step: ``--out`` (:func:`write_out`), then the result as one JSON
-    line with ``--json``, else one ``key value`` line per key; exit status 0."""
+    line with ``--json``, else the lines of ``text(result)`` (by default one ``key value``
+    line per key, keys padded to ``width``, floats to 6 digits); exit status 0."""
     write_out(args, result)
     if args.json:
         print(json.dumps(result))
-    else:
-        for k, v in result.items():
-            print(f"{k:{width}s} {v}")
+        return 0
+    for line in text(result) if text else (_line(k, v, width) for k, v in result.items()):
+        print(line)
     return 0
+
+
+def _line(key: str, value: Any, width: int) -> str:
+    """``key value``, a float to 6 significant digits (the JSON keeps every digit)."""
+    return f"{key:{width}s} {value:.6g}" if isinstance(value, float) else f"{key:{width}s} {value}"
 
 
 def run_and_report(

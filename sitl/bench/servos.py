@@ -18,7 +18,7 @@ import time
 from typing import Any
 
 from companion.cli import int_in
-from sitl.bench.results import add_out_option, write_out
+from sitl.bench.results import add_output_options, report
 
 __all__ = ["register", "run_bench"]
 
@@ -128,9 +128,9 @@ def run_bench(*, ticks: int = 2000, blocks: int = 6, baud: int = 4_000_000) -> d
 
 def _run(args: argparse.Namespace) -> int:
     if args.step_response:
-        from sitl.servos.step_response import report
+        from sitl.servos.step_response import report as step_report
 
-        rows = report()
+        rows = step_report()
         if args.json:
             print(json.dumps({"step_response": rows}))
         else:
@@ -147,13 +147,7 @@ def _run(args: argparse.Namespace) -> int:
                 )
         return 0
     res = run_bench(ticks=args.ticks, blocks=args.blocks, baud=args.baud)
-    write_out(args, res)
-    if args.json:
-        print(json.dumps(res))
-    else:
-        for k, v in res.items():
-            print(f"{k:>22}: {v}")
-    return 0
+    return report(args, res, width=22)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -161,8 +155,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "servos",
         help="servo control tick over a pty vs dynamixel-sdk (sim in a separate process)",
     )
-    sp.add_argument("--json", action="store_true", help="one JSON line")
-    add_out_option(sp)
+    add_output_options(sp)
     sp.add_argument(
         "--ticks", type=int_in(1, 10_000_000), default=2000, help="ticks per client (default 2000)"
     )

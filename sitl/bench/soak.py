@@ -34,7 +34,7 @@ from typing import Any
 
 from companion.cli import int_in
 from sitl import harness
-from sitl.bench.results import add_out_option, run_and_report
+from sitl.bench.results import add_output_options, run_and_report
 
 __all__ = ["register", "bench_soak"]
 
@@ -295,8 +295,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         help="the companion holding for a long time under a MAVLink flood, beside the same "
         "soak with no flood: overruns, tick gaps, RSS growth, poses lost, CPU",
     )
-    p.add_argument("--json", action="store_true")
-    add_out_option(p)
+    add_output_options(p)
     p.add_argument(
         "--duration", type=_positive("--duration", 1.0, 86400.0), default=300.0, help="s"
     )

@@ -34,7 +34,7 @@ import time
 from collections import deque
 from typing import Any
 
-from sitl.bench.results import add_out_option, write_out
+from sitl.bench.results import add_output_options, report
 
 __all__ = ["register", "run_bench", "MinRttEstimator", "CASES"]
 
@@ -172,8 +172,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p = subparsers.add_parser(
         "timesync", help="TIMESYNC sample-age error vs the simulator's truth clock, vs min-RTT"
     )
-    p.add_argument("--json", action="store_true")
-    add_out_option(p)
+    add_output_options(p)
     p.add_argument("--duration", type=float, default=20.0, help="s measured per case")
     p.add_argument(
         "--warmup", type=float, default=5.0, help="s after the autopilot is found, not measured"
@@ -189,11 +188,13 @@ def _handler(args: argparse.Namespace) -> int:
         print("delta-companion: --warmup must be in [0, 600] s", file=sys.stderr)
         return 2
     r = run_bench(duration_s=args.duration, warmup_s=args.warmup)
-    write_out(args, r)
-    if args.json:
-        print(json.dumps(r, indent=2))
-    else:
-        for name, c in r["cases"].items():
-            print(f"{name:16s} " + " ".join(f"{k}={v}" for k, v in c.items()))
-        print(f"goals_met {r['goals_met']}")
-    return 0
+    return report(args, r, text=_text)
+
+
+def _text(r: dict[str, Any]) -> list[str]:
+    """One line per case (its figures as key=value), then whether the goals were met."""
+    cases = [
+        f"{name:16s} " + " ".join(f"{k}={v}" for k, v in c.items())
+        for name, c in r["cases"].items()
+    ]
+    return [*cases, f"goals_met {r['goals_met']}"]
