@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
 from collections.abc import Callable
 from typing import Any
 
+from companion.cli import int_in
 from sitl.bench.results import add_output_options, report
 
 __all__ = ["register", "run_benchmark"]
@@ -101,9 +101,6 @@ def run_benchmark(points: int = 1_000_000, repeat: int = 7, seed: int = 1) -> di
 
 
 def _handler(args: argparse.Namespace) -> int:
-    if args.points < 1000 or args.repeat < 1:
-        print("delta-companion: --points must be >= 1000 and --repeat >= 1", file=sys.stderr)
-        return 2
     r = run_benchmark(points=args.points, repeat=args.repeat)
     return report(args, r)
 
@@ -112,7 +109,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p = subparsers.add_parser(
         "kinematics", help="IK/FK scalar latency and batch throughput vs a per-point baseline"
     )
-    p.add_argument("--points", type=int, default=1_000_000, help="batch size (1,000,000)")
-    p.add_argument("--repeat", type=int, default=7, help="timed repetitions (median)")
+    p.add_argument("--points", type=int_in(1000), default=1_000_000, help="batch size (1,000,000)")
+    p.add_argument("--repeat", type=int_in(1), default=7, help="timed repetitions (median)")
     add_output_options(p)
     p.set_defaults(handler=_handler)

@@ -34,6 +34,7 @@ import time
 from collections import deque
 from typing import Any
 
+from companion.cli import float_in
 from sitl.bench.results import add_output_options, report
 
 __all__ = ["register", "run_bench", "MinRttEstimator", "CASES"]
@@ -173,20 +174,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "timesync", help="TIMESYNC sample-age error vs the simulator's truth clock, vs min-RTT"
     )
     add_output_options(p)
-    p.add_argument("--duration", type=float, default=20.0, help="s measured per case")
     p.add_argument(
-        "--warmup", type=float, default=5.0, help="s after the autopilot is found, not measured"
+        "--duration", type=float_in(1.0, 600.0), default=20.0, help="s measured per case"
+    )
+    p.add_argument(
+        "--warmup",
+        type=float_in(0.0, 600.0),
+        default=5.0,
+        help="s after the autopilot is found, not measured",
     )
     p.set_defaults(handler=_handler)
 
 
 def _handler(args: argparse.Namespace) -> int:
-    if not 1.0 <= args.duration <= 600.0:
-        print("delta-companion: --duration must be in [1, 600] s", file=sys.stderr)
-        return 2
-    if not 0.0 <= args.warmup <= 600.0:
-        print("delta-companion: --warmup must be in [0, 600] s", file=sys.stderr)
-        return 2
     r = run_bench(duration_s=args.duration, warmup_s=args.warmup)
     return report(args, r, text=_text)
 
