@@ -25,10 +25,18 @@ def link():
         conn.close()
 
 
-def _autopilot():
+def _autopilot(port):
+    """The autopilot (system 1, component 1) sending to 127.0.0.1:``port`` from a socket with
+    a 1 MB send buffer, its first heartbeat sent: (the dialect, its encoder, the socket, the
+    address)."""
     from pymavlink.dialects.v20 import common as m
 
-    return m, m.MAVLink(None, srcSystem=1, srcComponent=1)
+    ap = m.MAVLink(None, srcSystem=1, srcComponent=1)
+    dst = ("127.0.0.1", port)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+    s.sendto(m.MAVLink_heartbeat_message(2, 12, 128, 0, 4, 3).pack(ap), dst)
+    return m, ap, s, dst
 
 
 def _poll(link, samples, worst):
@@ -41,11 +49,7 @@ def _poll(link, samples, worst):
 
 @pytest.mark.parametrize("kind", ["random_60k", *KINDS])
 def test_each_kind_of_junk_costs_bounded_work_per_poll_and_poses_get_through(link, kind):
-    m, ap = _autopilot()
-    dst = ("127.0.0.1", link.conn.port.getsockname()[1])
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
-    s.sendto(m.MAVLink_heartbeat_message(2, 12, 128, 0, 4, 3).pack(ap), dst)
+    m, ap, s, dst = _autopilot(link.conn.port.getsockname()[1])
     link.poll(0.2)
     assert link.found and (link.system_id, link.component_id) == (1, 1)
     rng = random.Random(7)
@@ -87,10 +91,7 @@ def test_the_autopilot_is_heard_by_its_streams_when_heartbeats_are_dropped():
         link = AutopilotLink(
             conn, rates_hz={"ATTITUDE_QUATERNION": 50}, link_timeout_s=0.3, announce=False
         )
-        m, ap = _autopilot()
-        dst = ("127.0.0.1", conn.port.getsockname()[1])
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.sendto(m.MAVLink_heartbeat_message(2, 12, 128, 0, 4, 3).pack(ap), dst)
+        m, ap, s, dst = _autopilot(conn.port.getsockname()[1])
         link.poll(0.2)
         assert link.found
         end = time.monotonic() + 0.9  # three link timeouts of pose only, no heartbeat
@@ -113,11 +114,7 @@ def test_during_a_backlog_only_the_autopilots_datagrams_are_decoded(link):
     """A socket full of junk is a FIFO: the pose behind it waits for every datagram before
     it. Once a read runs out of budget, the next ones drop other senders' datagrams unread
     (two header bytes) until the socket is empty, and the pose comes through."""
-    m, ap = _autopilot()
-    dst = ("127.0.0.1", link.conn.port.getsockname()[1])
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
-    s.sendto(m.MAVLink_heartbeat_message(2, 12, 128, 0, 4, 3).pack(ap), dst)
+    m, ap, s, dst = _autopilot(link.conn.port.getsockname()[1])
     link.poll(0.2)
     assert link.found
     other = m.MAVLink(None, srcSystem=6, srcComponent=8)  # a well-formed, busy stranger
@@ -140,11 +137,7 @@ def test_during_a_backlog_a_known_mocap_senders_poses_still_come_through(link):
     """The pose source may be a mocap relay, not the autopilot: once it has given a pose,
     its datagrams are kept during a backlog as the autopilot's are (a flood shed the mocap
     poses of a hold-world: seen in `bench soak`), while a stranger's are still dropped."""
-    m, ap = _autopilot()
-    dst = ("127.0.0.1", link.conn.port.getsockname()[1])
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
-    s.sendto(m.MAVLink_heartbeat_message(2, 12, 128, 0, 4, 3).pack(ap), dst)
+    m, ap, s, dst = _autopilot(link.conn.port.getsockname()[1])
     relay = m.MAVLink(None, srcSystem=1, srcComponent=197)  # a mocap relay
 
     def odom(t_us: int) -> bytes:
