@@ -9,20 +9,17 @@ import time
 
 import pytest
 
-from drivers.mavlink.link import AutopilotLink, open_connection
+from drivers.mavlink.link import AutopilotLink
 from sitl.bench.fuzz_junk import KINDS, junk_datagrams
 
 
 @pytest.fixture
-def link():
-    conn = open_connection("udpin:127.0.0.1:0", source_system=1, source_component=25)
+def link(udp_conn):
     from companion.mavlink.component import WANTED_IDS
 
-    lk = AutopilotLink(conn, announce=False, other_sink=lambda m, rx: None, other_ids=WANTED_IDS)
-    try:
-        yield lk
-    finally:
-        conn.close()
+    return AutopilotLink(
+        udp_conn, announce=False, other_sink=lambda m, rx: None, other_ids=WANTED_IDS
+    )
 
 
 def _autopilot(port):
@@ -83,31 +80,27 @@ def test_each_kind_of_junk_costs_bounded_work_per_poll_and_poses_get_through(lin
 
 
 @pytest.mark.slow
-def test_the_autopilot_is_heard_by_its_streams_when_heartbeats_are_dropped():
+def test_the_autopilot_is_heard_by_its_streams_when_heartbeats_are_dropped(udp_conn):
     """A flood that fills the socket makes the kernel drop most datagrams: losing two 1 Hz
     heartbeats in a row must not be a link loss (a stow) while the pose still arrives."""
-    conn = open_connection("udpin:127.0.0.1:0", source_system=1, source_component=25)
-    try:
-        link = AutopilotLink(
-            conn, rates_hz={"ATTITUDE_QUATERNION": 50}, link_timeout_s=0.3, announce=False
-        )
-        m, ap, s, dst = _autopilot(conn.port.getsockname()[1])
-        link.poll(0.2)
-        assert link.found
-        end = time.monotonic() + 0.9  # three link timeouts of pose only, no heartbeat
-        k = 0
-        while time.monotonic() < end:
-            k += 1
-            s.sendto(m.MAVLink_attitude_quaternion_message(k, 1, 0, 0, 0, 0, 0, 0).pack(ap), dst)
-            link.poll(0.02)
-            assert not link.link_lost
-        end = time.monotonic() + 0.6  # then silence: lost
-        while time.monotonic() < end and not link.link_lost:
-            link.poll(0.02)
-        assert link.link_lost
-        s.close()
-    finally:
-        conn.close()
+    link = AutopilotLink(
+        udp_conn, rates_hz={"ATTITUDE_QUATERNION": 50}, link_timeout_s=0.3, announce=False
+    )
+    m, ap, s, dst = _autopilot(udp_conn.port.getsockname()[1])
+    link.poll(0.2)
+    assert link.found
+    end = time.monotonic() + 0.9  # three link timeouts of pose only, no heartbeat
+    k = 0
+    while time.monotonic() < end:
+        k += 1
+        s.sendto(m.MAVLink_attitude_quaternion_message(k, 1, 0, 0, 0, 0, 0, 0).pack(ap), dst)
+        link.poll(0.02)
+        assert not link.link_lost
+    end = time.monotonic() + 0.6  # then silence: lost
+    while time.monotonic() < end and not link.link_lost:
+        link.poll(0.02)
+    assert link.link_lost
+    s.close()
 
 
 def test_during_a_backlog_only_the_autopilots_datagrams_are_decoded(link):

@@ -18,7 +18,6 @@ from drivers.mavlink.decode import new_attitude, new_imu, new_position  # noqa: 
 from drivers.mavlink.link import (  # noqa: E402
     AutopilotLink,
     enable_signing,
-    open_connection,
 )
 from drivers.samples import (  # noqa: E402
     AttitudeSample,
@@ -31,18 +30,17 @@ RX = 1000.0  # the links' injected clock: both decoding paths see the same arriv
 
 
 @pytest.fixture
-def rig():
+def rig(udp_conn):
     """A link (udpin, fixed clock) whose autopilot 1/1 is already found, and that peer."""
     from pymavlink.dialects.v20 import common as m
 
-    conn = open_connection("udpin:127.0.0.1:0", source_system=1, source_component=25)
-    dst = ("127.0.0.1", conn.port.getsockname()[1])
+    dst = ("127.0.0.1", udp_conn.port.getsockname()[1])
     peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     peer.bind(("127.0.0.1", 0))
     mav = m.MAVLink(None, srcSystem=1, srcComponent=1)
     other: list = []
     link = AutopilotLink(
-        conn,
+        udp_conn,
         clock=lambda: RX,
         rates_hz={"ATTITUDE_QUATERNION": 100, "LOCAL_POSITION_NED": 50, "HIGHRES_IMU": 100},
         announce=False,
@@ -57,7 +55,6 @@ def rig():
         yield link, peer, dst, mav, m, other
     finally:
         peer.close()
-        conn.close()
 
 
 def _drain(link, until_sample=False):

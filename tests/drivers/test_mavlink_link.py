@@ -125,14 +125,13 @@ class FakeAutopilot(threading.Thread):
 
 
 @pytest.fixture
-def link_and_ap(request):
+def link_and_ap(request, udp_conn):
     mode = getattr(request, "param", "interval")
-    conn = open_connection("udpin:127.0.0.1:0", source_system=1, source_component=25)
-    ap = FakeAutopilot(conn.port.getsockname()[1], mode=mode)
+    ap = FakeAutopilot(udp_conn.port.getsockname()[1], mode=mode)
     ap.start()
     events: list[bool] = []
     link = AutopilotLink(
-        conn,
+        udp_conn,
         rates_hz={
             "ATTITUDE_QUATERNION": 50,
             "LOCAL_POSITION_NED": 20,
@@ -148,7 +147,6 @@ def link_and_ap(request):
     finally:
         ap.stop_evt.set()
         ap.join(2)
-        conn.close()
 
 
 def _run(link, seconds, until=None):
@@ -244,14 +242,13 @@ def _peer(port, sysid, compid):
     return s, mav, mavlink, ("127.0.0.1", port)
 
 
-def test_autopilot_detection_ignores_gcs_and_components():
-    conn = open_connection("udpin:127.0.0.1:0", source_system=1, source_component=25)
-    port = conn.port.getsockname()[1]
+def test_autopilot_detection_ignores_gcs_and_components(udp_conn):
+    port = udp_conn.port.getsockname()[1]
     s, mav, m, dst = _peer(port, 255, 190)
     s.sendto(m.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav), dst)  # a GCS
     s2, mav2, _, _ = _peer(port, 1, 154)
     s2.sendto(m.MAVLink_heartbeat_message(26, 8, 0, 0, 0, 3).pack(mav2), dst)  # a gimbal
-    link = AutopilotLink(conn, rates_hz={"ATTITUDE_QUATERNION": 10})
+    link = AutopilotLink(udp_conn, rates_hz={"ATTITUDE_QUATERNION": 10})
     _run(link, 0.3)
     assert not link.found
     s3, mav3, _, _ = _peer(port, 1, 1)
@@ -260,15 +257,13 @@ def test_autopilot_detection_ignores_gcs_and_components():
     assert link.autopilot == "ardupilot" and link.component_id == 1
     for x in (s, s2, s3):
         x.close()
-    conn.close()
 
 
-def test_mocap_sources_and_odometry_frames():
-    conn = open_connection("udpin:127.0.0.1:0", source_system=1, source_component=25)
-    port = conn.port.getsockname()[1]
+def test_mocap_sources_and_odometry_frames(udp_conn):
+    port = udp_conn.port.getsockname()[1]
     ap, apmav, m, dst = _peer(port, 1, 1)
     mc, mcmav, _, _ = _peer(port, 1, 197)
-    link = AutopilotLink(conn, rates_hz={"ATTITUDE_QUATERNION": 10})
+    link = AutopilotLink(udp_conn, rates_hz={"ATTITUDE_QUATERNION": 10})
     ap.sendto(m.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(apmav), dst)
     _run(link, 0.5, until=lambda _s: link.found)
     q90 = (math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4))  # yaw 90°: body x → east
@@ -309,14 +304,12 @@ def test_mocap_sources_and_odometry_frames():
     assert link.dropped_samples == 2
     for x in (ap, mc):
         x.close()
-    conn.close()
 
 
-def test_bad_input_never_crashes_and_good_frames_still_decode():
-    conn = open_connection("udpin:127.0.0.1:0", source_system=1, source_component=25)
-    port = conn.port.getsockname()[1]
+def test_bad_input_never_crashes_and_good_frames_still_decode(udp_conn):
+    port = udp_conn.port.getsockname()[1]
     s, mav, m, dst = _peer(port, 1, 1)
-    link = AutopilotLink(conn, rates_hz={"ATTITUDE_QUATERNION": 10})
+    link = AutopilotLink(udp_conn, rates_hz={"ATTITUDE_QUATERNION": 10})
     s.sendto(m.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav), dst)
     _run(link, 0.5, until=lambda _s: link.found)
     good = m.MAVLink_attitude_quaternion_message(1, 1, 0, 0, 0, 0, 0, 0).pack(mav)
@@ -342,21 +335,18 @@ def test_bad_input_never_crashes_and_good_frames_still_decode():
     assert len(out) == 2  # the good frame alone and the one followed by junk
     assert link.reader.bad_frames >= 4 and link.dropped_samples == 1
     s.close()
-    conn.close()
 
 
-def test_fast_decoder_matches_pymavlink():
+def test_fast_decoder_matches_pymavlink(udp_conn):
     """The fast path must decode exactly what pymavlink does (incl. trimmed payloads)."""
     from hypothesis import given, settings
     from hypothesis import strategies as st
+    from pymavlink.dialects.v20 import common as m
 
     from drivers.mavlink.link import MessageReader
 
-    conn = open_connection("udpin:127.0.0.1:0", source_system=1, source_component=25)
-    from pymavlink.dialects.v20 import common as m
-
     mav = m.MAVLink(None, srcSystem=3, srcComponent=4)
-    reader = MessageReader(conn, fast_ids=[31, 32, 105, 331, 138])
+    reader = MessageReader(udp_conn, fast_ids=[31, 32, 105, 331, 138])
     fl = st.floats(allow_nan=False, width=32)
 
     @settings(max_examples=60, deadline=None)
@@ -371,7 +361,7 @@ def test_fast_decoder_matches_pymavlink():
             m.MAVLink_att_pos_mocap_message(tb, f[:4], *f[4:7]),
         ):
             frame = msg.pack(mav)
-            ref = conn.mav.decode(bytearray(frame))
+            ref = udp_conn.mav.decode(bytearray(frame))
             mid = msg.get_msgId()
             fast = reader._fast_decode(reader._fast[mid], frame, 0, frame[1], mid)
             assert fast is not None
@@ -380,7 +370,6 @@ def test_fast_decoder_matches_pymavlink():
                 assert getattr(fast, name) == getattr(ref, name), name
 
     check()
-    conn.close()
 
 
 def test_serial_stream_path_over_a_pty():
