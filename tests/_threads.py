@@ -2,7 +2,8 @@
 
 - :func:`repeating`: call a step over and over until the block ends; what it raised is
   re-raised at the end (a background failure fails the test, not silently the thread).
-- :func:`streaming_imu`: a simulated MTi fed a still, level sample every 5 ms.
+- :func:`streaming_imu`: a simulated MTi fed a sample every 5 ms (still and level unless
+  told otherwise).
 """
 
 from __future__ import annotations
@@ -42,14 +43,21 @@ def repeating(step: Callable[[], None], *, period_s: float = 0.0) -> Iterator[No
 
 
 @contextmanager
-def streaming_imu(sim: Any, gyro_rad_s: Sequence[float] = (0.0, 0.0, 0.0)) -> Iterator[Any]:
-    """``sim`` (a ``sitl.imu.SimulatedImu``) fed at rest, level, every 5 ms of its clock."""
+def streaming_imu(
+    sim: Any,
+    gyro_rad_s: Sequence[float] = (0.0, 0.0, 0.0),
+    accel_m_s2: Sequence[float] = (0.0, 0.0, -9.80665),
+    period_s: float = 0.005,
+) -> Iterator[Any]:
+    """``sim`` (a ``sitl.imu.SimulatedImu``) fed ``accel_m_s2`` and ``gyro_rad_s`` (IMU
+    frame) at attitude identity every ``period_s`` of its clock (at rest and level by
+    default), while the block runs."""
     t = [0.0]
-    gyro = tuple(gyro_rad_s)
+    gyro, accel = tuple(gyro_rad_s), tuple(accel_m_s2)
 
     def feed() -> None:
-        sim.feed(t[0], (0.0, 0.0, -9.80665), gyro, (1.0, 0.0, 0.0, 0.0))
-        t[0] += 0.005
+        sim.feed(t[0], accel, gyro, (1.0, 0.0, 0.0, 0.0))
+        t[0] += period_s
 
-    with repeating(feed, period_s=0.005):
+    with repeating(feed, period_s=period_s):
         yield sim

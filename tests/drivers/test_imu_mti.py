@@ -8,7 +8,6 @@ from __future__ import annotations
 import math
 import os
 import struct
-import threading
 import time
 import tty
 
@@ -28,6 +27,7 @@ from drivers.imu.mti import (
 )
 from drivers.imu.xsens import XsensImuReader
 from sitl.imu import NOISELESS, SimulatedImu
+from tests._threads import streaming_imu
 from tests.drivers._xbus_reference import RefClient, RefError
 
 # a device as another tool may have left it: ENU quaternion only, 100 Hz, float64
@@ -54,19 +54,13 @@ def sim_port():  # type: ignore[no-untyped-def]
             m.close()  # type: ignore[attr-defined]
 
 
-def _stream(sim: SimulatedImu, stop: threading.Event, q=(1.0, 0.0, 0.0, 0.0)) -> threading.Thread:  # type: ignore[no-untyped-def]
-    """Feed the simulator at its rate (as the world does) until stop is set."""
-
-    def run() -> None:
-        t = 0.0
-        while not stop.is_set():
-            sim.feed(t, F_IMU, W_IMU, q)
-            t += 1.0 / sim.rate_hz
-            time.sleep(1.0 / sim.rate_hz)
-
-    th = threading.Thread(target=run, daemon=True)
-    th.start()
-    return th
+def _read(r: XsensImuReader, n: int, timeout_s: float) -> list:  # type: ignore[type-arg]
+    """The reader's samples until there are ``n`` of them or ``timeout_s`` has passed."""
+    got: list = []  # type: ignore[type-arg]
+    end = time.monotonic() + timeout_s
+    while len(got) < n and time.monotonic() < end:
+        got += r.read_samples()
+    return got
 
 
 def test_output_configuration_bytes() -> None:
@@ -81,22 +75,14 @@ def test_output_configuration_bytes() -> None:
 
 def test_configure_a_device_left_otherwise_then_read_it(sim_port) -> None:  # type: ignore[no-untyped-def]
     sim, ser = sim_port(rate_hz=200.0, output=FACTORY_LIKE)
-    stop = threading.Event()
-    th = _stream(sim, stop)
-    try:
+    with streaming_imu(sim, W_IMU, F_IMU, 1.0 / sim.rate_hz):
         dev = MtiDevice(ser, timeout_s=0.3, retries=3)
         took = dev.configure(output_configuration(100))
         assert set(took) == set(output_configuration(100))
         assert sim.output == output_configuration(100)  # the device now holds it
         assert sim.commands[:3] == [0x30, 0xC0, 0x10] and sim.state == "measurement"
         r = XsensImuReader(ser)
-        got = []
-        end = time.monotonic() + 3.0
-        while len(got) < 20 and time.monotonic() < end:
-            got += r.read_samples()
-    finally:
-        stop.set()
-        th.join()
+        got = _read(r, 20, 3.0)
     assert len(got) >= 20
     assert got[-1].accel_m_s2 == pytest.approx(F_IMU, abs=1e-5)
     assert got[-1].gyro_rad_s == pytest.approx(W_IMU, abs=1e-6)
@@ -178,23 +164,16 @@ def test_a_silent_port_raises_no_answer_within_the_retries() -> None:
 
 def test_a_device_that_streams_but_ignores_commands_is_no_answer(sim_port) -> None:  # type: ignore[no-untyped-def]
     sim, ser = sim_port(respond=False)
-    stop = threading.Event()
-    th = _stream(sim, stop)
-    try:
+    with streaming_imu(sim, W_IMU, F_IMU, 1.0 / sim.rate_hz):
         with pytest.raises(MtiNoAnswerError):
             MtiDevice(ser, timeout_s=0.2, retries=2).go_to_config()
-    finally:
-        stop.set()
-        th.join()
 
 
 @pytest.mark.slow
 def test_stop_measuring_error_then_recovery_end_to_end(sim_port) -> None:  # type: ignore[no-untyped-def]
     sim, ser = sim_port(rate_hz=200.0)
-    stop = threading.Event()
-    th = _stream(sim, stop)
-    r = XsensImuReader(ser, recover_interval_s=0.2)
-    try:
+    with streaming_imu(sim, W_IMU, F_IMU, 1.0 / sim.rate_hz):
+        r = XsensImuReader(ser, recover_interval_s=0.2)
 
         def poll_for(s: float) -> int:
             n = 0
@@ -216,9 +195,6 @@ def test_stop_measuring_error_then_recovery_end_to_end(sim_port) -> None:  # typ
         assert poll_for(1.0) > 20
         assert r.fault is None and r.recover_requests >= 1
         assert 0x10 in sim.commands
-    finally:
-        stop.set()
-        th.join()
 
 
 # --- the independent client ---------------------------------------------------------------
@@ -233,9 +209,7 @@ def test_reference_client_configures_and_reads_the_simulated_mti(
     sim_port, prec_bits: int, coords_bits: int, tol: float
 ) -> None:  # type: ignore[no-untyped-def]
     sim, ser = sim_port(rate_hz=200.0)
-    stop = threading.Event()
-    th = _stream(sim, stop)
-    try:
+    with streaming_imu(sim, W_IMU, F_IMU, 1.0 / sim.rate_hz):
         ref = RefClient(ser)
         items = [
             (0x1020, 0xFFFF),
@@ -247,13 +221,7 @@ def test_reference_client_configures_and_reads_the_simulated_mti(
         msgs = ref.read_mtdata2(12)
         # and the driver reads what the reference client configured
         r = XsensImuReader(ser)
-        got = []
-        end = time.monotonic() + 2.0
-        while len(got) < 5 and time.monotonic() < end:
-            got += r.read_samples()
-    finally:
-        stop.set()
-        th.join()
+        got = _read(r, 5, 2.0)
     assert len(msgs) == 12
     msgs = msgs[2:]  # the first may predate the new configuration
     counters = [m[0x1020][0] for m in msgs]
