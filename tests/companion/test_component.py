@@ -360,31 +360,23 @@ def test_statustext_prefix_is_not_doubled(arm):
 def test_shared_link_does_not_send_a_second_contradicting_heartbeat():
     """Before the autopilot is found, the link's hello HEARTBEAT (status 0, mode 0) must not
     interleave with the arm's own (STOWED → STANDBY) on the same ids."""
-    import threading
-
     from companion.mavlink.component import WANTED_IDS
     from drivers.mavlink.link import AutopilotLink
+    from tests._threads import repeating
 
     h = FakeHandler()
     h.mode = ArmMode.STOWED
     a, h, port = make_arm(handler=h)
     link = AutopilotLink(a.conn, other_sink=a.handle_message, other_ids=WANTED_IDS)
     c = client(port)
-    stop = threading.Event()
 
     def loop():
-        while not stop.is_set():
-            link.poll(0.005)
-            a.service()
+        link.poll(0.005)
+        a.service()
 
-    t = threading.Thread(target=loop, daemon=True)
-    t.start()
-    try:
+    with repeating(loop):
         c.mav.heartbeat_send(6, 8, 0, 0, 0)  # a GCS, not an autopilot: the link keeps looking
         hbs = collect(c, lambda m: m.get_type() == "HEARTBEAT", 2.3)
-    finally:
-        stop.set()
-        t.join(2)
     assert not link.found and len(hbs) >= 2
     assert {(m.system_status, m.custom_mode) for m in hbs} == {(3, int(ArmMode.STOWED))}
     c.close()

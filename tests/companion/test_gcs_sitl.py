@@ -7,7 +7,6 @@ import json
 import os
 import subprocess
 import sys
-import threading
 
 import pytest
 
@@ -16,6 +15,7 @@ from companion.mavlink.component import WANTED_IDS, ArmComponent
 from companion.mavlink.params import ParamStore, default_param_defs
 from drivers.mavlink.link import AutopilotLink, open_connection
 from tests._proc import stop_process
+from tests._threads import repeating
 from tests.companion.test_component_fakes import FakeHandler
 
 
@@ -26,9 +26,7 @@ def test_gcs_commands_routed_through_autopilot(tmp_path):
          "--duration", "25", "--wind", "calm"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    stop = threading.Event()
     conn = None
-    th = None
     try:
         line = p.stdout.readline()
         if not line:
@@ -49,29 +47,24 @@ def test_gcs_commands_routed_through_autopilot(tmp_path):
         holder["arm"] = arm
 
         def loop():
-            while not stop.is_set():
-                link.poll(0.005)
-                arm.service()
+            link.poll(0.005)
+            arm.service()
 
-        th = threading.Thread(target=loop, daemon=True)
-        th.start()
         env = dict(os.environ, HOME=str(tmp_path))
         base = [sys.executable, "-m", "companion", "gcs", "--url", urls["gcs"], "--timeout", "5"]
 
         def gcs(*a):
             return subprocess.run([*base, *a], capture_output=True, text=True, env=env, timeout=30)
 
-        r = gcs("mode", "hold-body")
-        assert r.returncode == 0 and r.stdout.startswith("ACCEPTED"), (r.stdout, r.stderr)
-        r = gcs("goal", "1000", "0", "0")
-        assert r.returncode == 1 and r.stdout.startswith("DENIED") and "workspace" in r.stdout
-        r = gcs("--json", "status")
-        assert r.returncode == 0 and json.loads(r.stdout)["mode"] == "HOLD_BODY"
+        with repeating(loop):
+            r = gcs("mode", "hold-body")
+            assert r.returncode == 0 and r.stdout.startswith("ACCEPTED"), (r.stdout, r.stderr)
+            r = gcs("goal", "1000", "0", "0")
+            assert r.returncode == 1 and r.stdout.startswith("DENIED") and "workspace" in r.stdout
+            r = gcs("--json", "status")
+            assert r.returncode == 0 and json.loads(r.stdout)["mode"] == "HOLD_BODY"
         assert h.mode == ArmMode.HOLD_BODY and link.found and link.autopilot == "px4"
     finally:
-        stop.set()
-        if th is not None:
-            th.join(2)
         if conn is not None:
             conn.close()
         stop_process(p)
