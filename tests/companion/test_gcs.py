@@ -13,6 +13,7 @@ import time
 import pytest
 
 from companion.control.arm_api import ArmMode, GoalFrame, TrajectoryKind
+from tests._proc import stop_process
 from tests.companion.test_component_fakes import FakeHandler, make_arm, running
 
 KEY_HEX = bytes(range(32)).hex()
@@ -139,9 +140,7 @@ def test_failed_and_temporarily_rejected(tmp_path):
             assert p.wait(10) == 0
             assert b"Traceback" not in p.stderr.read()
         finally:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+            stop_process(p)
     a.conn.close()
 
 

@@ -195,9 +195,7 @@ def test_run_sigterm_stows_then_torque_off(chain, tmp_path, sig):
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=15)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        stop_process(proc)
     assert proc.returncode == 0, err
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["ticks"] > 200

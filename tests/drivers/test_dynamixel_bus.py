@@ -25,6 +25,7 @@ from drivers.dynamixel.bus import (
 )
 from drivers.dynamixel.control_table import RAD_PER_TICK, XM430, HardwareError
 from sitl.servos import SimulatedServoChain
+from tests._proc import stop_process
 
 BAUD = 1_000_000
 IDS = (1, 2, 3)
@@ -444,7 +445,5 @@ def test_killed_companion_leaves_servos_stopped_by_the_watchdog(tmp_path) -> Non
         assert max(moved) < 3 * RAD_PER_TICK, moved  # holding, not driving to the goal
         assert all(abs(t - (math.pi + 1.2)) > 0.3 for t in stopped)  # stopped short of it
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=5)
+        stop_process(proc)
         chain.close()

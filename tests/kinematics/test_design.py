@@ -31,6 +31,7 @@ from kinematics.design_problem import (
     thesis_problem,
 )
 from kinematics.geometry import Geometry
+from tests._proc import stop_process
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -348,9 +349,7 @@ def _cli(
     try:
         out, err = proc.communicate(timeout=timeout_s)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        stop_process(proc)
         if reader is not None:
             reader.join(5.0)
             os.close(master)

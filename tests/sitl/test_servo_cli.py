@@ -43,9 +43,7 @@ def sim_process():  # type: ignore[no-untyped-def]
     try:
         yield proc
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=5)
+        stop_process(proc)
 
 
 def test_sitl_servos_prints_port_serves_and_stops_on_sigterm(sim_process) -> None:  # type: ignore[no-untyped-def]

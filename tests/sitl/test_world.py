@@ -21,6 +21,7 @@ from companion.offline.truth import TRUTH_COLUMNS, TruthLogError, read_truth  # 
 from kinematics.fk import fk  # noqa: E402
 from kinematics.geometry import THESIS_GEOMETRY  # noqa: E402
 from kinematics.transforms import Q_FRD_FROM_BASE_DEFAULT, rotate  # noqa: E402
+from tests._proc import stop_process
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -95,9 +96,7 @@ def test_world_endpoints_servo_pty_and_truth_vs_estimate(tmp_path: Path) -> None
         proc.send_signal(signal.SIGINT)
         _, err_text = proc.communicate(timeout=10)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        stop_process(proc)
     assert proc.returncode == 0, err_text
     status = json.loads(err_text.strip().splitlines()[-1])
     assert status["status"] == "exit" and status["steps"] > 1000
