@@ -19,27 +19,28 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.slow
 
 
+CLI = [sys.executable, "-m", "companion.cli"]  # ``delta-companion`` from the source tree
+
+
+def _start(*args: str, stdin: int | None = None) -> subprocess.Popen[str]:
+    """``delta-companion ARGS`` started, its stdout a text pipe."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen(
+        [*CLI, *args], stdin=stdin, stdout=subprocess.PIPE, text=True, env=env, cwd=ROOT
+    )
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    """``delta-companion ARGS`` run to its end (stdout, stderr kept)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run(
+        [*CLI, *args], capture_output=True, text=True, env=env, cwd=ROOT, timeout=30
+    )
+
+
 @pytest.fixture
 def sim_process():  # type: ignore[no-untyped-def]
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "companion.cli",
-            "sitl",
-            "servos",
-            "--ids",
-            "4",
-            "5",
-            "--baud",
-            "1000000",
-        ],
-        stdout=subprocess.PIPE,
-        text=True,
-        env=env,
-        cwd=ROOT,
-    )
+    proc = _start("sitl", "servos", "--ids", "4", "5", "--baud", "1000000")
     try:
         yield proc
     finally:
@@ -59,53 +60,11 @@ def test_sitl_servos_prints_port_serves_and_stops_on_sigterm(sim_process) -> Non
         assert ph.ping(sdk, 4)[:2] == (1030, COMM_SUCCESS)
     finally:
         sdk.closePort()
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "companion.cli",
-            "servos",
-            "scan",
-            "--port",
-            port,
-            "--baud",
-            "1000000",
-            "--last",
-            "6",
-            "--timeout",
-            "0.005",
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=ROOT,
-        timeout=30,
-    )
+    b = ("--port", port, "--baud", "1000000")
+    out = _run("servos", "scan", *b, "--last", "6", "--timeout", "0.005", "--json")
     assert out.returncode == 0, out.stderr
     assert [d["id"] for d in json.loads(out.stdout)] == [4, 5]
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "companion.cli",
-            "servos",
-            "read",
-            "5",
-            "present_position",
-            "--port",
-            port,
-            "--baud",
-            "1000000",
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=ROOT,
-        timeout=30,
-    )
+    out = _run("servos", "read", "5", "present_position", *b, "--json")
     assert json.loads(out.stdout)["raw"] == 2048
     sim_process.send_signal(signal.SIGTERM)
     assert sim_process.wait(timeout=5) == 0
@@ -121,15 +80,10 @@ def test_sitl_servos_fault_commands_on_stdin(tmp_path) -> None:  # type: ignore[
     )
 
     link = str(tmp_path / "bus")
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "companion.cli", "sitl", "servos", "--ids", "1", "2"]
-        + ["--baud", "1000000", "--link", link, "--faults-stdin"],
+    proc = _start(
+        *("sitl", "servos", "--ids", "1", "2", "--baud", "1000000", "--link", link),
+        "--faults-stdin",
         stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-        env=env,
-        cwd=ROOT,
     )
     assert proc.stdin is not None and proc.stdout is not None
 
@@ -171,13 +125,6 @@ def test_sitl_servos_fault_commands_on_stdin(tmp_path) -> None:  # type: ignore[
 def test_link_never_replaces_a_real_file(tmp_path) -> None:  # type: ignore[no-untyped-def]
     target = tmp_path / "ttyUSB0"
     target.write_text("not a symlink")
-    out = subprocess.run(
-        [sys.executable, "-m", "companion.cli", "sitl", "servos", "--link", str(target)],
-        capture_output=True,
-        text=True,
-        env=dict(os.environ, PYTHONPATH=str(ROOT)),
-        cwd=ROOT,
-        timeout=30,
-    )
+    out = _run("sitl", "servos", "--link", str(target))
     assert out.returncode == 1 and "not a symlink" in out.stderr
     assert target.read_text() == "not a symlink"
