@@ -23,7 +23,7 @@ from typing import Any
 from companion.control.arm_api import ArmCommand, ArmMode, GoalFrame, TrajectoryKind
 from sitl.harness import GcsClient, read_json_line, start
 from tests._proc import stop_process
-from tests.companion._run_proc import chain_command, start_chain
+from tests.companion._run_proc import chain_command, start_chain, write_world_config
 
 ROOT = Path(__file__).resolve().parents[2]
 MODES = ("DISABLED", "STOWED", "HOLD_BODY", "HOLD_WORLD", "TRACK", "FAULT")
@@ -48,15 +48,7 @@ def run_all_modes(
             folder / "world.err", env,
         )  # fmt: skip
         ready = read_json_line(world, 30.0)
-        cfg = folder / "companion.toml"
-        cfg.write_text(
-            f'[servos]\nport = "{servo_port}"\nbaud = 4000000\ntimeout_s = 0.02\n'
-            f'[autopilot]\nurl = "{ready["companion"]}"\n'
-            '[pose]\nsource = "mocap"\n'
-            '[control]\nrate_hz = 200\nstart_mode = "disabled"\n'
-            "[safety]\nauto_stow_on_landed = false\nauto_stow_on_disarmed = false\n"
-            f'[log]\nfolder = "{folder / "logs"}"\nformat = "mcap"\ntlog = false\n'
-        )
+        cfg = write_world_config(folder, servo_port, ready["companion"], start_mode="disabled")
         err = folder / "companion.err"
         comp = subprocess.Popen(
             [sys.executable, "-m", "companion", "run", "--config", str(cfg), "--duration", "50",

@@ -37,6 +37,31 @@ def start_chain(
     return p, str(link) if link is not None else ready["port"]
 
 
+def write_world_config(
+    folder: Path, servo_port: str, autopilot_url: str, *, start_mode: str
+) -> Path:
+    """``folder/companion.toml`` for a companion beside `sitl world` (its default mount)
+    flying mocap poses: servos at 4 Mbaud, 200 Hz from ``start_mode``, no auto-stow (the
+    world's drone is airborne and armed only as the test says), an MCAP tick log in
+    ``folder/logs`` and no tlog."""
+    from sitl.harness import companion_config, write_config
+
+    cfg = companion_config(
+        servo_port=servo_port,
+        autopilot_url=autopilot_url,
+        folder=folder / "logs",
+        pose_source="mocap",
+        servo_timeout_s=0.02,
+        mount=False,
+        extra={
+            "control": {"start_mode": start_mode},
+            "safety": {"auto_stow_on_landed": False, "auto_stow_on_disarmed": False},
+            "log": {"format": "mcap", "tlog": False},
+        },
+    )
+    return write_config(folder / "companion.toml", cfg)
+
+
 def chain_command(p: subprocess.Popen[str], line: str) -> dict[str, Any]:
     assert p.stdin is not None and p.stdout is not None
     p.stdin.write(line + "\n")
@@ -135,6 +160,7 @@ __all__ = [
     "chain_command",
     "Gcs",
     "write_config",
+    "write_world_config",
     "run_companion",
     "run_once",
     "stop_process",

@@ -28,6 +28,7 @@ from kinematics import transforms as tf
 from kinematics.geometry import LEG_ANGLES_RAD
 from sitl.harness import GcsClient, read_json_line, start
 from tests._proc import stop_process
+from tests.companion._run_proc import write_world_config
 
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -50,14 +51,8 @@ def live(tmp_path_factory):
             folder / "world.err", env,
         )  # fmt: skip
         ready = read_json_line(world, 30.0)
-        cfg = folder / "companion.toml"
-        cfg.write_text(
-            f'[servos]\nport = "{ready["servo_port"]}"\nbaud = 4000000\ntimeout_s = 0.02\n'
-            f'[autopilot]\nurl = "{ready["companion"]}"\n'
-            '[pose]\nsource = "mocap"\n'
-            '[control]\nrate_hz = 200\nstart_mode = "stowed"\n'
-            "[safety]\nauto_stow_on_landed = false\nauto_stow_on_disarmed = false\n"
-            f'[log]\nfolder = "{folder / "logs"}"\nformat = "mcap"\ntlog = false\n'
+        cfg = write_world_config(
+            folder, ready["servo_port"], ready["companion"], start_mode="stowed"
         )
         err = folder / "companion.err"
         comp = subprocess.Popen(
