@@ -37,6 +37,29 @@ class LogContents:
     truncated: bool = False
     fmt: str = "mcap"
 
+    def timeline(self, truth: list[dict[str, Any]]) -> list[tuple[float, int, dict[str, Any]]]:
+        """What an export writes, in time order: ``(t, kind, record)`` with kind 0 an event,
+        1 a tick, 2 a row of ``truth`` (the log's own, or another's); at one time, in that
+        order."""
+        rows = [(e["t"], 0, e) for e in self.events]
+        rows += [(tk["t"], 1, tk) for tk in self.ticks]
+        rows += [(tr["t"], 2, tr) for tr in truth]
+        rows.sort(key=lambda r: (r[0], r[1]))
+        return rows
+
+    def summary(self, src: Path, dst: Path, truth: list[dict[str, Any]]) -> dict[str, Any]:
+        """An export's report: input and output, the input's format, what was written of it
+        (ticks, events, ``truth`` rows), and whether the input ended early."""
+        return {
+            "input": str(src),
+            "input_format": self.fmt,
+            "output": str(dst),
+            "ticks": len(self.ticks),
+            "events": len(self.events),
+            "truth": len(truth),
+            "truncated": self.truncated,
+        }
+
 
 def _v3(d: dict[str, Any]) -> list[float]:
     return [d["x"], d["y"], d["z"]]

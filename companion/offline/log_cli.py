@@ -36,25 +36,14 @@ def export_log(src: str | Path, dst: str | Path, truth: str | Path | None = None
     if dst.is_dir():
         raise LogFormatError(f"{dst}: is a folder; name the output file")
     c = read_log(src)
-    rows: list[tuple[float, int, dict[str, Any]]] = [(t["t"], 1, t) for t in c.ticks]
-    rows += [(e["t"], 0, e) for e in c.events]
     truth_rows = _truth_rows(truth) if truth is not None else c.truth
-    rows += [(tr["t"], 2, {"t": tr["t"], "truth": _without_t(tr)}) for tr in truth_rows]
-    rows.sort(key=lambda r: (r[0], r[1]))
+    rows = c.timeline([{"t": tr["t"], "truth": _without_t(tr)} for tr in truth_rows])
     try:
         _write(dst, c.header, rows)
     except BaseException:
         dst.unlink(missing_ok=True)  # no half-written output left behind
         raise
-    return {
-        "input": str(src),
-        "input_format": c.fmt,
-        "output": str(dst),
-        "ticks": len(c.ticks),
-        "events": len(c.events),
-        "truth": len(truth_rows),
-        "truncated": c.truncated,
-    }
+    return c.summary(src, dst, truth_rows)
 
 
 def _write(

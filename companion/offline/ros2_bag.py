@@ -241,10 +241,7 @@ def export_ros2(
                 w.write(conns[topic], ns, m.cdr(msg))
                 counts[topic] = counts.get(topic, 0) + 1
 
-            rows: list[tuple[float, int, dict[str, Any]]] = [(e["t"], 0, e) for e in c.events]
-            rows += [(tk["t"], 1, tk) for tk in c.ticks]
-            rows += [(tr["t"], 2, tr) for tr in truth]
-            rows.sort(key=lambda r: (r[0], r[1]))
+            rows = c.timeline(truth)
             if rows:
                 ns0 = ns_of(rows[0][0])
                 static = [m.tf(ns0, "map", "world", (0.0, 0.0, 0.0), _Q_MAP_FROM_NED)]
@@ -277,15 +274,9 @@ def export_ros2(
         shutil.rmtree(dst, ignore_errors=True)  # nothing half-written
         raise
     return {
-        "input": str(src),
-        "input_format": c.fmt,
-        "output": str(dst),
-        "ticks": len(c.ticks),
-        "events": len(c.events),
-        "truth": len(truth),
+        **c.summary(src, dst, truth),
         "unix_time": wall_ns != 0,
         "messages": dict(sorted(counts.items())),
-        "truncated": c.truncated,
     }
 
 
