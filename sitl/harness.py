@@ -111,6 +111,13 @@ class Session:
     companion: subprocess.Popen[str] | None = None
     config_path: Path | None = None
 
+    def companion_config(self, **settings: Any) -> dict[str, Any]:
+        """:func:`companion_config` for a companion on this world: its servo chain and the
+        autopilot's companion endpoint, the rest as ``settings`` say."""
+        return companion_config(
+            servo_port=self.ready["servo_port"], autopilot_url=self.ready["companion"], **settings
+        )
+
 
 @contextlib.contextmanager
 def session(

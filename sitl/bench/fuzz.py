@@ -230,10 +230,7 @@ def bench_fuzz(
             seed=seed, duration_s=hold_s + fuzz_s + 60, wind="light", mount=False, imu=False
         )
         with harness.session(wargs, folder, env) as world:
-            ready = world.ready
-            cfg = harness.companion_config(
-                servo_port=ready["servo_port"],
-                autopilot_url=ready["companion"],
+            cfg = world.companion_config(
                 folder=folder,
                 pose_source="autopilot",
                 servo_timeout_s=0.01,

@@ -186,14 +186,11 @@ def bench_loop(seconds: float = 4.0, seed: int = 1, foxglove: bool = False) -> d
         env = dict(os.environ, MAVLINK20="1", HOME=tmp)
         wargs = harness.world_args(seed=seed, duration_s=6 * seconds + 40, mocap_hz=100)
         with harness.session(wargs, folder, env) as world:
-            ready = world.ready
 
             def cfg(
                 rate: int, timeout_s: float = 0.01, log_format: str = "jsonl"
             ) -> dict[str, Any]:
-                return harness.companion_config(
-                    servo_port=ready["servo_port"],
-                    autopilot_url=ready["companion"],
+                return world.companion_config(
                     folder=folder,
                     pose_source="mocap",
                     servo_timeout_s=timeout_s,

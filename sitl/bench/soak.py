@@ -219,10 +219,7 @@ def _soak(
         env = dict(os.environ, MAVLINK20="1", HOME=tmp)
         wargs = harness.world_args(seed=seed, duration_s=duration_s + base_s + 60, mocap_hz=100)
         with harness.session(wargs, folder, env) as world:
-            ready = world.ready
-            cfg = harness.companion_config(
-                servo_port=ready["servo_port"],
-                autopilot_url=ready["companion"],
+            cfg = world.companion_config(
                 folder=folder,
                 pose_source="mocap",
                 servo_timeout_s=0.004,  # the default: a lost reply costs one tick, not a FAULT
