@@ -33,7 +33,6 @@ losses, 0 crashes, 0 bad inputs applied.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import multiprocessing as mp
@@ -197,23 +196,6 @@ def _phase(svc: Any, watch: _Watch, seconds: float) -> dict[str, Any]:
     }
 
 
-def _world_stats(err: Path) -> dict[str, Any]:
-    """The exit summary `sitl world` prints (its last JSON line on stderr), or {}."""
-    try:
-        lines = err.read_text().splitlines()
-    except OSError:
-        return {}
-    for line in reversed(lines):
-        if line.startswith("{"):
-            try:
-                d = json.loads(line)
-            except ValueError:
-                continue
-            if isinstance(d, dict):
-                return d
-    return {}
-
-
 def bench_fuzz(
     *, datagrams: int = 10_000, rate: float = 7000.0, hold_s: float = 3.0, seed: int = 1
 ) -> dict[str, Any]:
@@ -280,7 +262,7 @@ def bench_fuzz(
                 }
             finally:
                 harness.shut_down(svc, 3.0)
-        world_stats = _world_stats(folder / "world.err")
+        world_stats = harness.world_status(folder) or {}
     out["datagrams"] = sent["sent"]
     out["send_seconds"] = round(sent["seconds"], 3)
     for k in (
