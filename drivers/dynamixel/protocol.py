@@ -147,36 +147,17 @@ def crc16(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
     return _fastcrc16.umts(bytes(data), crc)  # type: ignore[no-any-return]
 
 
+_HEADER_TAIL = b"\xff\xff\xfd"  # the header's FF FF FD, stuffed where it recurs in a body
+
+
 def stuff(body: bytes) -> bytes:
     """Insert an FD after every FF FF FD in INST..PARAMS (the header bytes precede them)."""
-    if b"\xff\xff\xfd" not in body:
-        return bytes(body)
-    out = bytearray()
-    i = 0
-    n = len(body)
-    while i < n:
-        out.append(body[i])
-        if body[i] == 0xFD and i >= 2 and body[i - 1] == 0xFF and body[i - 2] == 0xFF:
-            out.append(0xFD)
-        i += 1
-    return bytes(out)
+    return bytes(body).replace(_HEADER_TAIL, _HEADER_TAIL + b"\xfd")
 
 
 def unstuff(body: bytes) -> bytes:
     """Remove the FD that follows every FF FF FD (inverse of ``stuff``)."""
-    if b"\xff\xff\xfd\xfd" not in body:
-        return bytes(body)
-    out = bytearray()
-    i = 0
-    n = len(body)
-    while i < n:
-        b = body[i]
-        out.append(b)
-        if b == 0xFD and len(out) >= 3 and out[-2] == 0xFF and out[-3] == 0xFF:
-            if i + 1 < n and body[i + 1] == 0xFD:
-                i += 1  # skip the stuffing byte
-        i += 1
-    return bytes(out)
+    return bytes(body).replace(_HEADER_TAIL + b"\xfd", _HEADER_TAIL)
 
 
 @dataclass(frozen=True, slots=True)
