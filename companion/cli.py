@@ -22,7 +22,6 @@ escapes a handler is a runtime failure: one line, exit 1, and the traceback only
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import signal
 import sys
@@ -33,6 +32,7 @@ from importlib.metadata import entry_points
 from companion import run_cli
 from companion.deploy import cli as config_cli
 from companion.offline import design_cli, gcs, kinematics_cli, log_cli, tune_cli
+from drivers.cli_args import add_group, float_in, int_in  # re-exported: the commands' pieces
 from drivers.dynamixel import cli as servos_cli
 from drivers.imu import cli as imu_cli
 
@@ -67,16 +67,6 @@ RUNTIME_COMMANDS: tuple[Register, ...] = (
 COMMANDS_ENTRY_POINT_GROUP = "delta_companion.commands"
 
 
-def add_group(
-    subparsers: argparse._SubParsersAction[argparse.ArgumentParser], name: str, help_text: str
-) -> argparse._SubParsersAction[argparse.ArgumentParser]:
-    """A nested command group (`delta-companion NAME SUBCOMMAND`); bare NAME prints its usage."""
-    gp = subparsers.add_parser(name, help=help_text)
-    group = gp.add_subparsers(dest=f"{name}_command", metavar="NAME")
-    gp.set_defaults(handler=_group_usage(gp))
-    return group
-
-
 class _Parser(argparse.ArgumentParser):
     """argparse with its usage error as one line (``PROG: MESSAGE (PROG --help)``), exit 2,
     and the command's name in the namespace (``_prog``) for ``main``'s messages. Every
@@ -88,42 +78,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(EXIT_INPUT, f"{self.prog}: {message} (see {self.prog} --help)\n")
-
-
-def int_in(lo: int, hi: int | None = None) -> Callable[[str], int]:
-    """An argparse ``type=``: an integer in [lo, hi] (hi None: no upper bound)."""
-
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-        if v < lo or (hi is not None and v > hi):
-            want = f"in [{lo}, {hi}]" if hi is not None else f">= {lo}"
-            raise argparse.ArgumentTypeError(f"must be an integer {want}, got {v}")
-        return v
-
-    return parse
-
-
-def float_in(lo: float, hi: float, *, lo_open: bool = False) -> Callable[[str], float]:
-    """An argparse ``type=``: a finite number in [lo, hi] ((lo, hi] with ``lo_open``; hi may
-    be ``math.inf``: no upper bound)."""
-
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not (math.isfinite(v) and (lo < v if lo_open else lo <= v) and v <= hi):
-            if math.isinf(hi):
-                want = f"{'>' if lo_open else '>='} {lo:g}"
-            else:
-                want = f"in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
-            raise argparse.ArgumentTypeError(f"must be a finite number {want}, got {text}")
-        return v
-
-    return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -148,14 +102,6 @@ def _subcommands(
         if isinstance(action, argparse._SubParsersAction):
             return action
     raise LookupError(f"command {name} has no subcommands")
-
-
-def _group_usage(gp: argparse.ArgumentParser) -> Callable[[argparse.Namespace], int]:
-    def handler(_args: argparse.Namespace) -> int:
-        gp.print_help(sys.stderr)
-        return 2
-
-    return handler
 
 
 def main(argv: Sequence[str] | None = None) -> int:

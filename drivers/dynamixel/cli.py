@@ -12,6 +12,8 @@ import argparse
 import json
 import sys
 
+from drivers.cli_args import add_group, float_in, int_in
+
 __all__ = ["register"]
 
 
@@ -34,30 +36,7 @@ def _field(name: str):  # type: ignore[no-untyped-def]
         raise argparse.ArgumentTypeError(e.args[0]) from None
 
 
-def _int_in(lo: int, hi: int):  # type: ignore[no-untyped-def]
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"must be an integer in [{lo}, {hi}], got {v}")
-        return v
-
-    return parse
-
-
-def _positive_s(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 < v <= 10.0:
-        raise argparse.ArgumentTypeError(f"must be in (0, 10] s, got {text}")
-    return v
-
-
-_ID = _int_in(0, 252)  # 253 is reserved, 254 is the broadcast id
+_ID = int_in(0, 252)  # 253 is reserved, 254 is the broadcast id
 
 
 def _out(args: argparse.Namespace, obj: object, text: str) -> None:
@@ -178,12 +157,15 @@ def _common(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--port", default="/dev/ttyUSB0", help="serial device or pyserial URL")
     sp.add_argument(
         "--baud",
-        type=_int_in(9600, 4_500_000),
+        type=int_in(9600, 4_500_000),
         default=57600,
         help="bus baud rate (factory 57600)",
     )
     sp.add_argument(
-        "--timeout", type=_positive_s, default=0.05, help="reply slack in s (default 0.05)"
+        "--timeout",
+        type=float_in(0.0, 10.0, lo_open=True),
+        default=0.05,
+        help="reply slack in s (default 0.05)",
     )
     sp.add_argument("--json", action="store_true", help="JSON output")
 
@@ -201,9 +183,7 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    sp = subparsers.add_parser("servos", help="Dynamixel bus: scan, ping, read, write, reboot")
-    sub = sp.add_subparsers(dest="servos_command", metavar="ACTION")
-    sp.set_defaults(handler=lambda a: (sp.print_help(sys.stderr), 2)[1])
+    sub = add_group(subparsers, "servos", "Dynamixel bus: scan, ping, read, write, reboot")
 
     s = sub.add_parser("scan", help="ping ids FIRST..LAST")
     _common(s)

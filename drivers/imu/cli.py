@@ -18,6 +18,8 @@ import json
 import sys
 import time
 
+from drivers.cli_args import add_group, int_in
+
 __all__ = ["register"]
 
 PROG = "delta-companion imu"
@@ -30,16 +32,6 @@ def _open(args: argparse.Namespace):  # type: ignore[no-untyped-def]
         return serial.serial_for_url(args.port, baudrate=args.baud, timeout=0.02)
     except (serial.SerialException, OSError, ValueError) as e:  # not there: bad input
         raise argparse.ArgumentTypeError(f"--port: cannot open {args.port}: {e}") from None
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 1 <= v <= 1_000_000:
-        raise argparse.ArgumentTypeError(f"must be an integer in [1, 1000000], got {v}")
-    return v
 
 
 def _device(ser, args: argparse.Namespace):  # type: ignore[no-untyped-def]
@@ -161,9 +153,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    sp = subparsers.add_parser("imu", help="Xsens MTi: info, configure, read")
-    sub = sp.add_subparsers(dest="imu_command", metavar="ACTION")
-    sp.set_defaults(handler=lambda a: (sp.print_help(sys.stderr), 2)[1])
+    sub = add_group(subparsers, "imu", "Xsens MTi: info, configure, read")
 
     s = sub.add_parser("info", help="device id, product code, firmware, output configuration")
     _common(s)
@@ -180,5 +170,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
     s = sub.add_parser("read", help="print N samples as the driver decodes them (JSON lines)")
     _common(s)
-    s.add_argument("--count", type=_count, default=10, help="samples to print (default 10)")
+    s.add_argument(
+        "--count", type=int_in(1, 1_000_000), default=10, help="samples to print (default 10)"
+    )
     s.set_defaults(imu_handler=_read)
