@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.cli import int_in
+from companion.cli import float_in, int_in
 from sitl import harness
 from sitl.bench.results import add_output_options, run_and_report
 
@@ -260,19 +260,6 @@ def _soak(
     }
 
 
-def _positive(name: str, lo: float, hi: float):  # type: ignore[no-untyped-def]
-    def conv(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: not a number: {text!r}") from None
-        if not (math.isfinite(v) and lo <= v <= hi):
-            raise argparse.ArgumentTypeError(f"{name} must be in [{lo:g}, {hi:g}], got {v:g}")
-        return v
-
-    return conv
-
-
 def _handler(args: argparse.Namespace) -> int:
     import logging
 
@@ -293,16 +280,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "soak with no flood: overruns, tick gaps, RSS growth, poses lost, CPU",
     )
     add_output_options(p)
-    p.add_argument(
-        "--duration", type=_positive("--duration", 1.0, 86400.0), default=300.0, help="s"
-    )
-    p.add_argument("--rate", type=_positive("--rate", 50.0, 1000.0), default=500.0, help="Hz")
-    p.add_argument(
-        "--flood", type=_positive("--flood", 0.0, 100000.0), default=5000.0, help="frames/s"
-    )
+    p.add_argument("--duration", type=float_in(1.0, 86400.0), default=300.0, help="s")
+    p.add_argument("--rate", type=float_in(50.0, 1000.0), default=500.0, help="Hz")
+    p.add_argument("--flood", type=float_in(0.0, 100000.0), default=5000.0, help="frames/s")
     p.add_argument(
         "--baseline-duration",
-        type=_positive("--baseline-duration", 0.0, 86400.0),
+        type=float_in(0.0, 86400.0),
         default=None,
         help="s of the no-flood baseline (default min(duration, 60); 0: none)",
     )
