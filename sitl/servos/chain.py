@@ -429,14 +429,7 @@ class SimulatedServoChain:
         have been sent, as from the server thread)."""
         pending = self._pending
         while pending and pending[0][0] <= now_s:
-            packet = pending.popleft()[1]
-            master = self._master
-            if master is None:
-                continue
-            try:
-                os.write(master, packet)
-            except OSError:
-                pass
+            self._write(pending.popleft()[1])
 
     def _send_at(self, t: float, packet: bytes) -> None:
         if self.serves_in_caller:
@@ -445,6 +438,11 @@ class SimulatedServoChain:
         delay = t - time.monotonic()
         if delay > 0:
             time.sleep(delay)
+        self._write(packet)
+
+    def _write(self, packet: bytes) -> None:
+        """The packet onto the pty, if it is plugged in; lost, as on a wire, if the other
+        side has gone."""
         master = self._master
         if master is None:
             return
