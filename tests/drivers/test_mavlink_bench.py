@@ -10,21 +10,7 @@ from tests._bench_args import MAVLINK_ARGS
 @pytest.mark.slow
 def test_bench_mavlink_json(bench_json):
     d = bench_json("mavlink", MAVLINK_ARGS)
-    for k in (
-        "pose_ingest_us_p50",
-        "pose_ingest_us_p99",
-        "flood_pose_lost",
-        "flood_max_extra_delay_ms",
-        "baseline_pose_ingest_us_p99",
-        "baseline_flood_pose_lost",
-        "decode_rate_msg_s",
-        "baseline_decode_rate_msg_s",
-        "floor_pose_ingest_us_p50",
-        "floor_pose_ingest_us_p99",
-        "pose_ingest_over_floor_us_p50",
-        "pose_ingest_over_floor_us_p99",
-    ):
-        assert k in d, k
+    # its keys are pinned by tests/sitl/test_bench_keys.py (the same run); here its figures
     assert 0 < d["pose_ingest_us_p50"] <= d["pose_ingest_us_p99"] < 1e6
     # the floor receiver (blocking recv, stamp) saw every pose and reports real latencies
     assert 0 < d["floor_pose_ingest_us_p50"] <= d["floor_pose_ingest_us_p99"] < 1e6
