@@ -36,7 +36,7 @@ import threading
 import time
 import tty
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 
 from drivers.dynamixel import protocol as p
 from drivers.dynamixel.control_table import MODEL_XM430_W210, XM430
@@ -611,10 +611,7 @@ class SimulatedServoChain:
         if ins == p.Instruction.BULK_READ:
             if not bc:
                 return []
-            k = 0
-            while k + 5 <= len(prm):
-                i, addr, n = prm[k], prm[k + 1] | (prm[k + 2] << 8), prm[k + 3] | (prm[k + 4] << 8)
-                k += 5
+            for i, addr, n, _ in _bulk_records(prm, with_data=False):
                 s = self.servos.get(i)
                 if s is None or self._take_no_reply(i) or s.status_return_level < 1:
                     continue
@@ -624,11 +621,7 @@ class SimulatedServoChain:
         if ins == p.Instruction.BULK_WRITE:
             if not bc:
                 return []
-            k = 0
-            while k + 5 <= len(prm):
-                i, addr, n = prm[k], prm[k + 1] | (prm[k + 2] << 8), prm[k + 3] | (prm[k + 4] << 8)
-                data = prm[k + 5 : k + 5 + n]
-                k += 5 + n
+            for i, addr, _, data in _bulk_records(prm, with_data=True):
                 s = self.servos.get(i)
                 if s is not None and not self._take_no_reply(i):
                     s.write(addr, data)
@@ -654,3 +647,15 @@ class SimulatedServoChain:
             self._publish_pending()
             t = self.servos[servo_id].table
             return int.from_bytes(t[f.address : f.address + f.size], "little", signed=f.signed)
+
+
+def _bulk_records(prm: bytes, *, with_data: bool) -> Iterator[tuple[int, int, int, bytes]]:
+    """The records of a BULK_READ (``with_data`` False) or BULK_WRITE parameter block:
+    ``(id, address, length, data)``, each record ID, ADDR_L, ADDR_H, LEN_L, LEN_H (then LEN
+    data bytes in a write); a truncated last record is left out."""
+    k = 0
+    while k + 5 <= len(prm):
+        n = prm[k + 3] | (prm[k + 4] << 8)
+        data = prm[k + 5 : k + 5 + n] if with_data else b""
+        yield prm[k], prm[k + 1] | (prm[k + 2] << 8), n, data
+        k += 5 + (n if with_data else 0)
