@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
-from kinematics.transforms import Vec3
+from kinematics.transforms import Quat, Vec3
 
 __all__ = [
     "AttitudeSample",
@@ -23,8 +23,6 @@ __all__ = [
     "LandedStateSample",
     "HeartbeatSample",
 ]
-
-Quat = tuple[float, float, float, float]
 
 
 @dataclass(frozen=True, slots=True)

@@ -48,7 +48,7 @@ __all__ = [
     "BASE_POSITION_FRD_DEFAULT_M",
 ]
 
-Quat = tuple[float, float, float, float]
+Quat = tuple[float, float, float, float]  # (w, x, y, z): the project's one quaternion type
 Vec3 = tuple[float, float, float]
 
 Q_IDENTITY: Quat = (1.0, 0.0, 0.0, 0.0)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-Quat = tuple[float, float, float, float]  # (w, x, y, z)
+from kinematics.transforms import Quat
 
 
 class ConfigError(ValueError):

@@ -6,9 +6,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from kinematics.geometry import THESIS_GEOMETRY, Geometry
-from kinematics.transforms import BASE_POSITION_FRD_DEFAULT_M, Q_FRD_FROM_BASE_DEFAULT, Vec3
+from kinematics.transforms import (
+    BASE_POSITION_FRD_DEFAULT_M,
+    Q_FRD_FROM_BASE_DEFAULT,
+    Quat,
+    Vec3,
+)
 
-from .checks import ConfigError, Quat
+from .checks import ConfigError
 
 __all__ = [
     "POSE_SOURCES",

@@ -34,7 +34,7 @@ from kinematics import dynamics as kd
 from kinematics import transforms as tf
 from kinematics.geometry import Geometry
 from kinematics.jacobian import LegVectors
-from kinematics.transforms import Vec3
+from kinematics.transforms import Quat, Vec3
 
 __all__ = [
     "Flags",
@@ -51,8 +51,6 @@ __all__ = [
     "initial_state",
     "servo_stiffness_nm_rad",
 ]
-
-Quat = tuple[float, float, float, float]
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,14 +28,12 @@ from collections.abc import Sequence
 from typing import Any
 
 from kinematics.geometry import LEG_ANGLES_RAD, LEG_COS, LEG_SIN, Geometry
+from kinematics.transforms import Quat, Vec3
 
 __all__ = ["ROD_GAP_M", "LINK_FRAMES", "link_frames", "scene_entities"]
 
 ROD_GAP_M = 0.03  # drawing only: the parallelogram's rod spacing is not in the geometry
 LINK_FRAMES = tuple(f"{k}_{i}" for i in (1, 2, 3) for k in ("upper", "lower"))
-
-Vec3 = tuple[float, float, float]
-Quat = tuple[float, float, float, float]
 
 
 def _quat_from_axes(x: Vec3, y: Vec3, z: Vec3) -> Quat:
