@@ -7,9 +7,8 @@ so the controller can feed velocity forward.
 - :class:`Sinusoid`: the thesis's test (§6.1): x, y 5 cm at 1 Hz, z 8 cm at 2 Hz about
   z = −0.24 m, all offsets from the base origin.
 - :class:`MinJerkMove`: a smooth point-to-point move in work space (Flash & Hogan
-  minimum-jerk profile s(τ) = 10τ³ − 15τ⁴ + 6τ⁵: zero velocity and acceleration at both ends).
-- :class:`JointMinJerkMove`: the same profile in joint space (the thesis's "smooth joint-space
-  trajectory"); gives joint angles.
+  minimum-jerk profile s(τ) = 10τ³ − 15τ⁴ + 6τ⁵: zero velocity and acceleration at both ends;
+  given three joint angles instead, it is the thesis's "smooth joint-space trajectory").
 - :func:`blend`: a min-jerk blend from a start point into any moving target — how every mode
   transition is made smooth.
 """
@@ -29,7 +28,6 @@ __all__ = [
     "Sinusoid",
     "THESIS_SINUSOID",
     "MinJerkMove",
-    "JointMinJerkMove",
     "min_jerk",
     "blend",
     "move_duration_s",
@@ -113,22 +111,6 @@ class MinJerkMove:
         v = tuple(ds / T * d[k] for k in range(3))
         a = tuple(dds / (T * T) * d[k] for k in range(3))
         return Sample(p, v, a)  # type: ignore[arg-type]
-
-
-@dataclass(frozen=True, slots=True)
-class JointMinJerkMove:
-    """Joint-space move θ_start → θ_end (rad), each joint on the same min-jerk profile."""
-
-    start_rad: Vec3
-    end_rad: Vec3
-    duration_s: float
-
-    def __post_init__(self) -> None:
-        if not (self.duration_s > 0.0 and math.isfinite(self.duration_s)):
-            raise ValueError(f"duration_s must be > 0 and finite, got {self.duration_s!r}")
-
-    def at(self, t_s: float) -> Sample:
-        return MinJerkMove(self.start_rad, self.end_rad, self.duration_s).at(t_s)
 
 
 def move_duration_s(

@@ -6,7 +6,6 @@ import pytest
 from companion import kin
 from companion.control.trajectories import (
     THESIS_SINUSOID,
-    JointMinJerkMove,
     MinJerkMove,
     Sample,
     blend,
@@ -51,8 +50,6 @@ def test_min_jerk_profile():
     assert m.at(2.0).p == pytest.approx((0.1, 0, -0.2))
     assert m.at(2.0).v == pytest.approx((0, 0, 0))
     assert m.at(0.0).a == pytest.approx((0, 0, 0))
-    j = JointMinJerkMove((0.1, 0.2, 0.3), (0.5, 0.5, 0.5), 1.0)
-    assert j.at(1.0).p == pytest.approx((0.5, 0.5, 0.5))
     with pytest.raises(ValueError):
         MinJerkMove((0, 0, 0), (1, 1, 1), 0.0)
 
