@@ -14,8 +14,9 @@ from estimators.common import UpdateStatus
 from kinematics.transforms import from_axis_angle, rotate, rotation_matrices
 from sitl.bench.estimators_baseline import FilterpyEkfAlgebra
 from sitl.bench.evaluate import attitude_goal, imu_samples
-from sitl.bench.scenario import gusty_hover, tilt_error_rad
+from sitl.bench.scenario import gusty_hover
 from sitl.imu.noise import MTI_630_LIKE, NOISELESS
+from tests.estimators._attitude import ekf_tilt_error_deg
 
 GOAL_SEEDS = (1, 3, 10)  # 3 and 10: the worst cold starts mid-gust (0.50°, 0.49°)
 
@@ -61,12 +62,7 @@ def test_cross_check_with_ahrs_package() -> None:
             warnings.simplefilter("ignore")
             q_ahrs = Mahony(gyr=gyr, acc=acc, frequency=200.0).Q
         e_ahrs = _ahrs_down_error_deg(q_ahrs, tr.q_ned_from_frd)
-        ekf = AttitudeEkf()
-        qs = np.zeros((len(samples), 4))
-        for i, s in enumerate(samples):
-            ekf.update(s)
-            qs[i] = ekf.q
-        e_ours = np.degrees(tilt_error_rad(qs, tr.q_ned_from_frd))
+        e_ours = ekf_tilt_error_deg(samples, tr.q_ned_from_frd)
         k = 10 * 200
         errs[name] = (
             float(np.sqrt(np.mean(e_ahrs[k:] ** 2))),

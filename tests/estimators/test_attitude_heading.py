@@ -21,8 +21,9 @@ from kinematics.transforms import (
 )
 from sitl.bench.estimators_baseline import FilterpyEkfAlgebra
 from sitl.bench.evaluate import imu_samples
-from sitl.bench.scenario import gusty_hover, tilt_error_rad
+from sitl.bench.scenario import gusty_hover
 from sitl.imu.noise import MTI_630_LIKE, OrientationErrorModel
+from tests.estimators._attitude import ekf_tilt_error_deg
 
 G = 9.80665
 RATE = 200.0
@@ -135,12 +136,7 @@ def test_cold_start_mid_gust_from_device_orientation() -> None:
     smp, _ = imu_samples(tr, MTI_630_LIKE, 103, orientation=OrientationErrorModel(seed=3))
     errs = {}
     for key, data in (("accel", [replace(s, q_orientation=None) for s in smp]), ("dev", smp)):
-        ekf = AttitudeEkf()
-        qs = np.zeros((len(data), 4))
-        for i, s in enumerate(data):
-            ekf.update(s)
-            qs[i] = ekf.q
-        e = np.degrees(tilt_error_rad(qs, tr.q_ned_from_frd))
+        e = ekf_tilt_error_deg(data, tr.q_ned_from_frd)
         errs[key] = (float(np.sqrt(np.mean(e[:200] ** 2))), float(np.sqrt(np.mean(e**2))))
     assert errs["accel"][0] > 1.0  # the shortfall this init removes ...
     assert errs["dev"][0] < 0.5  # ... first second from the device's orientation
