@@ -144,13 +144,18 @@ def test_failed_and_temporarily_rejected(tmp_path):
     a.conn.close()
 
 
+def _udp_socket() -> tuple[socket.socket, int]:
+    """A UDP socket bound to a free port of 127.0.0.1, and the port."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    return s, s.getsockname()[1]
+
+
 @pytest.mark.slow
 def test_gcs_listening_udpin_default_style(tmp_path):
     """The usual set-up: the GCS listens (udpin), the vehicle side sends to it."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
+    s, port = _udp_socket()
+    s.close()  # a free port for the GCS to listen on
     from companion.mavlink.component import ArmComponent
     from companion.mavlink.params import ParamStore, default_param_defs
     from drivers.mavlink.link import open_connection
@@ -190,9 +195,7 @@ def test_signed_gcs_path(tmp_path):
 
 @pytest.mark.slow
 def test_no_arm_is_exit_3(tmp_path):
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
+    s, port = _udp_socket()  # bound: a peer that never answers
     r = _gcs(tmp_path, f"udpout:127.0.0.1:{port}", "hold", timeout_s=0.5)
     s.close()
     assert r.returncode == 3 and "no component" in r.stderr
