@@ -141,6 +141,17 @@ def run_once(
     )
 
 
+def refused_config(tmp_path: Path, toml_text: str) -> str:
+    """`delta-companion run` given the config ``toml_text``: it must refuse it (exit 2, no
+    traceback); its stderr."""
+    config = tmp_path / "refused.toml"
+    config.write_text(toml_text)
+    proc = run_once(config, tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    return proc.stderr
+
+
 def run_companion(
     cmd_prefix: list[str], config: Path, duration_s: float, tmp_path: Path
 ) -> subprocess.Popen[str]:
@@ -163,5 +174,6 @@ __all__ = [
     "write_world_config",
     "run_companion",
     "run_once",
+    "refused_config",
     "stop_process",
 ]

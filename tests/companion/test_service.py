@@ -19,7 +19,7 @@ from companion.control.arm_api import ArmMode, GoalFrame, MavResult, TrajectoryK
 from companion.logs.ticklog import TickLogWriter, read_ticks
 from companion.offline.analyze import tracking_series
 from companion.service import _servos_from_config, build_loop, make_estimator
-from tests.companion._run_proc import run_once, start_chain, stop_process
+from tests.companion._run_proc import refused_config, start_chain, stop_process
 
 dyn = pytest.importorskip("kinematics.dynamics")
 
@@ -348,18 +348,15 @@ def test_no_nan_reaches_a_servo(chain, tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_invalid_config_exits_2_one_line_per_problem_servos_untouched(chain, tmp_path):
-    cfgp = tmp_path / "bad.toml"
-    cfgp.write_text(
+    err = refused_config(
+        tmp_path,
         f'[servos]\nport = "{chain.port}"\nbaud = 12\njoint_min_rad = 2.0\n'
-        '[control]\nrate_hz = -5\n[pose]\nsource = "gps"\n[bogus]\nx = 1\n'
+        '[control]\nrate_hz = -5\n[pose]\nsource = "gps"\n[bogus]\nx = 1\n',
     )
-    proc = run_once(cfgp, tmp_path)
-    assert proc.returncode == 2, proc.stderr
-    problems = [ln for ln in proc.stderr.splitlines() if ln.strip().startswith("- ")]
-    assert len(problems) >= 5, proc.stderr
+    problems = [ln for ln in err.splitlines() if ln.strip().startswith("- ")]
+    assert len(problems) >= 5, err
     for word in ("baud", "joint_min_rad", "rate_hz", "gps", "bogus"):
-        assert sum(word in ln for ln in problems) >= 1, (word, proc.stderr)
-    assert "Traceback" not in proc.stderr
+        assert sum(word in ln for ln in problems) >= 1, (word, err)
     assert chain.packets_served == 0  # not one byte to the servos
 
 

@@ -9,7 +9,7 @@ from companion.control.arm_api import ArmMode, GoalFrame
 from companion.control.controller import base_from_world
 from companion.logs.ticklog import read_ticks
 from drivers.samples import OdometrySample
-from tests.companion._run_proc import run_once
+from tests.companion._run_proc import refused_config
 from tests.companion.test_service import _service, chain  # noqa: F401 - the fixture
 
 Q = (1.0, 0.0, 0.0, 0.0)
@@ -161,16 +161,13 @@ def test_goal_leaving_the_workspace_is_clamped_told_once_and_resumed_exactly(cha
 def test_a_geometry_that_cannot_reach_the_stow_pose_is_refused_at_load(chain, tmp_path):  # noqa: F811
     """Issue 12 item 7 (geometry): L 0.02, l 0.03 passed validation and wrote 60 packets to
     the servos; now exit 2, the field named, not a byte to the servos."""
-    cfgp = tmp_path / "tiny.toml"
-    cfgp.write_text(
+    err = refused_config(
+        tmp_path,
         f'[servos]\nport = "{chain.port}"\n'
-        "[geometry]\nL_m = 0.02\nl_m = 0.03\nR_m = 0.0844\nr_m = 0.038\n"
+        "[geometry]\nL_m = 0.02\nl_m = 0.03\nR_m = 0.0844\nr_m = 0.038\n",
     )
-    proc = run_once(cfgp, tmp_path)
-    assert proc.returncode == 2, proc.stderr
-    assert "control.stow_position_m" in proc.stderr and "not reachable" in proc.stderr
-    assert "control.working_pose_m" in proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert "control.stow_position_m" in err and "not reachable" in err
+    assert "control.working_pose_m" in err
     assert chain.packets_served == 0
 
 
