@@ -45,8 +45,7 @@ from kinematics.jacobian import (
     dot3,
     joint_velocity_of,
     mdot_pdot_minus_vdot_thetadot,
-    plate_velocity_of,
-    solve3,
+    plate_acceleration_of,
     solve3_transposed,
 )
 
@@ -221,9 +220,7 @@ def joint_torques_of(
 ) -> NDArray[np.float64]:
     """``joint_torques_at_pose`` from the pose's leg vectors (``jacobian.LegVectors``), for a
     caller that already has them (the joint rates of the same pose)."""
-    p_dot = plate_velocity_of(legs, theta_dot_rad_s)
-    q = mdot_pdot_minus_vdot_thetadot(legs, p_dot, theta_dot_rad_s)
-    p_ddot = solve3(legs.d, [legs.v[i] * theta_ddot_rad_s2[i] - q[i] for i in range(3)])
+    p_ddot = plate_acceleration_of(legs, theta_dot_rad_s, theta_ddot_rad_s2)
     return _torques(
         geometry, masses, legs, p_ddot, theta_dot_rad_s, theta_ddot_rad_s2, gravity_base_m_s2
     )

@@ -53,6 +53,7 @@ __all__ = [
     "plate_velocity_of",
     "joint_velocity_of",
     "mdot_pdot_minus_vdot_thetadot",
+    "plate_acceleration_of",
 ]
 
 _CA = LEG_COS
@@ -202,6 +203,16 @@ def mdot_pdot_minus_vdot_thetadot(
     return (out[0], out[1], out[2])
 
 
+def plate_acceleration_of(
+    legs: LegVectors, theta_dot: Sequence[float], theta_ddot: Sequence[float]
+) -> Vec3:
+    """P̈ at the pose of ``legs`` from θ̇ and θ̈: M P̈ = V θ̈ − (ṀṖ − V̇θ̇), eq. 3.71 solved
+    for P̈ (with Ṗ = J θ̇)."""
+    p_dot = plate_velocity_of(legs, theta_dot)
+    q = mdot_pdot_minus_vdot_thetadot(legs, p_dot, theta_dot)
+    return solve3(legs.d, [legs.v[i] * theta_ddot[i] - q[i] for i in range(3)])
+
+
 def plate_velocity(
     geometry: Geometry,
     p_m: Sequence[float],
@@ -231,10 +242,7 @@ def plate_acceleration(
 ) -> NDArray[np.float64]:
     """P̈ (m/s², base frame) from joint rates and accelerations: eq. 3.71 solved for P̈."""
     legs = LegVectors(geometry, p_m, theta_rad)
-    p_dot = plate_velocity_of(legs, theta_dot_rad_s)
-    q = mdot_pdot_minus_vdot_thetadot(legs, p_dot, theta_dot_rad_s)
-    rhs = [legs.v[i] * theta_ddot_rad_s2[i] - q[i] for i in range(3)]
-    return np.array(solve3(legs.d, rhs))
+    return np.array(plate_acceleration_of(legs, theta_dot_rad_s, theta_ddot_rad_s2))
 
 
 def joint_acceleration(
