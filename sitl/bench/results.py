@@ -28,6 +28,7 @@ from typing import Any
 __all__ = [
     "ROWS",
     "Row",
+    "add_out_option",
     "add_output_options",
     "machine_block",
     "register",
@@ -47,9 +48,14 @@ NOT_MEASURED = "not measured"
 
 # ------------------------------------------------------------------ writing (bench --out)
 def add_output_options(parser: argparse.ArgumentParser) -> None:
-    """The ``--json`` and ``--out FILE`` options every bench command takes (what
-    :func:`report` reads)."""
+    """The ``--json`` and ``--out FILE`` options a bench command takes (what :func:`report`
+    reads)."""
     parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    add_out_option(parser)
+
+
+def add_out_option(parser: argparse.ArgumentParser) -> None:
+    """The ``--out FILE`` option every bench command takes."""
     parser.add_argument(
         "--out",
         metavar="FILE",
