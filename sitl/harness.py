@@ -154,16 +154,18 @@ def session(
         stop(world)
 
 
-def stop(proc: subprocess.Popen[str] | None, timeout_s: float = 10.0) -> None:
-    """SIGTERM, wait up to ``timeout_s``, then kill."""
-    if proc is None or proc.poll() is not None:
-        return
-    try:
+def stop(proc: subprocess.Popen[Any] | None, timeout_s: float = 10.0) -> int | None:
+    """SIGTERM, wait up to ``timeout_s`` for a clean exit, then SIGKILL; the exit status
+    (None when there was no process). The tests stop what they start with it too."""
+    if proc is None:
+        return None
+    if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=5)
+        try:
+            return proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.wait(timeout=5)
 
 
 def read_json_line(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any]:
