@@ -4,17 +4,19 @@ that has a command (the drivers' `servos` and `imu`) up to the simulators and be
 - :func:`int_in`, :func:`float_in`: argparse ``type=`` functions for a number in a range;
   a value outside it is argparse's one-line usage error naming the option and the range;
 - :func:`add_group`: a nested command group (`delta-companion NAME ACTION`) whose bare
-  NAME prints its usage and exits 2.
+  NAME prints its usage and exits 2;
+- :func:`print_result`: a command's result, as one JSON line with ``--json``, else as text.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from collections.abc import Callable
 
-__all__ = ["int_in", "float_in", "add_group"]
+__all__ = ["int_in", "float_in", "add_group", "print_result"]
 
 
 def add_group(
@@ -69,3 +71,8 @@ def float_in(lo: float, hi: float, *, lo_open: bool = False) -> Callable[[str], 
         return v
 
     return parse
+
+
+def print_result(args: argparse.Namespace, obj: object, text: str) -> None:
+    """``obj`` as one JSON line when the command was given ``--json``, else ``text``."""
+    print(json.dumps(obj) if args.json else text)

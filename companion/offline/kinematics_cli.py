@@ -16,6 +16,8 @@ import json
 import math
 from typing import Any, NoReturn
 
+from drivers.cli_args import print_result
+
 __all__ = ["register", "JOINT_RANGE_RAD"]
 
 # The service's default servo limits (companion.config: servos.joint_min_rad, joint_max_rad).
@@ -60,11 +62,9 @@ def _ik(args: argparse.Namespace) -> int:
     why = _not_drivable(g, p, theta, lo, hi)
     if why:
         return _fail(f"({args.x:g}, {args.y:g}, {args.z:g}) m: {why}")
-    if args.json:
-        print(json.dumps({"theta_rad": list(theta)}))
-    else:
-        deg = ", ".join(f"{math.degrees(t):.4f}" for t in theta)
-        print(f"theta_rad = [{', '.join(f'{t:.9f}' for t in theta)}]   ({deg} deg)")
+    deg = ", ".join(f"{math.degrees(t):.4f}" for t in theta)
+    text = f"theta_rad = [{', '.join(f'{t:.9f}' for t in theta)}]   ({deg} deg)"
+    print_result(args, {"theta_rad": list(theta)}, text)
     return 0
 
 
@@ -103,10 +103,8 @@ def _fk(args: argparse.Namespace) -> int:
         p = fk(g, theta)
     except ValueError as exc:
         return _fail(str(exc))
-    if args.json:
-        print(json.dumps({"position_m": list(p)}))
-    else:
-        print(f"position_m = [{', '.join(f'{c:.9f}' for c in p)}]   (base frame, z up)")
+    text = f"position_m = [{', '.join(f'{c:.9f}' for c in p)}]   (base frame, z up)"
+    print_result(args, {"position_m": list(p)}, text)
     return 0
 
 
@@ -199,13 +197,12 @@ def _workspace(args: argparse.Namespace) -> int:
         except OSError as exc:
             return _fail(f"{args.plot}: cannot write the plot ({exc.strerror or exc})")
         out["plot"] = args.plot
-    if args.json:
-        print(json.dumps(out))
-    else:
-        print(f"reachable volume below the base: {volume * 1e3:.2f} litres")
-        print(f"deepest point of the z axis (largest margin): z = {deepest[2]:.4f} m")
-        if args.plot:
-            print(f"plot written to {args.plot}")
+    text = [
+        f"reachable volume below the base: {volume * 1e3:.2f} litres",
+        f"deepest point of the z axis (largest margin): z = {deepest[2]:.4f} m",
+        *([f"plot written to {args.plot}"] if args.plot else []),
+    ]
+    print_result(args, out, "\n".join(text))
     return 0
 
 

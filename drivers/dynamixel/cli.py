@@ -9,10 +9,9 @@ one line, exit 1."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
-from drivers.cli_args import add_group, float_in, int_in
+from drivers.cli_args import add_group, float_in, int_in, print_result
 
 __all__ = ["register"]
 
@@ -39,17 +38,13 @@ def _field(name: str):  # type: ignore[no-untyped-def]
 _ID = int_in(0, 252)  # 253 is reserved, 254 is the broadcast id
 
 
-def _out(args: argparse.Namespace, obj: object, text: str) -> None:
-    print(json.dumps(obj) if args.json else text)
-
-
 def _scan(args: argparse.Namespace) -> int:
     bus = _bus(args)
     try:
         found = bus.scan(range(args.first, args.last + 1))
     finally:
         bus.close()
-    _out(
+    print_result(
         args,
         [{"id": i, "model": m, "firmware": f} for i, (m, f) in found.items()],
         "\n".join(f"id {i}: model {m}, firmware {f}" for i, (m, f) in found.items())
@@ -67,7 +62,7 @@ def _ping(args: argparse.Namespace) -> int:
         for sid in args.ids:
             try:
                 m, f = bus.ping(sid)
-                _out(
+                print_result(
                     args,
                     {"id": sid, "model": m, "firmware": f},
                     f"id {sid}: model {m}, firmware {f}",
@@ -108,7 +103,7 @@ def _read(args: argparse.Namespace) -> int:
     finally:
         bus.close()
     si = v * f.si_per_unit
-    _out(
+    print_result(
         args,
         {"id": args.id, "field": f.name, "raw": v, "unit": f.unit, "si": si},
         f"{f.name} = {v} ({f.unit})",
@@ -133,7 +128,8 @@ def _write(args: argparse.Namespace) -> int:
             _warn_alarm(bus, args.id)
     finally:
         bus.close()
-    _out(args, {"id": args.id, "field": f.name, "raw": args.value}, f"{f.name} := {args.value}")
+    obj = {"id": args.id, "field": f.name, "raw": args.value}
+    print_result(args, obj, f"{f.name} := {args.value}")
     return 0
 
 
@@ -147,7 +143,7 @@ def _reboot(args: argparse.Namespace) -> int:
         time.sleep(0.5)  # the servo boots for a few hundred ms before it answers again
         for sid in args.ids:
             m, _ = bus.ping(sid)
-            _out(args, {"id": sid, "model": m, "rebooted": True}, f"id {sid}: rebooted")
+            print_result(args, {"id": sid, "model": m, "rebooted": True}, f"id {sid}: rebooted")
     finally:
         bus.close()
     return 0

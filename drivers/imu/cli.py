@@ -18,7 +18,7 @@ import json
 import sys
 import time
 
-from drivers.cli_args import add_group, int_in
+from drivers.cli_args import add_group, int_in, print_result
 
 __all__ = ["register"]
 
@@ -46,19 +46,13 @@ def _info(args: argparse.Namespace) -> int:
         info = _device(ser, args).info()
     finally:
         ser.close()
-    if args.json:
-        print(
-            json.dumps(
-                {
-                    "device_id": f"{info.device_id:08X}",
-                    "product_code": info.product_code,
-                    "firmware": list(info.firmware),
-                    "output": [{"data_id": i.data_id, "rate_hz": i.rate_hz} for i in info.output],
-                }
-            )
-        )
-    else:
-        print("\n".join(info.lines()))
+    obj = {
+        "device_id": f"{info.device_id:08X}",
+        "product_code": info.product_code,
+        "firmware": list(info.firmware),
+        "output": [{"data_id": i.data_id, "rate_hz": i.rate_hz} for i in info.output],
+    }
+    print_result(args, obj, "\n".join(info.lines()))
     return 0
 
 
@@ -71,11 +65,9 @@ def _configure(args: argparse.Namespace) -> int:
         took = _device(ser, args).configure(items)
     finally:
         ser.close()
-    if args.json:
-        print(json.dumps({"output": [{"data_id": i.data_id, "rate_hz": i.rate_hz} for i in took]}))
-    else:
-        print("configured (stored in the device), measuring:")
-        print("\n".join(f"  {i}" for i in took))
+    obj = {"output": [{"data_id": i.data_id, "rate_hz": i.rate_hz} for i in took]}
+    text = "\n".join(["configured (stored in the device), measuring:", *(f"  {i}" for i in took)])
+    print_result(args, obj, text)
     return 0
 
 
