@@ -12,6 +12,8 @@ import sys
 import time
 from typing import Any, TextIO
 
+from drivers.cli_args import print_result
+
 __all__ = ["register", "ProgressBar"]
 
 DEFAULT_BASE_RADIUS_M = 0.0844  # thesis §4.1: R fixed at 0.0844 m, so r = R − R̄
@@ -146,16 +148,15 @@ def _run(args: argparse.Namespace) -> int:
         from companion.offline.design_bench import benchmark_objective
 
         bench = benchmark_objective(problem)
-        if args.json:
-            print(json.dumps(bench))
-        else:
-            print(
-                f"objective F, {problem.volume.n_vertices} vertices × 3 legs: vectorised "
-                f"{bench['vectorised_candidates_per_s']:.0f} candidates/s (batches of "
-                f"{bench['batch']:.0f}), {bench['vectorised_6000_batch_candidates_per_s']:.0f}"
-                f"/s (batches of 6000); per-candidate loop {bench['loop_candidates_per_s']:.0f}"
-                f"/s; ratio {bench['speedup']:.1f}× (medians)"
-            )
+        print_result(
+            args,
+            bench,
+            f"objective F, {problem.volume.n_vertices} vertices × 3 legs: vectorised "
+            f"{bench['vectorised_candidates_per_s']:.0f} candidates/s (batches of "
+            f"{bench['batch']:.0f}), {bench['vectorised_6000_batch_candidates_per_s']:.0f}"
+            f"/s (batches of 6000); per-candidate loop {bench['loop_candidates_per_s']:.0f}"
+            f"/s; ratio {bench['speedup']:.1f}× (medians)",
+        )
         return 0
     if not args.base_radius > 0.0:
         return _err(f"--base-radius must be > 0 m, got {args.base_radius}")

@@ -35,6 +35,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from drivers.cli_args import print_result
+
 __all__ = [
     "register",
     "MODE_NAMES",
@@ -382,10 +384,8 @@ def _run_command(args: argparse.Namespace) -> int:
         reason = "; ".join(
             t.removeprefix(_PREFIX) for t in texts if not t.startswith(_PREFIX + "mode ")
         )
-        if args.json:
-            print(json.dumps({"command": int(cmd), "result": name, "reason": reason}))
-        else:
-            print(name + (f": {reason}" if reason and result != 0 else ""))
+        obj = {"command": int(cmd), "result": name, "reason": reason}
+        print_result(args, obj, name + (f": {reason}" if reason and result != 0 else ""))
         return 0 if result == 0 else 1
     finally:
         b.close()
