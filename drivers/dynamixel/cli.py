@@ -9,8 +9,9 @@ one line, exit 1."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+
+from drivers.cli_args import add_group, float_in, int_in, print_result
 
 __all__ = ["register"]
 
@@ -34,34 +35,7 @@ def _field(name: str):  # type: ignore[no-untyped-def]
         raise argparse.ArgumentTypeError(e.args[0]) from None
 
 
-def _int_in(lo: int, hi: int):  # type: ignore[no-untyped-def]
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"must be an integer in [{lo}, {hi}], got {v}")
-        return v
-
-    return parse
-
-
-def _positive_s(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 < v <= 10.0:
-        raise argparse.ArgumentTypeError(f"must be in (0, 10] s, got {text}")
-    return v
-
-
-_ID = _int_in(0, 252)  # 253 is reserved, 254 is the broadcast id
-
-
-def _out(args: argparse.Namespace, obj: object, text: str) -> None:
-    print(json.dumps(obj) if args.json else text)
+_ID = int_in(0, 252)  # 253 is reserved, 254 is the broadcast id
 
 
 def _scan(args: argparse.Namespace) -> int:
@@ -70,7 +44,7 @@ def _scan(args: argparse.Namespace) -> int:
         found = bus.scan(range(args.first, args.last + 1))
     finally:
         bus.close()
-    _out(
+    print_result(
         args,
         [{"id": i, "model": m, "firmware": f} for i, (m, f) in found.items()],
         "\n".join(f"id {i}: model {m}, firmware {f}" for i, (m, f) in found.items())
@@ -88,7 +62,7 @@ def _ping(args: argparse.Namespace) -> int:
         for sid in args.ids:
             try:
                 m, f = bus.ping(sid)
-                _out(
+                print_result(
                     args,
                     {"id": sid, "model": m, "firmware": f},
                     f"id {sid}: model {m}, firmware {f}",
@@ -129,7 +103,7 @@ def _read(args: argparse.Namespace) -> int:
     finally:
         bus.close()
     si = v * f.si_per_unit
-    _out(
+    print_result(
         args,
         {"id": args.id, "field": f.name, "raw": v, "unit": f.unit, "si": si},
         f"{f.name} = {v} ({f.unit})",
@@ -154,7 +128,8 @@ def _write(args: argparse.Namespace) -> int:
             _warn_alarm(bus, args.id)
     finally:
         bus.close()
-    _out(args, {"id": args.id, "field": f.name, "raw": args.value}, f"{f.name} := {args.value}")
+    obj = {"id": args.id, "field": f.name, "raw": args.value}
+    print_result(args, obj, f"{f.name} := {args.value}")
     return 0
 
 
@@ -168,7 +143,7 @@ def _reboot(args: argparse.Namespace) -> int:
         time.sleep(0.5)  # the servo boots for a few hundred ms before it answers again
         for sid in args.ids:
             m, _ = bus.ping(sid)
-            _out(args, {"id": sid, "model": m, "rebooted": True}, f"id {sid}: rebooted")
+            print_result(args, {"id": sid, "model": m, "rebooted": True}, f"id {sid}: rebooted")
     finally:
         bus.close()
     return 0
@@ -178,12 +153,15 @@ def _common(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--port", default="/dev/ttyUSB0", help="serial device or pyserial URL")
     sp.add_argument(
         "--baud",
-        type=_int_in(9600, 4_500_000),
+        type=int_in(9600, 4_500_000),
         default=57600,
         help="bus baud rate (factory 57600)",
     )
     sp.add_argument(
-        "--timeout", type=_positive_s, default=0.05, help="reply slack in s (default 0.05)"
+        "--timeout",
+        type=float_in(0.0, 10.0, lo_open=True),
+        default=0.05,
+        help="reply slack in s (default 0.05)",
     )
     sp.add_argument("--json", action="store_true", help="JSON output")
 
@@ -201,9 +179,7 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    sp = subparsers.add_parser("servos", help="Dynamixel bus: scan, ping, read, write, reboot")
-    sub = sp.add_subparsers(dest="servos_command", metavar="ACTION")
-    sp.set_defaults(handler=lambda a: (sp.print_help(sys.stderr), 2)[1])
+    sub = add_group(subparsers, "servos", "Dynamixel bus: scan, ping, read, write, reboot")
 
     s = sub.add_parser("scan", help="ping ids FIRST..LAST")
     _common(s)

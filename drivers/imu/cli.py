@@ -18,6 +18,8 @@ import json
 import sys
 import time
 
+from drivers.cli_args import add_group, int_in, print_result
+
 __all__ = ["register"]
 
 PROG = "delta-companion imu"
@@ -32,16 +34,6 @@ def _open(args: argparse.Namespace):  # type: ignore[no-untyped-def]
         raise argparse.ArgumentTypeError(f"--port: cannot open {args.port}: {e}") from None
 
 
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 1 <= v <= 1_000_000:
-        raise argparse.ArgumentTypeError(f"must be an integer in [1, 1000000], got {v}")
-    return v
-
-
 def _device(ser, args: argparse.Namespace):  # type: ignore[no-untyped-def]
     from .mti import MtiDevice
 
@@ -54,19 +46,13 @@ def _info(args: argparse.Namespace) -> int:
         info = _device(ser, args).info()
     finally:
         ser.close()
-    if args.json:
-        print(
-            json.dumps(
-                {
-                    "device_id": f"{info.device_id:08X}",
-                    "product_code": info.product_code,
-                    "firmware": list(info.firmware),
-                    "output": [{"data_id": i.data_id, "rate_hz": i.rate_hz} for i in info.output],
-                }
-            )
-        )
-    else:
-        print("\n".join(info.lines()))
+    obj = {
+        "device_id": f"{info.device_id:08X}",
+        "product_code": info.product_code,
+        "firmware": list(info.firmware),
+        "output": [{"data_id": i.data_id, "rate_hz": i.rate_hz} for i in info.output],
+    }
+    print_result(args, obj, "\n".join(info.lines()))
     return 0
 
 
@@ -79,11 +65,9 @@ def _configure(args: argparse.Namespace) -> int:
         took = _device(ser, args).configure(items)
     finally:
         ser.close()
-    if args.json:
-        print(json.dumps({"output": [{"data_id": i.data_id, "rate_hz": i.rate_hz} for i in took]}))
-    else:
-        print("configured (stored in the device), measuring:")
-        print("\n".join(f"  {i}" for i in took))
+    obj = {"output": [{"data_id": i.data_id, "rate_hz": i.rate_hz} for i in took]}
+    text = "\n".join(["configured (stored in the device), measuring:", *(f"  {i}" for i in took)])
+    print_result(args, obj, text)
     return 0
 
 
@@ -161,9 +145,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    sp = subparsers.add_parser("imu", help="Xsens MTi: info, configure, read")
-    sub = sp.add_subparsers(dest="imu_command", metavar="ACTION")
-    sp.set_defaults(handler=lambda a: (sp.print_help(sys.stderr), 2)[1])
+    sub = add_group(subparsers, "imu", "Xsens MTi: info, configure, read")
 
     s = sub.add_parser("info", help="device id, product code, firmware, output configuration")
     _common(s)
@@ -180,5 +162,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
     s = sub.add_parser("read", help="print N samples as the driver decodes them (JSON lines)")
     _common(s)
-    s.add_argument("--count", type=_count, default=10, help="samples to print (default 10)")
+    s.add_argument(
+        "--count", type=int_in(1, 1_000_000), default=10, help="samples to print (default 10)"
+    )
     s.set_defaults(imu_handler=_read)

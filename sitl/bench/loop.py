@@ -46,7 +46,7 @@ from typing import Any
 from companion.cli import float_in, int_in
 from companion.control.tick_cost import StageTimes, lap_cost_s
 from sitl import harness
-from sitl.bench.results import add_out_option, run_and_report
+from sitl.bench.results import add_output_options, run_and_report
 
 __all__ = ["register", "bench_loop"]
 
@@ -186,14 +186,11 @@ def bench_loop(seconds: float = 4.0, seed: int = 1, foxglove: bool = False) -> d
         env = dict(os.environ, MAVLINK20="1", HOME=tmp)
         wargs = harness.world_args(seed=seed, duration_s=6 * seconds + 40, mocap_hz=100)
         with harness.session(wargs, folder, env) as world:
-            ready = world.ready
 
             def cfg(
                 rate: int, timeout_s: float = 0.01, log_format: str = "jsonl"
             ) -> dict[str, Any]:
-                return harness.companion_config(
-                    servo_port=ready["servo_port"],
-                    autopilot_url=ready["companion"],
+                return world.companion_config(
                     folder=folder,
                     pose_source="mocap",
                     servo_timeout_s=timeout_s,
@@ -274,8 +271,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p = subparsers.add_parser(
         "loop", help="the control loop with everything running: latency, overruns, CPU"
     )
-    p.add_argument("--json", action="store_true")
-    add_out_option(p)
+    add_output_options(p)
     p.add_argument(
         "--seconds",
         type=float_in(0.0, 3600.0, lo_open=True),
