@@ -13,13 +13,12 @@ A companion config written from dicts is ``tests._toml.write_companion_toml``.
 The fast subset is ``python -m pytest -m "not slow"``; ``slow`` marks real-process,
 closed-loop and long tests (README, "Tests").
 
-Run on two workers (``-n 2 --dist loadgroup``, pytest-xdist), the modules that hold a slow
-test and live where the real-time worlds are (tests/companion, sitl, drivers, integration),
-but for tests marked ``offline`` (slow, no real-time part: a simulation run as fast as it goes), go
-to one worker, one after another: two simulated worlds, each with its companion, never share
-the two cores of a small machine, and a module's shared world (and each of ``bench_json``'s
-runs) is made once; the offline tests (kinematics, estimators, the CLI's refusals) run beside
-them on the other worker.
+Run on two workers (``-n 2 --dist loadgroup``, pytest-xdist), the modules marked ``world``
+(a simulated world, its servo chain and a companion in real time) and the users of the
+session's bench runs go to one worker, one after another: two worlds never share the two
+cores of a small machine, and each module's shared world and each ``bench_json`` run is made
+once (and ``all_modes_run``, tests/companion/conftest.py); every other module runs whole on
+whichever worker is free.
 """
 
 from __future__ import annotations
@@ -35,23 +34,20 @@ import pytest
 
 from sitl.servos import SimulatedServoChain
 
-REALTIME_DIRS = ("companion", "sitl", "drivers", "integration")
+# the session fixtures that run worlds: every test using one joins the world worker, so that
+# each is made once (a session fixture is made once per worker)
+SESSION_WORLDS = ("bench_json", "all_modes_run")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     if not (hasattr(config, "workerinput") or getattr(config.option, "numprocesses", None)):
         return  # not under pytest-xdist: one process runs everything in order anyway
-    tests = os.path.dirname(__file__)
-    realtime = {
-        item.path
-        for item in items
-        if item.get_closest_marker("slow") is not None
-        and item.get_closest_marker("offline") is None
-        and os.path.relpath(item.path, tests).split(os.sep)[0] in REALTIME_DIRS
-    }
-    for item in items:  # and every user of the session's bench runs: each bench runs once
-        if item.path in realtime or "bench_json" in getattr(item, "fixturenames", ()):
-            item.add_marker(pytest.mark.xdist_group("realtime"))
+    worlds = {item.path for item in items if item.get_closest_marker("world") is not None}
+    for item in items:
+        shared = set(SESSION_WORLDS) & set(getattr(item, "fixturenames", ()))
+        # the others by module, as --dist loadfile would: a module's own fixtures made once
+        group = "world" if item.path in worlds or shared else str(item.path)
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 class ChainFactory:

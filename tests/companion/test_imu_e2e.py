@@ -19,6 +19,7 @@ pytest.importorskip("sitl.world")
 
 
 @pytest.mark.slow
+@pytest.mark.world
 def test_run_imu_only_reads_the_xsens_pty_and_compensates(tmp_path):
     from companion.control.arm_api import ArmCommand, ArmMode, GoalFrame
     from companion.offline.analyze import load_truth

@@ -28,7 +28,7 @@ SEEDS = (3,)
 FAULT_SEED = 5
 BAUD = 4_000_000
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.world]
 
 
 class _Chain:

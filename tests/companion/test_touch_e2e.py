@@ -16,7 +16,7 @@ SET_N = 2.0
 # the worlds must keep real time for the figures to mean anything (sitl.bench.touch)
 MAX_PACE_LAG_P99_MS = 50.0
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.world]
 
 
 @pytest.fixture(scope="module")

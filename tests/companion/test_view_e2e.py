@@ -36,7 +36,7 @@ RUN = "import sys; from companion.cli import main; sys.exit(main())"
 GOALS_BASE_M = ((0.04, 0.0, -0.22), (-0.03, 0.035, -0.27))
 
 # every test here starts real processes or runs a closed loop for seconds
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.world]
 
 
 @pytest.fixture(scope="module")

@@ -26,7 +26,7 @@ import pytest
 
 HOLD_S = 20.0
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.world]
 
 
 def _fly(autopilot: str, out: Path) -> dict:

@@ -12,8 +12,6 @@ from companion.config import Config
 from companion.control.pose_source import make_estimator
 from sitl.bench import imu_hold
 
-pytestmark = pytest.mark.offline  # a replay, faster than real time (see tests/conftest.py)
-
 SEED = 4
 FLIGHT_S = 60.0
 

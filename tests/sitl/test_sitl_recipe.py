@@ -62,6 +62,7 @@ def test_recipe_is_the_world_config_run_gcs_sequence() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.world
 def test_recipe_runs_as_written(tmp_path: Path) -> None:
     commands, example = recipe_lines(DOC.read_text())
     jobs: list[subprocess.Popen[Any]] = []

@@ -20,8 +20,6 @@ from sitl.vehicle import (
     WindSettings,
 )
 
-pytestmark = pytest.mark.offline  # faster than real time: may run beside a simulated world
-
 MOUNT_OFFSET_FRD_M = (0.0, 0.0, 0.12)
 
 

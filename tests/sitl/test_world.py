@@ -36,6 +36,7 @@ def _nearest(t: np.ndarray, when: float) -> int:
 
 
 @pytest.mark.slow
+@pytest.mark.world
 def test_world_endpoints_servo_pty_and_truth_vs_estimate(tmp_path: Path) -> None:
     log = tmp_path / "truth.csv"
     env = dict(os.environ, PYTHONPATH=str(REPO), MAVLINK20="1", HOME=str(tmp_path))
