@@ -93,10 +93,12 @@ def test_recipe_runs_as_written(tmp_path: Path) -> None:
                     real = json.loads(_first_line(proc.stdout, 30.0))
                     assert example.keys() <= real.keys(), real
                 continue
-            r = subprocess.run(argv, cwd=tmp_path, capture_output=True, text=True, timeout=30)
-            if argv[1] == "gcs" and r.returncode == 3:  # the arm not up yet: asked again
-                time.sleep(1.0)
+            end = time.monotonic() + 30.0
+            while True:  # exit 3: the arm not up yet (a busy machine starts it slowly): again
                 r = subprocess.run(argv, cwd=tmp_path, capture_output=True, text=True, timeout=30)
+                if argv[1] != "gcs" or r.returncode != 3 or time.monotonic() > end:
+                    break
+                time.sleep(0.5)
             assert r.returncode == 0, (line, r.stdout, r.stderr)
             if argv[1] == "gcs":
                 # the arm answered through the world's autopilot: its state, as it starts
