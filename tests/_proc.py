@@ -5,16 +5,10 @@ from __future__ import annotations
 import subprocess
 from typing import Any
 
+from sitl.harness import stop
+
 
 def stop_process(proc: subprocess.Popen[Any] | None, timeout_s: float = 5.0) -> int | None:
-    """SIGTERM, up to ``timeout_s`` for a clean exit, then SIGKILL; the exit status (None when
-    there was no process)."""
-    if proc is None:
-        return None
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            return proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    return proc.wait(timeout=5)
+    """:func:`sitl.harness.stop` (SIGTERM, up to ``timeout_s`` for a clean exit, then
+    SIGKILL; the exit status, None when there was no process) with the tests' 5 s."""
+    return stop(proc, timeout_s)
