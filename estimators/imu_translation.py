@@ -44,6 +44,7 @@ from kinematics.transforms import Q_IDENTITY, Vec3, normalize, rotate
 __all__ = ["ImuTranslation"]
 
 _BIG_VAR = 1e6
+_GAIN_EVERY = 10  # samples between updates of the run-time gain
 
 
 class ImuTranslation:
@@ -110,6 +111,7 @@ class ImuTranslation:
         self._settled = False
         self._ms = [0.0, 0.0, 0.0]  # M per axis: the unit-gain estimate's mean square (m²)
         self._t_ms = -math.inf
+        self._n_gain = 0
         self._pos_var = (0.0, 0.0, 0.0)  # the position variance reported (m², NED)
         self.band.set_scale((0.0, 0.0, 0.0))
 
@@ -158,7 +160,13 @@ class ImuTranslation:
         return c.add(st)
 
     def _axis_gain(self, t_s: float) -> None:
-        """M ← M + (dt/τ)(u² − M) per axis (u the unit-gain estimate), then w = 1 − N/M."""
+        """M ← M + (dt/τ)(u² − M) per axis (u the unit-gain estimate), then w = 1 − N/M;
+        every ``_GAIN_EVERY``-th sample (M's window is 20 s: a mean square of every tenth
+        sample is the same figure, at a tenth of the cost on the 200 Hz path)."""
+        self._n_gain += 1
+        if self._n_gain < _GAIN_EVERY:
+            return
+        self._n_gain = 0
         dt = t_s - self._t_ms
         self._t_ms = t_s
         if not (dt > 0.0):

@@ -275,6 +275,19 @@ def _goals(row: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _worst_of(per: dict[str, Any], goal: str, axes: tuple[int, ...]) -> float:
+    """The largest per-seed ``goals[goal]`` over the seeds and ``axes``."""
+    return max(max(r["goals"][goal][a] for a in axes) for r in per.values())
+
+
+def _mean_of(
+    per: dict[str, Any], value: Callable[[dict[str, Any]], float], seeds: Any = None
+) -> float:
+    """The mean of ``value(row)`` over the seeds (those of ``seeds`` run; NaN if none)."""
+    rows = [r for s, r in per.items() if seeds is None or int(s) in seeds]
+    return float(np.mean([value(r) for r in rows])) if rows else math.nan
+
+
 def _ratio(a: Sequence[float], b: Sequence[float]) -> list[float]:
     return [float(x / y) if y > 0 else math.nan for x, y in zip(a, b, strict=True)]
 
@@ -336,13 +349,21 @@ def run(
         "worst_all_ratio": worst["all"],
         "median_ratio_ours_to_off_all": med,
         "median_ratio_horizontal_all": float(np.median([0.5 * (r[0] + r[1]) for r in alls])),
+        "mean_ratio_horizontal_all": float(np.mean([0.5 * (r[0] + r[1]) for r in alls])),
         "goals": {
             "worst_axis_all": max(max(r) for r in alls),
+            "worst_all_horizontal": max(max(r[:2]) for r in alls),
+            "worst_all_vertical": max(r[2] for r in alls),
             "mean_all_horizontal": float(np.mean([0.5 * (r[0] + r[1]) for r in alls])),
-            "worst_band_0p5_5_hz": max(max(r["goals"]["band_0p5_5_hz"]) for r in per.values()),
-            "worst_tilt_part": max(max(r["goals"]["tilt_part"]) for r in per.values()),
-            "mean_bound_slow_translation_horizontal": float(
-                np.mean([np.mean(r["goals"]["bound_slow_translation"][:2]) for r in per.values()])
+            "mean_all_horizontal_seeds_1_12": _mean_of(
+                per, lambda r: r["goals"]["all_horizontal_mean"], range(1, 13)
+            ),
+            "worst_band_0p5_5_hz_horizontal": _worst_of(per, "band_0p5_5_hz", (0, 1)),
+            "worst_band_0p5_5_hz_vertical": _worst_of(per, "band_0p5_5_hz", (2,)),
+            "worst_tilt_part_horizontal": _worst_of(per, "tilt_part", (0, 1)),
+            "worst_tilt_part_vertical": _worst_of(per, "tilt_part", (2,)),
+            "mean_bound_slow_translation_horizontal": _mean_of(
+                per, lambda r: float(np.mean(r["goals"]["bound_slow_translation"][:2]))
             ),
         },
         "hold_s": hold_s,

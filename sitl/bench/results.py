@@ -265,8 +265,8 @@ ROWS: tuple[Row, ...] = (
         "〃"),
     *(
         Row(f"IMU-only hold, {wind}, ours / arm off, whole spectrum: worst axis of any seed / "
-            "horizontal (median over seeds of the N, E mean)", "≤ 1 × / ≤ 0.8 ×", bench,
-            _x(_join(_f("worst_all_ratio", ".3f"), _f("median_ratio_horizontal_all", ".2f"))),
+            "horizontal (mean over seeds of the N, E mean)", "≤ 1 × / ≤ 0.8 ×", bench,
+            _x(_join(_f("worst_all_ratio", ".3f"), _f("mean_ratio_horizontal_all", ".2f"))),
             lambda d: "arm off, same flights", None,
             f"delta-companion bench imu-hold --json{flag}")
         for wind, bench, flag in (
