@@ -221,6 +221,10 @@ class PoseKeeper:
         """The filter's pose at t_s (extrapolated): (pose, fresh)."""
         if self.estimator is None:
             return self.raw_pose(now_s)
+        if self.raw_p is None or (self.source != "imu" and self.raw_q is None):
+            # nothing received from the pose source yet: no pose (the filter's would be the
+            # origin, level), not one made up
+            return None, False
         try:
             e = self.estimator.estimate_at(t_s)
         except Exception:  # noqa: BLE001

@@ -190,3 +190,26 @@ def test_the_foxglove_layout_shows_what_a_real_log_has(all_modes_run):
         assert isinstance(v, int | float | str), path
     assert set(layout["configById"]["3D!arm"]["topics"]) <= set(TOPICS)
     assert layout["configById"]["RosOut!events"]["topicToRender"] in TOPICS
+
+
+@pytest.mark.slow
+def test_no_tick_places_the_drone_anywhere_before_its_pose_arrived(all_modes_run):
+    """The drone flies 3 m up: a logged pose (``/pose/used``, the world → body transform of
+    ``/tf``) at the origin with an identity attitude is one made up before the first mocap
+    sample (such ticks log no pose at all)."""
+    from mcap.reader import make_reader
+
+    used, bodies = [], []
+    with open(all_modes_run.log, "rb") as fh:
+        for _schema, channel, message in make_reader(fh).iter_messages():
+            obj = json.loads(message.data)
+            if channel.topic == "/pose/used":
+                used.append((obj["position_ned_m"], obj["q_ned_from_frd"]))
+            elif channel.topic == "/tf":
+                for tr in obj["transforms"]:
+                    if tr["child_frame_id"] == "body":
+                        p, q = tr["translation"], tr["rotation"]
+                        bodies.append(((p["x"], p["y"], p["z"]), (q["w"], q["x"], q["y"], q["z"])))
+    assert len(used) > 100 and len(bodies) > 100
+    for p, q in used + bodies:
+        assert abs(p[2]) > 1.0, (p, q)  # never the origin: the drone is airborne
