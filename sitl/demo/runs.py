@@ -144,13 +144,16 @@ def run_one(
     foxglove: str | None = None,
     log_format: str = "jsonl",
     cancel: Any = None,
+    cpu_cap: Any = None,
 ) -> RunResult:
     """One world + one companion + the GCS script; returns the logs to score.
 
     ``start_gate`` (a lock shared by runs going on at the same time): held from the world's
     start until the arm's heartbeat reaches the GCS, so that two start-ups (imports, the
     servo scan) never load the CPU together while another run is being scored. ``cancel`` (a
-    ``threading.Event``): once set, the run ends within 0.2 s and its processes are stopped."""
+    ``threading.Event``): once set, the run ends within 0.2 s and its processes are stopped.
+    ``cpu_cap`` (a :class:`sitl.cpu_cap.CpuCap`): the companion capped by it once its arm's
+    heartbeat is in (its start-up uncapped)."""
     from companion.control.arm_api import ArmCommand, ArmMode, GoalFrame, TrajectoryKind
 
     folder = out / f"{spec.scenario}-{spec.pose_source}-{spec.controller}"
@@ -196,6 +199,8 @@ def run_one(
             )
             if not gcs.wait_arm(20.0):
                 raise DemoError("the arm's heartbeat never reached the GCS" + _why(folder, run))
+            if cpu_cap is not None:
+                cpu_cap.add(comp.pid)
             gcs.pump(0.5)
         c = ArmCommand
         if spec.scenario == "tracking":
