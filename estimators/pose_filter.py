@@ -318,7 +318,8 @@ class PoseFilter:
         stale = age > self._stale_after
         att_var = 1e-4 if self.has_attitude else _BIG_VAR
         diag = (*var, att_var, att_var, att_var)
-        finite = all(math.isfinite(c) for c in (*p, *v, *diag))
+        # one NaN or inf makes the sum so (as would values past 1e307, a broken state too)
+        finite = math.isfinite(sum(p) + sum(v) + sum(var))
         if not finite:
             p, v, diag = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (_BIG_VAR,) * 9
         healthy = finite and not stale and max(var[0:3]) < 0.05**2

@@ -471,7 +471,7 @@ def step(
         goal_base_m=goal,
         clamped_base_m=clamped,
         limited_base_m=p,
-        flags=Flags(flags),
+        flags=_flags_of(flags),
     )
 
 
@@ -504,6 +504,14 @@ _CLAMPED_WORKSPACE = int(Flags.CLAMPED_WORKSPACE)  # Flags bits as ints: | on th
 _RATE_LIMITED = int(Flags.RATE_LIMITED)
 _JOINT_LIMITED = int(Flags.JOINT_LIMITED)
 _IK_FAILED = int(Flags.IK_FAILED)
+_FLAGS: dict[int, Flags] = {}  # Flags of each combination of bits seen (a Flags(int) is slow)
+
+
+def _flags_of(bits: int) -> Flags:
+    f = _FLAGS.get(bits)
+    if f is None:
+        f = _FLAGS[bits] = Flags(bits)
+    return f
 
 
 def _stopped(state: ControllerState) -> ControllerState:

@@ -34,6 +34,7 @@ modules of its own.
 
 from __future__ import annotations
 
+import bisect
 import collections
 import dataclasses
 import logging
@@ -115,17 +116,28 @@ class LoopStats:
     nonfinite_goals: int = 0  # non-finite servo goals caught before the bus (should stay 0)
     max_late_s: float = 0.0
     compute_s: list[float] = field(default_factory=list)  # the first `keep` ticks'
-    # the last 50 ticks' (the measured lead), however long the run
+    # the last 50 ticks' (the measured lead), however long the run, and the same sorted
     recent_compute_s: collections.deque[float] = field(
         default_factory=lambda: collections.deque(maxlen=50)
     )
+    _recent_sorted: list[float] = field(default_factory=list)
     pose_to_write_s: list[float] = field(default_factory=list)
     keep: int = 20000
 
     def add_compute(self, s: float) -> None:
-        self.recent_compute_s.append(s)
+        recent, srt = self.recent_compute_s, self._recent_sorted
+        if len(recent) == recent.maxlen:  # the oldest leaves the sorted copy too
+            del srt[bisect.bisect_left(srt, recent[0])]
+        recent.append(s)
+        bisect.insort(srt, s)
         if len(self.compute_s) < self.keep:
             self.compute_s.append(s)
+
+    def recent_compute_median_s(self) -> float | None:
+        """The median of the last 50 ticks' compute time (a running median: no sort per
+        tick); None before the first."""
+        srt = self._recent_sorted
+        return srt[len(srt) // 2] if srt else None
 
     def add_latency(self, s: float) -> None:
         if len(self.pose_to_write_s) < self.keep:
@@ -575,8 +587,9 @@ class ControlLoop:
 
     def _measured_lead_s(self) -> float:
         # loop latency: compute from tick start to the write, measured (median of recent)
-        cs = self.stats.recent_compute_s
-        loop = sorted(cs)[len(cs) // 2] if cs else 0.001
+        loop = self.stats.recent_compute_median_s()
+        if loop is None:
+            loop = 0.001
         return loop + (0.0 if self.ctl.feedforward else self.cfg.control.servo_lag_s)
 
     def _servo_tick(self, goal: Sequence[float]) -> None:

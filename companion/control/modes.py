@@ -35,6 +35,7 @@ from kinematics.transforms import Vec3
 __all__ = ["ModeSettings", "ModeInputs", "ModeOutput", "ModeMachine"]
 
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
+_LINK_LOST = int(ArmFault.LINK_LOST)
 
 
 @dataclass(frozen=True, slots=True)
@@ -337,7 +338,7 @@ class ModeMachine:
             torque_on=target is not None,
             transition=transition,
             pose_stale=stale,
-            faults=self.faults | (ArmFault.POSE_LOST if stale else ArmFault.NONE),
+            faults=self.faults | ArmFault.POSE_LOST if stale else self.faults,
             events=events,
         )
 
@@ -355,7 +356,7 @@ class ModeMachine:
             if active:
                 self.trajectory = None
                 self._enter(ArmMode.STOWED, "autopilot link lost: stowing")
-        else:
+        elif int(self.faults) & _LINK_LOST:  # (IntFlag operations are slow: only on a change)
             self.faults &= ~ArmFault.LINK_LOST
         landed_edge = (
             self.s.auto_stow_on_landed and inp.landed is True and self._prev_landed is False

@@ -230,8 +230,11 @@ class PoseKeeper:
         except Exception:  # noqa: BLE001
             log.exception("estimate_at failed")
             return None, False
-        vals = (*e.position_ned_m, *e.q_ned_from_frd, *e.velocity_ned_m_s, *e.rates_frd_rad_s)
-        if not all(math.isfinite(v) for v in vals):
+        # one NaN or inf makes the sum so (as would values past 1e307, a broken state too)
+        if not math.isfinite(
+            sum(e.position_ned_m) + sum(e.q_ned_from_frd)
+            + sum(e.velocity_ned_m_s) + sum(e.rates_frd_rad_s)
+        ):  # fmt: skip
             return None, False
         fresh = (not e.stale) and e.healthy  # IMU only: healthy once the high-pass settled
         if self.source != "imu" and e.position_kind == "none":

@@ -89,6 +89,23 @@ def test_lead_minus_one_means_measured_and_apply_all_keeps_it():
     assert store2.get("ARM_LEAD_S") == pytest.approx(0.04) and svc2.lead_s == pytest.approx(0.04)
 
 
+def test_the_measured_lead_is_the_median_of_the_last_50_ticks_however_many_ran():
+    import random
+
+    from companion.control.loop import LoopStats
+
+    rng = random.Random(5)
+    stats = LoopStats()
+    assert stats.recent_compute_median_s() is None
+    seen = []
+    for k in range(400):  # drifting and repeating compute times, ties included
+        s = round(rng.uniform(0.0002, 0.0004) + (0.001 if 150 <= k < 260 else 0.0), 5)
+        stats.add_compute(s)
+        seen.append(s)
+        last = sorted(seen[-50:])
+        assert stats.recent_compute_median_s() == last[len(last) // 2], k
+
+
 def test_event_statustext_goes_whole_to_the_component():
     svc, _ = _svc()
     sent = []
