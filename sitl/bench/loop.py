@@ -29,6 +29,10 @@ does (``companion.service.build_service``), holds a world point, and measures:
   ``stage_wall_us_per_tick_200hz`` the loop thread's wall time by stage (servo_io there is
   mostly the wire). The stage timing is on in the two 200 Hz phases only; what it costs is
   ``stage_timing_us_per_tick`` (laps per tick × one lap's CPU), included in their totals;
+- ``cpu_us_per_tick_no_io`` / ``stage_cpu_us_per_tick_no_io``: the loop thread's CPU per
+  tick, by stage, of the same loop without I/O (``sitl.bench.tick_no_io``: synthetic IMU and
+  mocap samples, servos that follow the goal, no waiting): the loop's own code, without the
+  MAVLink decoding, the Dynamixel packets, their system calls and the machine's scheduling;
 - ``yardstick_loop_5m_s``: CPU seconds of ``for i in range(5_000_000): s += i`` here (the
   fastest of three): the machine's speed, to scale the figures to another board by.
 """
@@ -47,6 +51,7 @@ from companion.cli import float_in, int_in
 from companion.control.tick_cost import StageTimes, lap_cost_s
 from sitl import harness
 from sitl.bench.results import add_out_option, run_and_report
+from sitl.bench.tick_no_io import tick_no_io
 
 __all__ = ["register", "bench_loop"]
 
@@ -239,6 +244,9 @@ def bench_loop(seconds: float = 4.0, seed: int = 1, foxglove: bool = False) -> d
     out["stage_cpu_us_per_tick_200hz_mcap"] = mcap["stage_cpu_us"]
     out["stage_wall_us_per_tick_200hz"] = p200["stage_wall_us"]
     out["stage_timing_us_per_tick"] = 1e6 * lap_cost_s() * p200["laps_per_tick"]
+    no_io = tick_no_io(ticks=max(200, int(500 * seconds)))
+    out["cpu_us_per_tick_no_io"] = no_io["cpu_us_per_tick"]
+    out["stage_cpu_us_per_tick_no_io"] = no_io["stage_cpu_us"]
     out["yardstick_loop_5m_s"] = yardstick_s()
     out["cpu_fraction_200hz_baseline_fixed_rate"] = base["cpu_fraction"]
     out["cpu_fraction_500hz"] = p500["cpu_fraction"]

@@ -167,6 +167,8 @@ BENCH_KEYS: dict[str, tuple[list[str], dict[str, list[str] | None]]] = {
             "stage_cpu_us_per_tick_200hz_mcap": _STAGES_CPU,
             "stage_wall_us_per_tick_200hz": _STAGES,
             "stage_timing_us_per_tick": None,
+            "cpu_us_per_tick_no_io": None,
+            "stage_cpu_us_per_tick_no_io": _STAGES,
             "yardstick_loop_5m_s": None,
             "cpu_fraction_200hz_baseline_fixed_rate": None,
             "cpu_fraction_500hz": None,
