@@ -362,11 +362,13 @@ def step(
         gv = None
     # 2. speed / acceleration limit
     tv = gv
-    if tv is None and state.target_m is not None:
-        tv = tuple((clamped[k] - state.target_m[k]) / dt_s for k in range(3))
+    tm = state.target_m
+    if tv is None and tm is not None:
+        tv = ((clamped[0] - tm[0]) / dt_s, (clamped[1] - tm[1]) / dt_s, (clamped[2] - tm[2]) / dt_s)
     ta = None
-    if tv is not None and state.target_v_m_s is not None:
-        ta = tuple((tv[k] - state.target_v_m_s[k]) / dt_s for k in range(3))
+    tvp = state.target_v_m_s
+    if tv is not None and tvp is not None:
+        ta = ((tv[0] - tvp[0]) / dt_s, (tv[1] - tvp[1]) / dt_s, (tv[2] - tvp[2]) / dt_s)
     detour = state.detour and not _segment_clear(s, state.p_m, clamped, state.branch_rad)
     if detour:
         # the straight way is blocked: head for the deepest axis point (zero velocity there)
@@ -430,11 +432,12 @@ def step(
     if not _finite(th_dot):
         th_dot = (0.0, 0.0, 0.0)
     prev = state.theta_dot_rad_s
-    a_raw = [(th_dot[k] - prev[k]) / dt_s for k in range(3)]
     alpha = dt_s / (dt_s + s.accel_filter_s) if s.accel_filter_s > 0 else 1.0
-    th_ddot = tuple(
-        state.theta_ddot_rad_s2[k] + alpha * (a_raw[k] - state.theta_ddot_rad_s2[k])
-        for k in range(3)
+    a0, a1, a2 = state.theta_ddot_rad_s2  # low-passed (θ̇ − θ̇_prev) / dt
+    th_ddot = (
+        a0 + alpha * ((th_dot[0] - prev[0]) / dt_s - a0),
+        a1 + alpha * ((th_dot[1] - prev[1]) / dt_s - a1),
+        a2 + alpha * ((th_dot[2] - prev[2]) / dt_s - a2),
     )
     if not _finite(th_ddot):
         th_ddot = (0.0, 0.0, 0.0)
@@ -458,7 +461,7 @@ def step(
         v_m_s=v,
         theta_rad=th,
         theta_dot_rad_s=th_dot,
-        theta_ddot_rad_s2=th_ddot,  # type: ignore[arg-type]
+        theta_ddot_rad_s2=th_ddot,
         target_m=clamped,
         target_v_m_s=tv,  # type: ignore[arg-type]
         detour=detour,
