@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -82,6 +83,9 @@ STATE_BLOCK: tuple[tuple[int, int], ...] = (
 _INDIRECT_ADDRESS_1 = 168
 INDIRECT_DATA_1 = 224
 STATE_LEN = sum(n for _, n in STATE_BLOCK)
+# the block as read: error bits, current, velocity, position, temperature, watchdog
+_STATE = struct.Struct("<BhiiBB")
+assert _STATE.size == STATE_LEN
 _HW = tuple(HardwareError(b) for b in range(256))
 
 
@@ -307,13 +311,14 @@ class ArmServos:
             read_packet=self._read_packet,
         )
         th, om, cur, temp, hw = [], [], [], [], []
+        unpack = _STATE.unpack_from
         for cal in self.calibration:
-            _, d = data[cal.servo_id]
-            hw.append(_HW[d[0]])
-            cur.append(p.i16(d, 1) * CURRENT_UNIT_A * cal.direction)
-            om.append(p.i32(d, 3) * VELOCITY_UNIT_RAD_S * cal.direction)
-            th.append(cal.theta_rad(p.i32(d, 7)))
-            temp.append(float(d[11]))
+            err, c, v, pos, t, _wd = unpack(data[cal.servo_id][1])
+            hw.append(_HW[err])
+            cur.append(c * CURRENT_UNIT_A * cal.direction)
+            om.append(v * VELOCITY_UNIT_RAD_S * cal.direction)
+            th.append(cal.theta_rad(pos))
+            temp.append(float(t))
         state = ArmState(
             t_s,
             (th[0], th[1], th[2]),
