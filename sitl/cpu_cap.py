@@ -5,8 +5,9 @@ children they start afterwards), one of two ways, whichever the machine allows
 (``CpuCap.how`` says which, in words):
 
 - ``quota``: a cgroup of its own (v2 ``cpu.max``, v1 ``cpu.cfs_quota_us``) lets them run at
-  most ``fraction × period_s`` of CPU time in every ``period_s`` (1 ms: a tick's work is
-  spread over 1 / fraction times its CPU time, as on a CPU that much slower). The group's
+  most ``fraction`` of every period (``period_s``, lengthened until the quota is the kernel's
+  smallest, 1 ms: 1 ms per 4 ms for a quarter), so a tick's work is spread over 1 / fraction
+  times its CPU time, as on a CPU that much slower. The group's
   weight is that of a ``nice -10`` process (the deployed unit's ``Nice=-10``), so the
   machine's other work delays it as it would the deployed service; its CPU is the quota at
   most. ``throttled()`` counts the periods in which the quota stopped them;
@@ -40,7 +41,7 @@ class CpuCapError(RuntimeError):
 
 class CpuCap:
     """``fraction`` (0, 1] of one core for the processes added; ``period_s`` the quota's
-    period (1 ms … 1 s)."""
+    period (1 ms … 1 s; longer where ``fraction × period_s`` is under the 1 ms minimum)."""
 
     def __init__(self, fraction: float, *, period_s: float = 0.001, name: str = "") -> None:
         if not 0.0 < fraction <= 1.0:
