@@ -29,7 +29,8 @@ def test_a_quarter_of_a_core_holds_200_hz_and_the_mocap_hold(tmp_path):
     # judged where the simulated world kept real time, as the demo scores (its servo chain
     # answers from the world's process: a world behind makes the ticks wait on it)
     keep = load_truth(r.truth_log, Q_FRD_FROM_BASE).in_pace(np.array([k["t"] for k in ticks]))
-    if keep.sum() < 0.5 * len(ticks):
+    lag_ms = (r.world_status or {}).get("pace_lag_mean_ms", 0.0)
+    if lag_ms > 20.0 or keep.sum() < 0.5 * len(ticks):
         pytest.skip(f"this machine did not keep the simulated world in real time: {why}")
     judged = [k for k, ok in zip(ticks, keep, strict=True) if ok]
     if cap.mode == "quota":  # the cap bit: the quota stopped the companion, period after period
