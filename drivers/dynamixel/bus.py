@@ -424,6 +424,17 @@ class DynamixelBus:
             return out
         deadline = self._deadline(n_tx, (11 + length) * n, n)
         out = {}
+        # the usual case in one step: the replies, in order, whole (else packet by packet)
+        parser = self._parser
+        while parser.pending < (11 + length) * n and self._read_some(deadline):
+            pass
+        quick = parser.pop_statuses(ids, length)
+        if quick is not None:
+            for sid, (err, params) in zip(ids, quick, strict=True):
+                if err & 0x7F:
+                    raise StatusPacketError(sid, err, f"SYNC_READ {address}")
+                out[sid] = (err, params)
+            return out
         for sid in ids:
             pkt = self._receive(sid, deadline, f"SYNC_READ {address}")
             if len(pkt.params) != length:

@@ -317,6 +317,34 @@ class StreamParser:
             except ProtocolError as e:
                 return CorruptFrame(frame[4], str(e))
 
+    def pop_statuses(self, ids: Sequence[int], length: int) -> list[tuple[int, bytes]] | None:
+        """The status packets of ``ids``, in that order, each with ``length`` parameter bytes
+        (a SYNC_READ's replies), when the buffer starts with exactly them, CRCs right and
+        nothing stuffed: [(error byte, params)], consumed. Else None and nothing consumed
+        (:meth:`pop` then sorts out what is there)."""
+        buf = self._buf
+        size = 11 + length
+        if len(buf) < size * len(ids):
+            return None
+        out = []
+        off = 0
+        n_field = length + 4
+        for sid in ids:
+            if (
+                buf[off : off + 4] != HEADER
+                or buf[off + 4] != sid
+                or buf[off + 5] | (buf[off + 6] << 8) != n_field
+                or buf[off + 7] != STATUS_INSTRUCTION
+            ):
+                return None
+            frame = bytes(buf[off : off + size])
+            if crc16(frame[:-2]) != frame[-2] | (frame[-1] << 8) or b"\xff\xff\xfd" in frame[7:-2]:
+                return None
+            out.append((frame[8], frame[9:-2]))
+            off += size
+        del buf[:off]
+        return out
+
 
 # ---- little-endian helpers -------------------------------------------------------------
 

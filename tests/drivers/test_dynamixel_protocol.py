@@ -202,3 +202,39 @@ def test_parser_resyncs_after_corrupt_frame() -> None:
     assert isinstance(items[0], p.Packet) and p.i32(items[0].params) == 1000
     assert isinstance(items[1], p.CorruptFrame) and items[1].servo_id == 2
     assert isinstance(items[-1], p.Packet) and p.i32(items[-1].params) == 3000
+
+
+def test_sync_read_replies_in_one_step_are_those_the_stream_parser_gives():
+    rng = random.Random(3)
+    ids, length = (1, 2, 3), 13
+    seen = [0, 0]  # taken in one step, left to the parser
+    for _ in range(200):
+        params = [bytes(rng.choice((0x00, 0xFD, 0xFF, rng.randrange(256))) for _ in range(length))
+                  for _ in ids]  # fmt: skip
+        errors = [rng.choice((0x00, 0x80, 0x01)) for _ in ids]
+        replies = zip(ids, errors, params, strict=True)
+        wire = b"".join(p.encode_status(i, e, d) for i, e, d in replies)
+        if rng.random() < 0.3:  # a flipped bit, a reply missing, or one from another id
+            k = rng.randrange(len(wire))
+            wire = rng.choice(
+                (wire[:k] + bytes((wire[k] ^ 0x10,)) + wire[k + 1 :], wire[: 2 * (11 + length)],
+                 p.encode_status(9, 0, params[0]) + wire)
+            )  # fmt: skip
+        quick, slow = p.StreamParser(), p.StreamParser()
+        quick.feed(wire)
+        slow.feed(wire)
+        got = quick.pop_statuses(ids, length)
+        pkts = []
+        while (item := slow.pop()) is not None:
+            pkts.append(item)
+        whole = [(k.error, k.params) for k in pkts if isinstance(k, p.Packet)]
+        if got is None:
+            # not the plain case (a reply stuffed, missing, corrupt or foreign): nothing taken
+            assert quick.pending == len(wire)
+            clean = all(isinstance(k, p.Packet) for k in pkts) and [k.servo_id for k in pkts]
+            assert not (clean == list(ids) and len(wire) == 3 * (11 + length)), wire.hex()
+            seen[1] += 1
+        else:
+            assert got == whole == list(zip(errors, params, strict=True)) and quick.pending == 0
+            seen[0] += 1
+    assert min(seen) > 20, seen  # both ways taken, stuffed replies among those left
