@@ -36,7 +36,7 @@ import threading
 import time
 import tty
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 
 from drivers.dynamixel import protocol as p
 from drivers.dynamixel.control_table import MODEL_XM430_W210, XM430
@@ -429,14 +429,7 @@ class SimulatedServoChain:
         have been sent, as from the server thread)."""
         pending = self._pending
         while pending and pending[0][0] <= now_s:
-            packet = pending.popleft()[1]
-            master = self._master
-            if master is None:
-                continue
-            try:
-                os.write(master, packet)
-            except OSError:
-                pass
+            self._write(pending.popleft()[1])
 
     def _send_at(self, t: float, packet: bytes) -> None:
         if self.serves_in_caller:
@@ -445,6 +438,11 @@ class SimulatedServoChain:
         delay = t - time.monotonic()
         if delay > 0:
             time.sleep(delay)
+        self._write(packet)
+
+    def _write(self, packet: bytes) -> None:
+        """The packet onto the pty, if it is plugged in; lost, as on a wire, if the other
+        side has gone."""
         master = self._master
         if master is None:
             return
@@ -613,10 +611,7 @@ class SimulatedServoChain:
         if ins == p.Instruction.BULK_READ:
             if not bc:
                 return []
-            k = 0
-            while k + 5 <= len(prm):
-                i, addr, n = prm[k], prm[k + 1] | (prm[k + 2] << 8), prm[k + 3] | (prm[k + 4] << 8)
-                k += 5
+            for i, addr, n, _ in _bulk_records(prm, with_data=False):
                 s = self.servos.get(i)
                 if s is None or self._take_no_reply(i) or s.status_return_level < 1:
                     continue
@@ -626,11 +621,7 @@ class SimulatedServoChain:
         if ins == p.Instruction.BULK_WRITE:
             if not bc:
                 return []
-            k = 0
-            while k + 5 <= len(prm):
-                i, addr, n = prm[k], prm[k + 1] | (prm[k + 2] << 8), prm[k + 3] | (prm[k + 4] << 8)
-                data = prm[k + 5 : k + 5 + n]
-                k += 5 + n
+            for i, addr, _, data in _bulk_records(prm, with_data=True):
                 s = self.servos.get(i)
                 if s is not None and not self._take_no_reply(i):
                     s.write(addr, data)
@@ -656,3 +647,15 @@ class SimulatedServoChain:
             self._publish_pending()
             t = self.servos[servo_id].table
             return int.from_bytes(t[f.address : f.address + f.size], "little", signed=f.signed)
+
+
+def _bulk_records(prm: bytes, *, with_data: bool) -> Iterator[tuple[int, int, int, bytes]]:
+    """The records of a BULK_READ (``with_data`` False) or BULK_WRITE parameter block:
+    ``(id, address, length, data)``, each record ID, ADDR_L, ADDR_H, LEN_L, LEN_H (then LEN
+    data bytes in a write); a truncated last record is left out."""
+    k = 0
+    while k + 5 <= len(prm):
+        n = prm[k + 3] | (prm[k + 4] << 8)
+        data = prm[k + 5 : k + 5 + n] if with_data else b""
+        yield prm[k], prm[k + 1] | (prm[k + 2] << 8), n, data
+        k += 5 + (n if with_data else 0)
