@@ -99,12 +99,35 @@ def _constraints(
     return out
 
 
+def _min_margin(geometry: Geometry, x: float, y: float, z: float) -> float:
+    """The smallest of ``_constraints``' six margins, without their gradients: the distances
+    from P to leg i's knee circle are √((ρ ∓ L)² + yᵢ²) (ρ the in-plane distance to its
+    centre)."""
+    L = geometry.L_m
+    rb = geometry.R_m - geometry.r_m
+    l = geometry.l_m
+    out = math.inf
+    for i in range(3):
+        ca = _CA[i]
+        sa = _SA[i]
+        u = x * ca + y * sa - rb
+        yi = -x * sa + y * ca
+        rho = math.sqrt(u * u + z * z)
+        y2 = yi * yi
+        a = rho - L
+        b = rho + L
+        m = min(l - math.sqrt(a * a + y2), math.sqrt(b * b + y2) - l)
+        if m < out:
+            out = m
+    return out
+
+
 def workspace_margin_m(geometry: Geometry, p_m: Sequence[float]) -> float:
     """Signed margin (m): > 0 inside, 0 on the boundary, < 0 outside (1-Lipschitz)."""
     x, y, z = (float(c) for c in p_m)
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         raise ValueError(f"point must be finite (m, base frame), got {tuple(p_m)!r}")
-    return min(c[0] for c in _constraints(geometry, x, y, z))
+    return _min_margin(geometry, x, y, z)
 
 
 def workspace_margin_batch_m(geometry: Geometry, points_m: ArrayLike) -> NDArray[np.float64]:
@@ -494,9 +517,10 @@ def nearest_reachable(
     def slack(x: float, y: float, z: float) -> float:
         return min(c[0] for c in _all_constraints(geometry, x, y, z, zmax)) - m
 
-    cons_p = _all_constraints(geometry, px, py, pz, zmax)
-    if min(c[0] for c in cons_p) - m >= 0.0:
+    inside = _min_margin(geometry, px, py, pz) - m >= 0.0
+    if inside and (zmax is None or zmax - pz - m >= 0.0):
         return (px, py, pz)
+    cons_p = _all_constraints(geometry, px, py, pz, zmax)
     p = (px, py, pz)
     if start is not None:
         warm = _project(geometry, p, start, m, zmax)
