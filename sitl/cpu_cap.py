@@ -7,10 +7,10 @@ children they start afterwards), one of two ways, whichever the machine allows
 - ``quota``: a cgroup of its own (v2 ``cpu.max``, v1 ``cpu.cfs_quota_us``) lets them run at
   most ``fraction`` of every period (``period_s``, lengthened until the quota is the kernel's
   smallest, 1 ms: 1 ms per 4 ms for a quarter), so a tick's work is spread over 1 / fraction
-  times its CPU time, as on a CPU that much slower. The group's
-  weight is that of a ``nice -10`` process (the deployed unit's ``Nice=-10``), so the
-  machine's other work delays it as it would the deployed service; its CPU is the quota at
-  most. ``throttled()`` counts the periods in which the quota stopped them;
+  times its CPU time, as on a CPU that much slower. The group has the default weight (a
+  nice 0 process's: raised, it would take its CPU from the simulated world beside it, which
+  plays an autopilot on hardware of its own). ``throttled()`` counts the periods in which
+  the quota stopped them;
 - ``share``: where no cgroup can be made (no root, no delegated cgroup), each process is
   pinned to the last core beside ``round(1 / fraction) − 1`` busy processes pinned there:
   the scheduler's fair share, ``fraction`` of that core while all of them want it. Looser
@@ -31,7 +31,6 @@ __all__ = ["CpuCap", "CpuCapError"]
 
 _V2 = Path("/sys/fs/cgroup")
 _V1 = Path("/sys/fs/cgroup/cpu")
-_NICE_MINUS_10_WEIGHT = 9548  # the kernel's weight of nice -10 (nice 0: 1024)
 _BUSY = "import os\nos.sched_setaffinity(0, {%d})\nwhile True:\n    pass\n"
 
 
@@ -72,11 +71,9 @@ class CpuCap:
             group.mkdir(exist_ok=True)
             if v2:
                 (group / "cpu.max").write_text(f"{quota_us} {period_us}")
-                (group / "cpu.weight").write_text(str(_NICE_MINUS_10_WEIGHT * 100 // 1024))
             else:
                 (group / "cpu.cfs_period_us").write_text(str(period_us))
                 (group / "cpu.cfs_quota_us").write_text(str(quota_us))
-                (group / "cpu.shares").write_text(str(_NICE_MINUS_10_WEIGHT))
         except OSError:
             try:
                 group.rmdir()
@@ -87,7 +84,7 @@ class CpuCap:
         self.mode = "quota"
         self.how = (
             f"cgroup {'v2' if v2 else 'v1'} CPU quota {quota_us} µs per {period_us} µs "
-            f"({quota_us / period_us:.2f} of a core), weight of nice -10"
+            f"({quota_us / period_us:.2f} of a core)"
         )
         return True
 
