@@ -145,6 +145,7 @@ def run_one(
     log_format: str = "jsonl",
     cancel: Any = None,
     cpu_cap: Any = None,
+    cpu_cap_after_s: float | None = None,
 ) -> RunResult:
     """One world + one companion + the GCS script; returns the logs to score.
 
@@ -153,7 +154,8 @@ def run_one(
     servo scan) never load the CPU together while another run is being scored. ``cancel`` (a
     ``threading.Event``): once set, the run ends within 0.2 s and its processes are stopped.
     ``cpu_cap`` (a :class:`sitl.cpu_cap.CpuCap`): the companion capped by it once its arm's
-    heartbeat is in (its start-up uncapped)."""
+    heartbeat is in (its start-up uncapped), or with ``cpu_cap_after_s`` (a hold) that many
+    seconds into the scored stretch: before it, the same run's uncapped baseline."""
     from companion.control.arm_api import ArmCommand, ArmMode, GoalFrame, TrajectoryKind
 
     folder = out / f"{spec.scenario}-{spec.pose_source}-{spec.controller}"
@@ -199,7 +201,7 @@ def run_one(
             )
             if not gcs.wait_arm(20.0):
                 raise DemoError("the arm's heartbeat never reached the GCS" + _why(folder, run))
-            if cpu_cap is not None:
+            if cpu_cap is not None and cpu_cap_after_s is None:
                 cpu_cap.add(comp.pid)
             gcs.pump(0.5)
         c = ArmCommand
@@ -233,6 +235,10 @@ def run_one(
                 if not gcs.param_set("SIM_WIND_SPD", speed):
                     raise DemoError("the world did not take the gust step (SIM_WIND_SPD)")
                 t_step = time.monotonic()
+                gcs.pump(max(0.0, t0 + spec.duration_s - time.monotonic()))
+            elif cpu_cap is not None and cpu_cap_after_s is not None:
+                gcs.pump(max(0.0, t0 + cpu_cap_after_s - time.monotonic()))
+                cpu_cap.add(comp.pid)
                 gcs.pump(max(0.0, t0 + spec.duration_s - time.monotonic()))
             else:
                 gcs.pump(1.0 + spec.duration_s)
