@@ -15,6 +15,7 @@ _HALF_S = 2.0
 
 
 @pytest.mark.slow
+@pytest.mark.world
 def test_a_quarter_of_a_core_holds_200_hz_and_the_mocap_hold(tmp_path):
     from companion.logs.reader import read_log
     from companion.offline.analyze import load_truth
