@@ -17,6 +17,7 @@ COMMAND_TREE: dict[str, tuple[str, ...]] = {
     "bench imu-hold": (
         "--config",
         "--duration-s",
+        "--gust-step",
         "--hold-s",
         "--imu-crossover-hz",
         "--imu-crossover-vertical-hz",
