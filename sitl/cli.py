@@ -307,6 +307,13 @@ def _world(args: argparse.Namespace) -> int:
         sim, fc, mount=mount, truth=truth, surfaces=surfaces,
         truth_every=max(1, round(1.0 / (args.truth_rate * sim.dt_s))),
     )  # fmt: skip
+
+    def on_param(name: str, value: float) -> None:  # a fault's instant, for the scoring
+        ev = world.apply_fault_param(name, value)
+        if ev is not None:
+            print(json.dumps(ev), file=sys.stderr, flush=True)
+
+    fc.on_param = on_param
     closers: list[Any] = []
     servo_port = None
     imu_port = None

@@ -174,6 +174,7 @@ class World:
         self.contact = (
             ArmContact(surfaces, geometry, self._offset_t, self._r_fb_rows) if surfaces else None
         )
+        self.push_north_n = 0.0  # a fault (SIM_PUSH_N): a steady push on the drone, NED north
         cols = tuple(getattr(truth, "columns", ()))
         self._truth_contact = self.contact is not None and cols[-5:] == CONTACT_TRUTH_COLUMNS
         self._update_com()
@@ -307,6 +308,28 @@ class World:
             min(lim, max(-lim, t2)),
         ]
 
+    # ----------------------------------------------------------- faults
+    def apply_fault_param(self, name: str, value: float) -> dict[str, Any] | None:
+        """A fault parameter the flight controller took (``FlightController.on_param``):
+        SIM_SRV_ALARM (a servo id: its overload alarm latched, torque cut as the XM430's
+        Shutdown does), SIM_PUSH_N (a steady push on the drone, NED north, N; with a servo
+        chain), SIM_LINK_CUT and SIM_MOC_HZ (the FC's own). Returns the event with the
+        instant it takes effect, ``t_s``: the first physics step that runs with it (the
+        world's clock, that of the truth log); None for any other parameter."""
+        if name == "SIM_SRV_ALARM" and value > 0:
+            inject = getattr(self.servos, "inject_hardware_alarm", None)
+            if inject is None:
+                return None
+            try:
+                inject(int(value), 0x20)  # Overload Error
+            except (KeyError, ValueError):
+                return None
+        elif name == "SIM_PUSH_N":
+            self.push_north_n = float(value)
+        elif name not in ("SIM_LINK_CUT", "SIM_MOC_HZ"):
+            return None
+        return {"event": "fault", "name": name, "value": value, "t_s": self.t_of_step(self.k + 1)}
+
     # ----------------------------------------------------------- stepping
     def t_of_step(self, k: int) -> float:
         return self.t0_s + k * self.sim.dt_s
@@ -339,6 +362,14 @@ class World:
             self._update_com(reaction=True)
             if self.contact is not None:
                 self._apply_contact()
+            if self.push_north_n:
+                r = rotation_floats(sim.body.state.q_ned_from_frd)  # NED ← FRD, row-major
+                p = self.push_north_n
+                sim.body.external_force_frd_n = sim.body.external_force_frd_n + (
+                    p * r[0],
+                    p * r[1],
+                    p * r[2],
+                )
         elif self.k % 10 == 0:
             self._update_com()
         self._g_eff_base = self.effective_gravity_base_m_s2()

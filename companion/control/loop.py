@@ -530,6 +530,9 @@ class ControlLoop:
             tuple(st.current_a) if st is not None else None,  # type: ignore[arg-type]
             self.fk_base, self._gravity_base(pose), self.ctl.q_frd_from_base,
             self.ctl.base_position_frd_m,
+            pose_age_s=now - min(self.pose.raw_q_rx, self.pose.raw_p_rx),
+            out_of_reach=self.last_cmd is not None
+            and bool(int(self.last_cmd.flags) & _OUT_OF_REACH),
         )  # fmt: skip
         for ev in self.touch.update(inp):
             self._event(now, ev)
@@ -671,6 +674,7 @@ class ControlLoop:
                 self.fk_base, pose, self.ctl.base_position_frd_m, self.ctl.q_frd_from_base
             )
         assert self.tick_log is not None
+        tch = self.touch
         self.tick_log.write(
             TickRecord(
                 t=now,
@@ -691,6 +695,8 @@ class ControlLoop:
                 late=late,
                 ovr=self.stats.overruns,
                 tm=getattr(self.arm_state, "t_s", None),
+                tch=int(tch.phase) if tch is not None else 0,
+                f_tch=tch.press_force_n if tch is not None and tch.active else None,
             )
         )
 

@@ -183,6 +183,15 @@ class ModeMachine:
         self._enter(ArmMode.HOLD_BODY, "HOLD_BODY at once (a let-go)", blend_=False)
         return True
 
+    def fault_hold_at(self, p_m: Vec3) -> bool:
+        """In FAULT holding (``fault_policy`` "hold"): hold ``p_m`` (base frame) instead of
+        the last target, without a blend (a press let go: the healthy servos back off). True
+        if taken."""
+        if self.mode != ArmMode.FAULT or self.s.fault_policy == "torque_off":
+            return False
+        self._last_p = p_m
+        return True
+
     def start_trajectory(self, traj: Trajectory, now_s: float) -> CommandResult:
         if self.mode == ArmMode.FAULT:
             return denied("in FAULT: clear the fault first")

@@ -20,9 +20,11 @@ force is −F·d.
 
 Let go at once (retract, never limp, never frozen): the force above ``max_force_n``, the goal
 deeper than ``max_penetration_m`` behind the contact point, the drone more than
-``drift_limit_m`` from where the touch began, the pose stale (a base-frame retract along the
-direction, HOLD_BODY), the autopilot link lost (the mode machine stows), any mode change or
-fault (the mode machine's reaction stands).
+``drift_limit_m`` from where the touch began, the goal out of the arm's reach, contact lost
+while pressing, the pose stale (its newest sample older than ``pose_stale_s``: a base-frame
+retract along the direction, HOLD_BODY), the autopilot link lost (the mode machine stows), a
+servo alarm (FAULT holding: the hold point backed off along the direction), any other mode
+change (the mode machine's reaction stands).
 
 No I/O, no clock: the loop passes the tick's inputs and its time.
 """
@@ -83,6 +85,13 @@ class TouchSettings:
     retract_body_m: float = 0.08
     force_filter_hz: float = 8.0
     contact_dwell_s: float = 0.02  # the force above contact_force_n this long: contact
+    # pressing, the force below contact_lost_n this long: contact lost (the drone blown away)
+    contact_lost_n: float = 0.3
+    contact_lost_s: float = 0.1
+    # the newest pose sample older than this: stale for the touch (the loop's own limit,
+    # ``safety.pose_stale_s``, is 0.2 s: the estimator rides its IMU that long; a press lets
+    # go sooner). 6 samples of a 100 Hz mocap, 3 of a 50 Hz LOCAL_POSITION_NED
+    pose_stale_s: float = 0.06
     kt_nm_a: Vec3 = (DATASHEET_KT_NM_A, DATASHEET_KT_NM_A, DATASHEET_KT_NM_A)
 
 
@@ -101,6 +110,8 @@ class TouchInputs:
     gravity_base_m_s2: Vec3
     q_frd_from_base: Quat
     base_position_frd_m: Vec3 = (0.0, 0.0, 0.0)
+    pose_age_s: float = 0.0  # now − the arrival of the pose source's newest sample (s)
+    out_of_reach: bool = False  # the last tick's goal was clamped to the workspace
 
 
 def _unit(v: Vec3) -> Vec3 | None:
@@ -140,6 +151,7 @@ class TouchSession:
         self._f_lp: Vec3 | None = None
         self._d_base: Vec3 = (0.0, 0.0, -1.0)
         self._above_since: float | None = None
+        self._below_since: float | None = None
         self.last_result = ""
 
     @property
@@ -182,6 +194,7 @@ class TouchSession:
         self._t0 = now_s
         self._t_last = None
         self._above_since = None
+        self._below_since = None
         self.phase = TouchPhase.TARE
         return accepted(f"touch: {force_n:g} N for {seconds:g} s along ({d[0]:.2f}, "
                         f"{d[1]:.2f}, {d[2]:.2f}) NED")  # fmt: skip
@@ -203,6 +216,13 @@ class TouchSession:
         m = self.modes
         dt = 0.0 if self._t_last is None else max(0.0, min(0.05, inp.now_s - self._t_last))
         self._t_last = inp.now_s
+        if m.mode == ArmMode.FAULT:  # a servo alarm: the healthy servos back off, held there
+            p = m.last_target_m()
+            if p is not None:
+                d, r = self._d_base, s.retract_m
+                m.fault_hold_at((p[0] - d[0] * r, p[1] - d[1] * r, p[2] - d[2] * r))
+            self._end(ev, f"touch let go: {m.fault_text or 'servo fault'}, backing off")
+            return ev
         if m.mode != ArmMode.HOLD_WORLD:
             self._end(ev, f"touch ended: the arm left HOLD_WORLD ({m.mode.name})")
             return ev
@@ -210,7 +230,8 @@ class TouchSession:
             self._end(ev, "touch ended: autopilot link lost")  # the machine stows
             return ev
         pose = inp.pose
-        if pose is None or not inp.pose_fresh or m.holding_stale:
+        if (pose is None or not inp.pose_fresh or m.holding_stale
+                or inp.pose_age_s > s.pose_stale_s):  # fmt: skip
             self._retract_body(ev, "touch let go: pose stale, retracting in the base frame")
             return ev
         q_ned_from_base = tf.multiply(pose.q_ned_from_frd, inp.q_frd_from_base)
@@ -244,6 +265,9 @@ class TouchSession:
             self._release(f"touch let go: the drone drifted {drift:.3f} m "
                           f"(limit {s.drift_limit_m:g} m)", ev)  # fmt: skip
             return ev
+        if inp.out_of_reach and self.phase != TouchPhase.TARE:
+            self._release("touch let go: the goal is out of the arm's reach", ev)
+            return ev
         if self.phase == TouchPhase.APPROACH:
             if f < s.contact_force_n:
                 self._above_since = None
@@ -263,6 +287,13 @@ class TouchSession:
                     self._release(why, ev, at_once=False)
                     return ev
         else:
+            if f >= s.contact_lost_n:
+                self._below_since = None
+            elif self._below_since is None:
+                self._below_since = inp.now_s
+            if self._below_since is not None and inp.now_s - self._below_since >= s.contact_lost_s:
+                self._release(f"touch let go: contact lost ({f:.2f} N)", ev)
+                return ev
             if inp.now_s - self._t_contact >= self._seconds:
                 why = f"touch done: {self._seconds:g} s at {self.set_force_n:g} N"
                 self._release(why, ev, at_once=False)

@@ -132,6 +132,8 @@ def _empty_tick(t: float) -> dict[str, Any]:
         "q": None,
         "goal_w": None,
         "ee_w": None,
+        "tch": 0,
+        "f_tch": None,
     }
 
 
@@ -155,6 +157,8 @@ def _merge(tk: dict[str, Any], topic: str, o: dict[str, Any]) -> None:
         tk["mode"], tk["flags"], tk["ctl"] = o["mode"], o["flags"], o.get("controller")
     elif topic == "/loop/timing":
         tk["dt"], tk["late"], tk["ovr"] = o["dt_s"], o["late_s"], o["overruns"]
+    elif topic == "/arm/touch":
+        tk["tch"], tk["f_tch"] = o["phase"], o["force_n"]
 
 
 def read_jsonl(path: str | Path) -> LogContents:

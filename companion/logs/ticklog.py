@@ -17,6 +17,8 @@ log, never the control loop. Keys (units and frames):
     fk_b     FK of measured joints, base (m)   ee_w  FK in NED through the pose used (m)
     dt       tick period used (s)              late  tick start lateness (s)
     ovr      overruns so far
+    tch      touch phase (control.touch.TouchPhase: 0 idle, 1 tare, 2 approach, 3 press)
+    f_tch    the touch's pressing force estimate along its direction (N), null when idle
 
 .tlog: pymavlink's format: for every frame, an 8-byte big-endian timestamp in microseconds
 since the Unix epoch, then the raw MAVLink frame. :class:`TlogWriter` wraps a pymavlink
@@ -65,6 +67,8 @@ class TickRecord:
     late: float = 0.0
     ovr: int = 0
     tm: float | None = None  # when the measured joints were read (monotonic s)
+    tch: int = 0  # touch phase (TouchPhase)
+    f_tch: float | None = None  # the touch's pressing force estimate (N), None when idle
 
 
 def _clean(v: Any) -> Any:

@@ -82,6 +82,7 @@ TOPICS: dict[str, str] = {
     "/pose/used": "delta.PoseUsed",
     "/arm/state": "delta.ArmState",
     "/loop/timing": "delta.LoopTiming",
+    "/arm/touch": "delta.Touch",
     "/events": "foxglove.Log",
     "/sim/truth": "delta.Truth",
     "/sim/truth/plate": "foxglove.PoseInFrame",
@@ -338,6 +339,9 @@ class TopicEncoder:
                 ).encode(),
             )
         )
+        tch, f_tch = int(r.get("tch") or 0), r.get("f_tch")
+        if tch or f_tch is not None:  # only while a touch is under way
+            add(("/arm/touch", ns, ('{"phase":%d,"force_n":%s}' % (tch, _n(f_tch))).encode()))
 
     def _scene_at(self, ts: str) -> str:
         """The SceneUpdate with every entity stamped ``ts`` (the '{"timestamp":{..},' prefix)."""

@@ -60,6 +60,10 @@ __all__ = [
 ]
 
 MOCAP_COMPONENT_ID = 197  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
+# what SIM_LINK_CUT 2 withholds on the companion link: every message a pose source reads
+POSE_MESSAGES = frozenset(
+    ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ODOMETRY", "GLOBAL_POSITION_INT")
+)
 MAX_PEERS = 8
 # Bad input must not stall the simulation: a datagram is abandoned after this many frames
 # that fail to decode (a real sender puts whole, valid frames in a datagram), and one drain
@@ -177,6 +181,8 @@ class FlightController:
             self._streamable.pop(_MSG_IDS["SIM_STATE"], None)
         self._now = boot_t_s
         self._cache: dict[str, Any] = {}
+        # called after a parameter is set (name, value): the world's faults (sitl.world)
+        self.on_param: Callable[[str, float], None] | None = None
 
     # ------------------------------------------------------------------ params
     def set_param(self, name: str, value: float) -> bool:
@@ -191,6 +197,13 @@ class FlightController:
         except (WindError, ValueError):
             param.value = old
             return False
+        if name == "SIM_LINK_CUT":
+            for link in self.links:
+                if link.name == "companion":
+                    link.cut = param.value == 1.0
+                    link.withhold_pose = param.value == 2.0
+        if self.on_param is not None:
+            self.on_param(name, param.value)
         return True
 
     def _param_value_msg(self, name: str) -> Any:
@@ -254,7 +267,9 @@ class FlightController:
                         stream.next_t_s += stream.interval_s
                         if stream.next_t_s < t_s:
                             stream.next_t_s = t_s + stream.interval_s
-                    self._send(link, self._streamable[msg_id])
+                    name = self._streamable[msg_id]
+                    if not (link.withhold_pose and name in POSE_MESSAGES):
+                        self._send(link, name)
             link.next_due_s = min((x.next_t_s for x in streams.values()), default=math.inf)
         mocap_hz = self.params["SIM_MOC_HZ"].value
         if mocap_hz > 0 and t_s + 1e-9 >= self._mocap_next_t_s:
@@ -263,7 +278,7 @@ class FlightController:
                 self._mocap_next_t_s = t_s + 1.0 / mocap_hz
             msgs = self.telemetry.mocap_messages()
             for link in self.links:
-                if link.peers:
+                if link.peers and not link.withhold_pose:
                     for msg in msgs:
                         link.send(pack(msg, link.mocap_encoder))
             if t_s >= self._mocap_hb_next_t_s:
@@ -313,6 +328,8 @@ class FlightController:
                 return
             except OSError:
                 return
+            if link.cut:  # the radio gone: nothing heard
+                continue
             link.rx_bytes += len(data)
             frames = self._frames(link, data)
             if frames and addr not in link.peers:  # a peer is whoever sent valid MAVLink

@@ -64,6 +64,10 @@ SIM_PARAMS: tuple[SimParam, ...] = (
     SimParam("SIM_MOC_POS_NSE", 0.0, 0.1, "estimate", "mocap_pos_noise_m"),
     SimParam("SIM_MOC_ATT_NSE", 0.0, 5.0, "estimate", "mocap_att_noise_deg"),
     SimParam("SIM_MOC_LAT", 0.0, 500.0, "estimate", "mocap_latency_s", 1e3),
+    # faults: the companion link 0 up / 1 silent both ways / 2 its pose messages withheld
+    SimParam("SIM_LINK_CUT", 0.0, 2.0, "fc", integer=True),
+    SimParam("SIM_SRV_ALARM", 0.0, 253.0, "fc", integer=True),  # a servo id: overload alarm
+    SimParam("SIM_PUSH_N", -50.0, 50.0, "fc"),  # a steady push on the drone, north (N)
 )
 _BY_NAME = {p.name: p for p in SIM_PARAMS}
 
@@ -73,7 +77,8 @@ def make_params(
 ) -> dict[str, Param]:
     """Every parameter with its start value (the simulation's settings, the FC's options)."""
     settings = {"wind": sim.wind.settings, "estimate": sim.estimator.settings}
-    fc = {"SIM_MOC_HZ": float(mocap_hz), "SIM_MOC_MSG": float(mocap_msg)}
+    fc = {"SIM_MOC_HZ": float(mocap_hz), "SIM_MOC_MSG": float(mocap_msg), "SIM_LINK_CUT": 0.0,
+          "SIM_SRV_ALARM": 0.0, "SIM_PUSH_N": 0.0}  # fmt: skip
     p: dict[str, Param] = {}
     for r in SIM_PARAMS:
         if r.group == "fc":

@@ -60,6 +60,8 @@ class UdpLink:
     tx_msgs: int = 0
     dropped: int = 0
     fixed_url: str | None = None  # set when the link also sends to a fixed address
+    cut: bool = False  # a fault (SIM_LINK_CUT 1): nothing sent, everything read dropped
+    withhold_pose: bool = False  # a fault (SIM_LINK_CUT 2): the pose messages not sent
 
     @property
     def port(self) -> int:
@@ -71,6 +73,9 @@ class UdpLink:
         return self.fixed_url or f"udpout:127.0.0.1:{self.port}"
 
     def send(self, data: bytes) -> None:
+        if self.cut:
+            self.dropped += 1
+            return
         for peer in self.peers:
             try:
                 self.sock.sendto(data, peer)

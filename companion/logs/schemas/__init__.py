@@ -26,6 +26,7 @@ SCHEMA_NAMES = (
     "delta.PoseUsed",
     "delta.ArmState",
     "delta.LoopTiming",
+    "delta.Touch",
     "delta.Truth",
 )
 
