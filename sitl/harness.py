@@ -202,9 +202,12 @@ def world_args(
     mocap_hz: float | None = None,
     mount: bool = True,
     imu: bool = True,
+    surfaces: Sequence[str] = (),
+    truth_rate_hz: float | None = None,
 ) -> list[str]:
     """`sitl world` with the demo's settings: airborne 5 m, servo bus at 4 Mbaud, the demo's
-    mount (``mount=False``: the world's default), ``--duration`` as given."""
+    mount (``mount=False``: the world's default), ``--duration`` as given; ``surfaces``: the
+    ``--surface`` specs the plate can touch."""
     args = ["sitl", "world"]
     if flavor is not None:
         args += ["--flavor", flavor]
@@ -215,6 +218,10 @@ def world_args(
         args += ["--mocap-hz", f"{mocap_hz:g}"]
     if not imu:
         args += ["--no-imu"]
+    for spec in surfaces:
+        args += ["--surface", spec]
+    if truth_rate_hz is not None:
+        args += ["--truth-rate", f"{truth_rate_hz:g}"]
     if mount:
         args += ["--mount", ",".join(str(v) for v in (*MOUNT_FRD_M, *Q_FRD_FROM_BASE))]
     return [*args, "--duration", str(duration_s)]
@@ -340,6 +347,30 @@ class GcsClient:
             if m is not None and m.command == cmd and m.get_srcComponent() == self.tc:
                 return int(m.result)
         return -1
+
+    def command_until_accepted(self, cmd: int, params: list[float], seconds: float) -> int:
+        """:meth:`command` again every 0.3 s until ACCEPTED (0) or ``seconds`` pass (the arm
+        answers TEMPORARILY_REJECTED while its pose is stale): the last MAV_RESULT, -1 if
+        none came."""
+        end = time.monotonic() + seconds
+        r = -1
+        while time.monotonic() < end:
+            r = self.command(cmd, params)
+            if r == 0:
+                return r
+            self.pump(0.3)
+        return r
+
+    def wait_text(self, needle: str, seconds: float) -> float | None:
+        """When (monotonic s) a STATUSTEXT containing ``needle`` arrived within ``seconds``,
+        else None."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self._heartbeat()
+            m = self.conn.recv_match(type="STATUSTEXT", blocking=True, timeout=0.1)
+            if m is not None and needle in str(m.text):
+                return time.monotonic()
+        return None
 
     def param_set(self, name: str, value: float, timeout_s: float = 3.0) -> bool:
         """PARAM_SET to the autopilot (component 1), re-sent every 0.5 s until its

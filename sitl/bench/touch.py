@@ -24,21 +24,27 @@ catches up in a burst, so its figures measure the machine's load, not the touch.
 
 The wall's stiffness, damping and friction are drawn per seed (``draw_wall``) as are the
 servos' torque laws (``sitl.servos.current``), so the figures carry the spread of both.
+
+``--lockstep``: the same presses on the physics and the service's loop stepped in one
+process (``sitl.bench.touch_lockstep``: the three ways, every fault, any wind and pose
+source), figures that do not depend on the machine's load. ``--out FILE`` writes the JSON with
+the command and the machine (``sitl.bench.results``), e.g. ``docs/results/touch.json``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import random
 import statistics
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
+from sitl.bench.results import add_out_option, write_out
 from sitl.harness import (
     ARM_COMPID,
     GcsClient,
@@ -71,26 +77,6 @@ def draw_wall(seed: int, wall_m: float) -> str:
     return f"wall point={north_m:g},0,-5 normal=-1,0,0 k={k:.0f} c={c:.1f} mu={mu:.2f}"
 
 
-def _retry(gcs: GcsClient, cmd: int, params: list[float], seconds: float) -> int:
-    end = time.monotonic() + seconds
-    r = -1
-    while time.monotonic() < end:
-        r = gcs.command(cmd, params)
-        if r == 0:
-            return r
-        gcs.pump(0.3)
-    return r
-
-
-def _wait_text(gcs: GcsClient, needle: str, seconds: float) -> bool:
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        m = gcs.conn.recv_match(type="STATUSTEXT", blocking=True, timeout=0.1)
-        if m is not None and needle in str(m.text):
-            return True
-    return False
-
-
 def _set_arm_param_until_text(
     gcs: GcsClient, name: str, value: float, needle: str, seconds: float
 ) -> bool:
@@ -100,8 +86,8 @@ def _set_arm_param_until_text(
     seen = False
     for _ in range(3):
         gcs.conn.mav.param_set_send(gcs.ts, ARM_COMPID, name.encode(), float(value), 9)
-        seen = _wait_text(gcs, needle, 0.05) or seen
-    return seen or _wait_text(gcs, needle, seconds)
+        seen = gcs.wait_text(needle, 0.05) is not None or seen
+    return seen or gcs.wait_text(needle, seconds) is not None
 
 
 def _fault_press(gcs: GcsClient, force_n: float, out: dict[str, Any]) -> None:
@@ -109,9 +95,12 @@ def _fault_press(gcs: GcsClient, force_n: float, out: dict[str, Any]) -> None:
     from companion.control.arm_api import ArmCommand
 
     gcs.pump(0.5)  # back at the held point
-    if _retry(gcs, ArmCommand.TOUCH, [1.0, 0.0, force_n, 30.0, 1.0, 0.0, 0.0], 5.0) != 0:
+    if (
+        gcs.command_until_accepted(ArmCommand.TOUCH, [1.0, 0.0, force_n, 30.0, 1.0, 0.0, 0.0], 5.0)
+        != 0
+    ):
         raise RuntimeError("second ARM_TOUCH refused")
-    out["fault_contact_reported"] = _wait_text(gcs, "touch: contact", 8.0)
+    out["fault_contact_reported"] = gcs.wait_text("touch: contact", 8.0) is not None
     gcs.pump(0.3)
     out["fault_reported"] = _set_arm_param_until_text(
         gcs, "ARM_TCH_FMAX_N", FAULT_LIMIT_N, "above the limit", 2.0
@@ -152,18 +141,19 @@ def press_once(
         if not gcs.wait_arm(20.0):
             raise RuntimeError(f"seed {seed}: no arm heartbeat")
         work = [1.0, 0.0, 0.0, 0.0, *WORK_BASE_M]  # base frame
-        if _retry(gcs, ArmCommand.SET_GOAL, work, 15.0) or _retry(gcs, ArmCommand.SET_MODE,
-                                                                   [2.0], 5.0):  # fmt: skip
+        if gcs.command_until_accepted(
+            ArmCommand.SET_GOAL, work, 15.0
+        ) or gcs.command_until_accepted(ArmCommand.SET_MODE, [2.0], 5.0):
             raise RuntimeError(f"seed {seed}: the work point refused")
         gcs.pump(1.0)
-        if _retry(gcs, ArmCommand.HOLD_CURRENT, [], 15.0) != 0:
+        if gcs.command_until_accepted(ArmCommand.HOLD_CURRENT, [], 15.0) != 0:
             raise RuntimeError(f"seed {seed}: HOLD_CURRENT refused")
         gcs.pump(0.5)
         touch = [1.0, 0.0, force_n, seconds, 1.0, 0.0, 0.0]
-        if _retry(gcs, ArmCommand.TOUCH, touch, 5.0) != 0:
+        if gcs.command_until_accepted(ArmCommand.TOUCH, touch, 5.0) != 0:
             raise RuntimeError(f"seed {seed}: ARM_TOUCH refused")
-        out["contact_reported"] = _wait_text(gcs, "touch: contact", 8.0)
-        out["done_reported"] = _wait_text(gcs, "touch done", seconds + 3.0)
+        out["contact_reported"] = gcs.wait_text("touch: contact", 8.0) is not None
+        out["done_reported"] = gcs.wait_text("touch done", seconds + 3.0) is not None
         if fault:
             try:
                 _fault_press(gcs, force_n, out)
@@ -271,37 +261,47 @@ def press_seeds(
     return out
 
 
+def _spread(vals: list[float]) -> dict[str, float]:
+    vals = [v for v in vals if v is not None and math.isfinite(v)]
+    if not vals:
+        return {}
+    return {"median": statistics.median(vals), "min": min(vals), "max": max(vals)}
+
+
 def lockstep_seeds(
-    seeds: list[int], *, force_n: float, seconds: float, wall_m: float, fault: bool = False
-) -> dict[str, Any]:
-    """Each seed's press both ways in lockstep (``sitl.bench.touch_lockstep``), the spread
-    of each figure, and the ratios of the touch's force error to the position baseline's."""
-    from sitl.bench.touch_lockstep import press_lockstep
+    seeds: list[int], *, force_n: float, seconds: float, wall_m: float, fault: bool = False,
+    wind: str = "light", pose_source: str = "mocap",
+) -> dict[str, Any]:  # fmt: skip
+    """Each seed's press the three ways in lockstep (``sitl.bench.touch_lockstep``), the
+    spread of each figure, the ratios of ours to the thesis's way; with ``fault``, every
+    fault on every seed for ours and on the first seed for the baselines."""
+    from sitl.bench.touch_lockstep import FAULTS, WAYS, press_lockstep
 
-    out: dict[str, Any] = {"set_force_n": force_n, "seconds": seconds, "lockstep": True}
-    for way in ("touch", "position"):
-        runs = [
-            {"seed": s, **press_lockstep(s, way=way, force_n=force_n, seconds=seconds,
-                                         wall_m=wall_m)}
-            for s in seeds
-        ]  # fmt: skip
-        spread: dict[str, Any] = {"runs": runs}
-        for key in sorted({k for r in runs for k in r if k != "seed"}):
-            vals = [r[key] for r in runs if key in r]
-            spread[key] = {"median": statistics.median(vals), "min": min(vals), "max": max(vals)}
-        out[way] = spread
-    if fault:
-        from sitl.bench.touch_lockstep import FAULTS
-
-        out["touch"]["faults"] = [
-            {"seed": seeds[0], **press_lockstep(seeds[0], force_n=force_n, wall_m=wall_m,
-                                                 fault=kind)}
-            for kind in FAULTS
-        ]  # fmt: skip
-    for key in ("force_err_p95_n",):
-        a, b = out["touch"].get(key), out["position"].get(key)
+    out: dict[str, Any] = {"set_force_n": force_n, "seconds": seconds, "lockstep": True,
+                           "wind": wind, "pose_source": pose_source, "wall_m": wall_m}  # fmt: skip
+    kw = {"force_n": force_n, "wall_m": wall_m, "wind": wind, "pose_source": pose_source}
+    for way in WAYS:
+        runs = [{"seed": s, **press_lockstep(s, way=way, seconds=seconds, **kw)} for s in seeds]
+        sec: dict[str, Any] = {"runs": runs}
+        for key in ("force_rmse_n", "force_err_mean_n", "force_err_p95_n", "force_peak_n",
+                    "slip_rmse_m", "contact_s", "estimate_err_mean_n"):  # fmt: skip
+            sec[key] = _spread([r.get(key) for r in runs])
+        sec["detect_latency_ms"] = [x for r in runs for x in r.get("detect_latency_ms", [])]
+        sec["estimate_rmse_n"] = {
+            k: _spread([(r.get("estimate_rmse_n") or {}).get(k) for r in runs])
+            for k in ("in_contact", "free")
+        }
+        if fault:
+            fseeds = seeds if way == "ours" else seeds[:1]
+            sec["faults"] = [
+                {"seed": s, **press_lockstep(s, way=way, fault=kind, **kw)}
+                for kind in FAULTS for s in fseeds
+            ]  # fmt: skip
+        out[way] = sec
+    for key in ("force_rmse_n", "slip_rmse_m"):
+        a, b = out["ours"][key], out["thesis"][key]
         if a and b and b["median"]:
-            out[f"ratio_{key}"] = a["median"] / b["median"]
+            out[f"ratio_ours_to_thesis_{key}"] = a["median"] / b["median"]
     return out
 
 
@@ -315,7 +315,21 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         help="faults during a press on the first seed: the force limit exceeded (and, with "
         "--lockstep, the pose stale and the autopilot link lost)",
     )  # fmt: skip
-    p.add_argument("--out", type=Path, default=None, help="folder for the logs and result")
+    add_out_option(p)
+    p.add_argument(
+        "--logs",
+        type=Path,
+        default=None,
+        help="folder for the real-time worlds' logs (default: a new temporary one)",
+    )
+    p.add_argument(
+        "--wind",
+        default="light",
+        choices=("calm", "light", "moderate", "gusty"),
+        help="wind preset (--lockstep; the real-time worlds fly in light wind)",
+    )
+    p.add_argument("--pose-source", default="mocap", choices=("mocap", "autopilot"),
+                   help="the companion's pose source (--lockstep)")  # fmt: skip
     p.add_argument(
         "--lockstep", action="store_true",
         help="the touch law and, beside it, position control behind the wall, on the physics "
@@ -352,19 +366,19 @@ def _run(a: argparse.Namespace) -> int:
 
     if a.lockstep:
         res = lockstep_seeds(
-            a.seeds, force_n=a.force, seconds=a.seconds, wall_m=a.wall_m, fault=a.fault
-        )
-        if a.out is not None:
-            a.out.mkdir(parents=True, exist_ok=True)
-            (a.out / "touch_lockstep.json").write_text(json.dumps(res, indent=2))
+            a.seeds, force_n=a.force, seconds=a.seconds, wall_m=a.wall_m, fault=a.fault,
+            wind=a.wind, pose_source=a.pose_source,
+        )  # fmt: skip
+        write_out(a, res)
         print(json.dumps(res))
         return 0
-    folder = a.out or Path(tempfile.mkdtemp(prefix="touch-bench-"))
+    folder = a.logs or Path(tempfile.mkdtemp(prefix="touch-bench-"))
     res = press_seeds(
         a.seeds, folder, force_n=a.force, seconds=a.seconds, wall_m=a.wall_m,
         fault_seed=a.seeds[0] if a.fault else None,
     )  # fmt: skip
     (folder / "touch.json").write_text(json.dumps(res, indent=2))
+    write_out(a, res)
     print(json.dumps(res))
     return 1 if res.get("errors") else 0
 

@@ -12,7 +12,7 @@ from ..harness import (
 )
 from .plan import parallel_from_env, run_demo
 from .report import print_tables
-from .runs import ALL_SCENARIOS, DEFAULT_SCENARIOS
+from .runs import ALL_SCENARIOS, DEFAULT_SCENARIOS, SCENARIOS
 
 
 def run_demo_cli(args: argparse.Namespace) -> int:
@@ -26,12 +26,12 @@ def run_demo_cli(args: argparse.Namespace) -> int:
     else:
         scen = tuple(s.strip() for s in args.scenarios.split(",") if s.strip())
     if not scen:
-        print(f"delta-companion demo: --scenarios is empty; choose from {ALL_SCENARIOS}",
+        print(f"delta-companion demo: --scenarios is empty; choose from {SCENARIOS}",
               file=sys.stderr)  # fmt: skip
         return 2
-    bad = [s for s in scen if s not in ALL_SCENARIOS]
+    bad = [s for s in scen if s not in SCENARIOS]
     if bad:
-        print(f"delta-companion demo: unknown scenario(s) {bad}; choose from {ALL_SCENARIOS}",
+        print(f"delta-companion demo: unknown scenario(s) {bad}; choose from {SCENARIOS}",
               file=sys.stderr)  # fmt: skip
         return 2
     if not 2.0 <= args.duration <= 120.0:
@@ -101,7 +101,8 @@ def run_demo_cli(args: argparse.Namespace) -> int:
     else:
         print_tables(s)
         print(f"\nlogs, plots and summary.json in {args.out}/")
-        left = [x for x in ALL_SCENARIOS if x not in scen]
+        left = [x for x in SCENARIOS if x not in scen]
         if left:
-            print(f"not run: {', '.join(left)} (`delta-companion demo --all` runs every one)")
+            print(f"not run: {', '.join(left)} (`delta-companion demo --all` runs every one "
+                  "but touch: `--scenarios touch`)")  # fmt: skip
     return 0

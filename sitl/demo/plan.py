@@ -4,6 +4,7 @@ and the summary of the scored runs."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import threading
 import time
@@ -25,8 +26,10 @@ from .runs import (
     RunSpec,
     run_one,
 )
-from .score import band_ratios, ratio, score_fk_vs_truth, score_hold, score_tracking
+from .score import band_ratios, ratio, score_fk_vs_truth, score_hold, score_touch, score_tracking
 
+# a world this far behind real time (p99) freezes its physics and catches up in bursts
+PACE_LAG_OK_MS = 50.0
 RUN_OVERHEAD_S = 12.0  # a run's start-up and shutdown beyond its settle and scored window
 
 
@@ -124,6 +127,24 @@ def hold_section(
     return sec
 
 
+def touch_section(runs: dict[str, RunResult]) -> dict[str, Any]:
+    """The touch table: each controller's run scored against the truth's force, and ours
+    against the thesis's way (force error, slip)."""
+    from .touch import SET_FORCE_N, wall_spec
+
+    sec: dict[str, Any] = {c: score_touch(r, SET_FORCE_N) for c, r in runs.items()}
+    any_run = next(iter(runs.values()))
+    sec["pose_source"] = any_run.spec.pose_source
+    sec["wall"] = wall_spec(any_run.spec.seed)
+    sec["set_force_n"] = SET_FORCE_N
+    lags = [sec[c]["health"]["world_pace_lag_p99_ms"] for c in runs]
+    sec["worlds_kept_real_time"] = all(x is not None and x <= PACE_LAG_OK_MS for x in lags)
+    for key in ("force_rmse_n", "slip_rmse_m"):
+        a, b = sec["ours"].get(key), sec["thesis"].get(key)
+        sec[f"ratio_ours_to_thesis_way_{key}"] = a / b if a is not None and b else math.nan
+    return sec
+
+
 def run_demo(
     *,
     seed: int,
@@ -184,6 +205,12 @@ def run_demo(
             RunSpec("tracking", c, "autopilot", duration_s, seed, wind, flavor, True, imu_settle_s)
             for c in ("thesis", "ours")
         ]
+    touch_src = "mocap"  # the touch's goals are on the mocap pose
+    if "touch" in scenarios:
+        plan += [
+            RunSpec("touch", c, touch_src, duration_s, seed, wind, flavor, False, imu_settle_s)
+            for c in ("off", "thesis", "ours")
+        ]
     companion: dict[str, Any] = {}
     if foxglove is not None:
         companion["foxglove"] = foxglove
@@ -225,6 +252,8 @@ def run_demo(
         sec = hold_section(runs, "mocap", THESIS_TABLES["hold_world"])
         sec["gust_step_m_s"] = GUST_STEP_M_S
         summary["hold_world_gust_step"] = sec
+    if "touch" in scenarios:
+        summary["touch"] = touch_section(run_all("touch", ("off", "thesis", "ours"), touch_src))
     summary["elapsed_s"] = time.monotonic() - t_start
     if plots:
         summary["plots"] = plots_of(results, out)

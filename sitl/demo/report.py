@@ -133,3 +133,49 @@ def print_tables(s: dict[str, Any]) -> None:
                         for c in ("off", "thesis", "ours"))  # fmt: skip
         print(f"   (RATE_LIMITED on {lim} of the ticks)")
         _print_health(h)
+    if "touch" in s:
+        print_touch(s["touch"])
+
+
+def _cell(v: Any, fmt: str = "{:.2f}") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "NO"
+    return fmt.format(v)
+
+
+def print_touch(t: dict[str, Any]) -> None:
+    """The touch table: the three controllers side by side, the truth's force."""
+    ctls = ("off", "thesis", "ours")
+    print(f"\n4. Touch: the plate pressed on a wall at {t['set_force_n']:g} N "
+          f"({t['pose_source']} pose; {t['wall']})")  # fmt: skip
+    print(f"   {'':<34}" + "".join(f"{c:>16}" for c in ctls))
+
+    def row(label: str, vals: list[str]) -> None:
+        print(f"   {label:<34}" + "".join(f"{v:>16}" for v in vals))
+
+    row("contact detected after (ms)", [
+        " ".join(_cell(x, "{:.0f}") for x in t[c]["detect_latency_ms"]) or "—" for c in ctls
+    ])  # fmt: skip
+    row("force RMS error (N)", [_cell(t[c].get("force_rmse_n")) for c in ctls])
+    row("force peak (N)", [_cell(t[c].get("force_peak_n")) for c in ctls])
+    row("tangential slip RMS (mm)", [_cell(1e3 * t[c].get("slip_rmse_m", math.nan), "{:.1f}")
+                                     for c in ctls])  # fmt: skip
+    for key, label in (("in_contact", "estimate − truth RMS, contact (N)"),
+                       ("free", "estimate RMS, untouched (N)")):  # fmt: skip
+        row(label, [_cell(t[c]["estimate_rmse_n"].get(key)) for c in ctls])
+    kinds = [f["kind"] for f in t["ours"]["faults"]]
+    for i, kind in enumerate(kinds):
+        cells = []
+        for c in ctls:
+            fl = t[c]["faults"][i] if i < len(t[c]["faults"]) else {}
+            ms = fl.get("force_below_0p5_n_after_ms")
+            cells.append(f"{_cell(ms, '{:.0f}')} ms/{_cell(fl.get('peak_n'), '{:.1f}')} N/"
+                         f"{_cell(fl.get('retracted'))}")  # fmt: skip
+        row(f"{kind}: < 0.5 N after/peak/retracted", cells)
+    _print_health(t)
+    if not t.get("worlds_kept_real_time", True):
+        print("   (a world ran more than 50 ms behind real time: its physics froze and caught up "
+              "in bursts, so these figures measure the machine's load; `delta-companion bench "
+              "touch --lockstep` measures the same on any machine)")  # fmt: skip

@@ -7,6 +7,7 @@ import contextlib
 import json
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,10 @@ ALL_SCENARIOS = (
     "hold_world_gust_step",
 )
 DEFAULT_SCENARIOS = ("hold_world",)  # three runs (off, thesis, ours); --all for the rest
+# on request only (--scenarios touch): three runs of about 70 s each (``sitl.demo.touch``)
+TOUCH_SCENARIOS = ("touch",)
+SCENARIOS = ALL_SCENARIOS + TOUCH_SCENARIOS
+TOUCH_EXTRA_S = 75.0  # the touch script beyond its press: holds, approaches, four faults
 GUST_STEP_M_S = 5.0  # the gust step: the mean wind's speed up by this, a third into the hold
 
 
@@ -56,7 +61,7 @@ class DemoError(HarnessError):
 
 @dataclass(frozen=True, slots=True)
 class RunSpec:
-    scenario: str  # tracking | hold
+    scenario: str  # tracking | hold | gust | touch
     controller: str  # off | thesis | ours
     pose_source: str  # mocap | autopilot | imu
     duration_s: float
@@ -79,6 +84,7 @@ class RunResult:
     t_hold: float | None = None  # when HOLD_CURRENT was acknowledged (monotonic s)
     world_status: dict[str, Any] | None = None  # the world's exit line (pace error)
     t_step: float | None = None  # gust step: when the wind stepped (monotonic s)
+    touch: dict[str, Any] | None = None  # the touch script's marks (sitl.demo.touch)
 
 
 # ------------------------------------------------------------------------------ one run
@@ -144,13 +150,15 @@ def run_one(
     foxglove: str | None = None,
     log_format: str = "jsonl",
     cancel: Any = None,
+    touch_faults: Sequence[str] | None = None,
 ) -> RunResult:
     """One world + one companion + the GCS script; returns the logs to score.
 
     ``start_gate`` (a lock shared by runs going on at the same time): held from the world's
     start until the arm's heartbeat reaches the GCS, so that two start-ups (imports, the
     servo scan) never load the CPU together while another run is being scored. ``cancel`` (a
-    ``threading.Event``): once set, the run ends within 0.2 s and its processes are stopped."""
+    ``threading.Event``): once set, the run ends within 0.2 s and its processes are stopped.
+    ``touch_faults``: the touch scenario's faults (default all, ``sitl.demo.touch.FAULTS``)."""
     from companion.control.arm_api import ArmCommand, ArmMode, GoalFrame, TrajectoryKind
 
     folder = out / f"{spec.scenario}-{spec.pose_source}-{spec.controller}"
@@ -161,6 +169,11 @@ def run_one(
     env = dict(os.environ, MAVLINK20="1")
     env.setdefault("HOME", str(folder))
     total = spec.settle_s + spec.duration_s + 6.0
+    touching = spec.scenario == "touch"
+    if touching:
+        from .touch import wall_spec
+
+        total += TOUCH_EXTRA_S
     wargs = world_args(
         seed=spec.seed,
         duration_s=total + 20.0,
@@ -168,9 +181,12 @@ def run_one(
         flavor=spec.flavor,
         truth_log=truth,
         mocap_hz=100 if spec.pose_source == "mocap" else None,
+        surfaces=[wall_spec(spec.seed)] if touching else (),
+        truth_rate_hz=200.0 if touching else None,
     )
     t_hold: float | None = None
     t_step: float | None = None
+    marks: dict[str, Any] | None = None
     acks: dict[str, int] = {}
     summary: dict[str, Any] = {}
     gate = start_gate if start_gate is not None else contextlib.nullcontext()
@@ -198,7 +214,16 @@ def run_one(
                 raise DemoError("the arm's heartbeat never reached the GCS" + _why(folder, run))
             gcs.pump(0.5)
         c = ArmCommand
-        if spec.scenario == "tracking":
+        if touching:
+            from .touch import touch_script
+
+            gcs.pump(spec.settle_s)
+            t0 = time.monotonic()
+            kw = {} if touch_faults is None else {"faults": touch_faults}
+            marks = touch_script(gcs, spec.controller, spec.pose_source, spec.duration_s, **kw)
+            t_hold = marks.get("t_hold")
+            t1 = time.monotonic()
+        elif spec.scenario == "tracking":
             gcs.pump(spec.settle_s)  # scored over the same stretch of wind as the holds
             acks["trajectory"] = gcs.command(
                 c.TRAJECTORY, [1, float(TrajectoryKind.SINUSOID), 0.0, 1.0]
@@ -251,4 +276,5 @@ def run_one(
         t_hold,
         world_status(folder),
         t_step,
+        marks,
     )

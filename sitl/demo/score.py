@@ -241,3 +241,153 @@ def band_ratios(sec: dict[str, Any]) -> None:
         )
         sec["ratio_ours_tilt_part_to_off"] = ratio(u["tilt_part_rmse_m"], o["tilt_part_rmse_m"])
         sec["ratio_ours_to_off_5s_windows"] = ratio(u["window_5s_rmse_m"], o["window_5s_rmse_m"])
+
+
+# ------------------------------------------------------------------------------ touch
+
+TOUCH_SETTLE_S = 0.5  # a press's first half second is the approach's transient
+FORCE_LIMIT_N = 5.0  # the touch's default limit (ARM_TCH_FMAX_N)
+
+
+def world_fault_events(folder: Path) -> list[dict[str, Any]]:
+    """The faults the world took, each with the instant it took effect (``t_s``, the world's
+    clock: the first physics step that ran with it), from ``folder/world.err``."""
+    import json
+
+    out = []
+    try:
+        lines = (folder / "world.err").read_text().splitlines()
+    except OSError:
+        return out
+    for line in lines:
+        if line.startswith('{"event"'):
+            try:
+                ev = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if ev.get("event") == "fault":
+                out.append(ev)
+    return out
+
+
+def _spans(t: np.ndarray, on: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges [i, j] of contact, gaps under 0.2 s joined (a bounce is one contact)."""
+    spans: list[tuple[int, int]] = []
+    for k in np.flatnonzero(on):
+        if spans and t[k] - t[spans[-1][1]] < 0.2:
+            spans[-1] = (spans[-1][0], int(k))
+        else:
+            spans.append((int(k), int(k)))
+    return spans
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x * x))) if len(x) else math.nan
+
+
+def score_touch(r: RunResult, set_force_n: float) -> dict[str, Any]:
+    """The touch run's figures against the truth's contact force (its normal component; the
+    wall's normal is south, so the press is −F_north) and plate; the fields of the demo's
+    ``touch.<controller>`` (docs/touch.md)."""
+    from companion.logs.reader import read_log
+    from companion.offline.truth import read_truth
+
+    marks = r.touch or {}
+    tr = read_truth(r.truth_log)
+    t = tr["t_s"]
+    if "contact_f_n" not in tr or len(t) < 10:
+        raise DemoError(f"{r.folder.name}: the truth log has no contact columns")
+    f = -tr["contact_f_n"]
+    on = tr["in_contact"] >= 0.5
+    ticks = read_log(r.tick_log).ticks
+    tk_t = np.array([k["t"] for k in ticks])
+    tk_phase = np.array([int(k.get("tch") or 0) for k in ticks])
+    tk_est = np.array([math.nan if k.get("f_tch") is None else k["f_tch"] for k in ticks])
+    ours = r.spec.controller == "ours"
+    apps = marks.get("approaches", [])
+    out: dict[str, Any] = {"set_force_n": set_force_n, "detect_latency_ms": []}
+    main: tuple[float, float] | None = None
+    for i, a in enumerate(apps):
+        t_end = apps[i + 1]["t_start"] if i + 1 < len(apps) else t[-1]
+        k = np.flatnonzero(on & (t >= a["t_start"]) & (t < t_end))
+        if not len(k):
+            out["detect_latency_ms"].append(None)
+            continue
+        t_touch = float(t[k[0]])
+        lat = None
+        if ours:
+            d = np.flatnonzero((tk_t >= a["t_start"]) & (tk_t < t_end) & (tk_phase == 3))
+            lat = None if not len(d) else 1e3 * (float(tk_t[d[0]]) - t_touch)
+        out["detect_latency_ms"].append(lat)
+        if a["kind"] == "press":
+            span = next(s for s in _spans(t, on) if s[0] <= k[0] <= s[1])
+            end = float(t[span[1]])
+            if marks.get("press_end") is not None:
+                end = min(end, float(marks["press_end"]))
+            main = (t_touch, end)
+            out["contact_s"] = end - t_touch
+            out["force_peak_n"] = float(np.max(f[span[0] : span[1] + 1]))
+    if main is None:
+        out.update(force_rmse_n=math.nan, force_peak_n=math.nan, slip_rmse_m=math.nan)
+    else:
+        t_touch, end = main
+        w = (t >= t_touch + TOUCH_SETTLE_S) & (t <= end - 0.1)
+        out["force_rmse_n"] = _rms(f[w] - set_force_n)
+        out["force_mean_n"] = float(np.mean(f[w])) if w.any() else math.nan
+        i0 = int(np.searchsorted(t, t_touch))
+        de = tr["ee_e"][w] - tr["ee_e"][i0]
+        dd = tr["ee_d"][w] - tr["ee_d"][i0]
+        out["slip_rmse_m"] = _rms(np.sqrt(de * de + dd * dd))
+    est: dict[str, Any] = {"in_contact": None, "free": None}
+    if ours and main is not None:
+        f_at = np.interp(tk_t, t, f)
+        on_at = np.interp(tk_t, t, on.astype(float)) >= 0.5
+        has = np.isfinite(tk_est)
+        inside = has & (tk_t >= main[0] + TOUCH_SETTLE_S) & (tk_t <= main[1] - 0.1)
+        free = has & (tk_phase == 2) & ~on_at
+        est = {"in_contact": _rms(tk_est[inside] - f_at[inside]), "free": _rms(tk_est[free])}
+    out["estimate_rmse_n"] = est
+    out["faults"] = _score_faults(r, marks, t, f, on, ticks)
+    out["force_limit_n"] = FORCE_LIMIT_N
+    out["notes"] = marks.get("notes", [])
+    out["health"] = health(r)
+    return out
+
+
+def _score_faults(
+    r: RunResult, marks: dict[str, Any], t: np.ndarray, f: np.ndarray, on: np.ndarray,
+    ticks: list[dict[str, Any]],
+) -> list[dict[str, Any]]:  # fmt: skip
+    """Per injected fault: from the instant it took effect in the world to its end."""
+    events = world_fault_events(r.folder)
+    used: set[int] = set()
+    out = []
+    for fl in marks.get("faults", []):
+        t_fault, source = fl["t_sent"], "gcs"
+        for i, ev in enumerate(events):
+            if (
+                i not in used
+                and ev["name"] == fl["param"]
+                and abs(ev["value"] - fl["value"]) < 1e-6
+            ):
+                used.add(i)
+                t_fault, source = float(ev["t_s"]), "world"
+                break
+        t_end = float(fl.get("t_end", t_fault + 1.5))
+        w = (t >= t_fault) & (t <= t_end)
+        below = np.flatnonzero(w & (f < 0.5))
+        tail = (t >= t_end - 0.5) & (t <= t_end)
+        mode = next((k["mode"] for k in reversed(ticks) if k["t"] <= t_end), None)
+        i0 = int(np.searchsorted(t, t_fault))
+        out.append({
+            "kind": fl["kind"],
+            "force_below_0p5_n_after_ms": None if not len(below)
+            else 1e3 * (float(t[below[0]]) - t_fault),
+            "peak_n": float(np.max(f[w])) if w.any() else math.nan,
+            "retracted": bool(not on[tail].any()) and mode not in (None, "DISABLED"),
+            "force_at_fault_n": float(f[min(i0, len(f) - 1)]),
+            "mode_after": mode,
+            "t_fault_from": source,
+            "injected": bool(fl.get("accepted")),
+        })  # fmt: skip
+    return out

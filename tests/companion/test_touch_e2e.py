@@ -1,54 +1,64 @@
-"""The touch over the real processes: `sitl world` with a wall drawn from the seed, `run` on
-it, a ground station holding the plate and pressing it north at 2 N (``sitl.bench.touch``);
-the force is the world's truth, not the companion's estimate. A second press has its force
-limit lowered below the set force: it must let go. One world: two or three side by side
-fall behind real time on a 2-core machine; the spread over seeds is the lockstep bench's
-(``delta-companion bench touch --lockstep --seeds 1 2 3``, docs/touch.md)."""
+"""The touch over the real processes, as ``demo --scenarios touch`` runs it
+(``sitl.demo.touch``): `sitl world` with a wall drawn from the seed, `run` on it, a ground
+station holding the plate and pressing it north at 2 N, then a press whose mocap stops (pose
+stale); scored by the demo's own ``score_touch`` against the world's truth, not the
+companion's estimate. One world, controller ``ours``, light wind; the spread over seeds and
+the Goals' figures are the lockstep bench's (``delta-companion bench touch --lockstep``,
+docs/touch.md), which a loaded machine cannot disturb."""
 
 from __future__ import annotations
 
 import pytest
 
-from sitl.bench.touch import FAULT_LIMIT_N, press_seeds
+from sitl.demo.runs import RunSpec, run_one
+from sitl.demo.score import FORCE_LIMIT_N, score_touch
+from sitl.demo.touch import SET_FORCE_N
 
-SEEDS = (1,)
-SET_N = 2.0
-# the worlds must keep real time for the figures to mean anything (sitl.bench.touch)
+SEED = 1
+PRESS_S = 1.5
+# the world must keep real time for the figures to mean anything (sitl.demo.score.health)
 MAX_PACE_LAG_P99_MS = 50.0
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def presses(tmp_path_factory):  # type: ignore[no-untyped-def]
-    res = press_seeds(list(SEEDS), tmp_path_factory.mktemp("touch"), force_n=SET_N,
-                      seconds=1.5, wall_m=0.015, fault_seed=SEEDS[0])  # fmt: skip
-    lag = res.get("worst_pace_lag_p99_ms")
+def touch(tmp_path_factory):  # type: ignore[no-untyped-def]
+    spec = RunSpec("touch", "ours", "mocap", PRESS_S, SEED, "light", "ardupilot", False, 1.0)
+    r = run_one(spec, tmp_path_factory.mktemp("touch"), touch_faults=("pose_stale",))
+    res = score_touch(r, SET_FORCE_N)
+    lag = res["health"]["world_pace_lag_p99_ms"]
     if lag is not None and lag > MAX_PACE_LAG_P99_MS:
         pytest.skip(
-            f"a simulated world ran {lag:.0f} ms behind real time (p99): machine overloaded"
+            f"the simulated world ran {lag:.0f} ms behind real time (p99): machine overloaded"
         )
-    assert not res.get("errors"), res
     return res
 
 
-def test_the_press_holds_the_set_force_on_every_seed(presses) -> None:  # type: ignore[no-untyped-def]
-    runs = presses["runs"]
-    assert [r["seed"] for r in runs] == list(SEEDS)
-    for r in runs:
-        assert r["contact_reported"] and r["done_reported"], r
-        assert r["contact_s"] >= 1.0, r  # pressed for (about) the time asked, not a bounce
-        # measured one world at a time (docs/touch.md): mean −0.51 … +0.28 N, p95 0.75 …
-        # 3.4 N (the drone pushed 4 cm toward the wall by the contact's moment on seed 2)
-        assert abs(r["force_err_mean_n"]) <= 0.7, r
-        assert r["force_err_p95_n"] <= 4.0, r
-        assert r["contact_peak_n"] < 7.0, r  # the default 5 N limit and the let-go's lag
+def test_the_demo_figures_are_all_there(touch) -> None:  # type: ignore[no-untyped-def]
+    for key in ("detect_latency_ms", "force_rmse_n", "force_peak_n", "set_force_n",
+                "slip_rmse_m", "estimate_rmse_n", "faults"):  # fmt: skip
+        assert key in touch, key
+    assert set(touch["estimate_rmse_n"]) == {"in_contact", "free"}
+    assert len(touch["detect_latency_ms"]) == 2, touch  # the press and the fault's press
+    assert [f["kind"] for f in touch["faults"]] == ["pose_stale"]
+    assert set(touch["faults"][0]) >= {"kind", "force_below_0p5_n_after_ms", "peak_n",
+                                       "retracted"}  # fmt: skip
 
 
-def test_exceeding_the_force_limit_lets_go(presses) -> None:  # type: ignore[no-untyped-def]
-    r = presses["runs"][0]
-    assert "fault_error" not in r and r["fault_contact_reported"] and r["fault_reported"], r
-    f = r["fault"]
-    assert f["let_go"], f  # contact ended and did not come back
-    assert f["fall_ms"] is not None and f["fall_ms"] <= 300.0, f
-    assert f["peak_n"] < 7.0 and FAULT_LIMIT_N < SET_N
+def test_the_press_holds_the_set_force(touch) -> None:  # type: ignore[no-untyped-def]
+    assert not touch["notes"], touch["notes"]
+    assert touch["contact_s"] >= 1.0, touch  # pressed for (about) the time asked
+    # contact seen within a few ticks of the truth's first touch, on every approach
+    assert all(x is not None and 0.0 <= x <= 60.0 for x in touch["detect_latency_ms"]), touch
+    assert touch["force_rmse_n"] <= 1.0, touch
+    assert touch["force_peak_n"] < FORCE_LIMIT_N + 1.0, touch
+    assert touch["estimate_rmse_n"]["free"] <= 0.4, touch
+
+
+def test_a_stale_pose_lets_go_at_once(touch) -> None:  # type: ignore[no-untyped-def]
+    f = touch["faults"][0]
+    assert f["t_fault_from"] == "world" and f["force_at_fault_n"] > 1.0, f  # it was pressing
+    assert f["force_below_0p5_n_after_ms"] is not None, f
+    assert f["force_below_0p5_n_after_ms"] <= 150.0, f
+    assert f["retracted"] and f["peak_n"] < FORCE_LIMIT_N, f
