@@ -439,6 +439,12 @@ class World:
              bd + (r20 * v0 + r21 * v1 + r22 * v2)]
         )  # fmt: skip
 
+    def true_plate_ned_m(self) -> tuple[float, float, float]:
+        """The true plate (NED, m) now, as the truth log writes it."""
+        self._ee()
+        e = self.ee_ned_m
+        return (float(e[0]), float(e[1]), float(e[2]))
+
     def _log(self, t: float) -> None:
         assert self.truth is not None
         s = self.sim.body.state

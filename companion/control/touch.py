@@ -70,7 +70,9 @@ class TouchSettings:
     """Limits and gains of a touch (SI units; forces at the plate, N)."""
 
     max_force_n: float = 5.0
-    approach_speed_m_s: float = 0.015
+    # 3 cm/s: the force builds ~10–30 N/s against the compliant arm and drone, seen in
+    # 30–70 ms; the goal's lead at contact adds ~0.5 N to the first peak
+    approach_speed_m_s: float = 0.03
     max_approach_m: float = 0.08
     max_penetration_m: float = 0.02
     contact_force_n: float = 0.6
@@ -83,8 +85,8 @@ class TouchSettings:
     retract_m: float = 0.03
     # pose stale: the drone, pushed back while pressing, lurches toward the surface when let go
     retract_body_m: float = 0.08
-    force_filter_hz: float = 8.0
-    contact_dwell_s: float = 0.02  # the force above contact_force_n this long: contact
+    force_filter_hz: float = 12.0
+    contact_dwell_s: float = 0.01  # the force above contact_force_n this long: contact
     # pressing, the force below contact_lost_n this long: contact lost (the drone blown away)
     contact_lost_n: float = 0.3
     contact_lost_s: float = 0.1

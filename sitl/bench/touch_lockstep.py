@@ -41,8 +41,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from companion.control.arm_api import ArmMode, GoalFrame
-from companion.control.touch import TouchPhase
+from companion.control.arm_api import ArmMode, Flags, GoalFrame
+from companion.control.touch import TouchPhase, TouchSettings
 from drivers.dynamixel.arm import ArmState
 from drivers.dynamixel.bus import HardwareAlarmError
 from drivers.dynamixel.control_table import (
@@ -55,6 +55,7 @@ from drivers.dynamixel.control_table import (
 __all__ = ["FAULTS", "NOMINAL_K_N_M", "SETTLE_S", "WAYS", "InProcessServos", "press_lockstep"]
 
 WAYS = ("ours", "thesis", "off")
+_OUT_OF_REACH = int(Flags.CLAMPED_WORKSPACE | Flags.JOINT_LIMITED)
 FAULTS = ("force_limit", "pose_stale", "link_lost", "servo_alarm", "out_of_reach")
 FAULT_AFTER_S = 1.0  # into the contact
 FAULT_LIMIT_N = 1.0  # force_limit: the limit lowered below the set force
@@ -62,7 +63,7 @@ FAULT_SCORED_S = 1.5  # a fault's figures over this long after it
 PUSH_N = -8.0  # out_of_reach: a steady push on the drone, N north (south: from the wall)
 
 NOMINAL_K_N_M = 3000.0  # the position baselines' guess of the wall's stiffness
-APPROACH_M_S = 0.015  # the touch's approach speed; the baselines walk their goal as fast
+APPROACH_M_S = TouchSettings().approach_speed_m_s  # the baselines walk their goal as fast
 SETTLE_S = 0.5
 HOLD_AT_S = 3.0  # world time of the hold; the touch 1.5 s later
 T0_S = 1000.0  # the world's clock at step 0
@@ -226,7 +227,7 @@ class _Run:
         rows: list[Row] = []
         modes: list[str] = []
         t = 0.0
-        t_contact = t_fault = t_arrived = None
+        t_contact = t_fault = t_arrived = t_reach = None
         while t < end_s:
             t = self.step()
             if world.k % 2:
@@ -265,10 +266,17 @@ class _Run:
             c = world.contact
             tch = loop.touch
             est = tch.press_force_n if tch.active else math.nan
-            ee = world.ee_ned_m
-            rows.append((t, -c.force_ned_n[0], est, c.in_contact, int(tch.phase),
-                         float(ee[1]), float(ee[2])))  # fmt: skip
+            ee = world.true_plate_ned_m()
+            rows.append((t, -c.force_ned_n[0], est, c.in_contact, int(tch.phase), ee[1], ee[2]))
             modes.append(loop.modes.mode.name)
+            cmd = loop.last_cmd
+            if (
+                t_fault is not None
+                and t_reach is None
+                and cmd is not None
+                and int(cmd.flags) & _OUT_OF_REACH
+            ):
+                t_reach = t  # the goal left the arm's workspace (clamped or a joint limit)
             if t_contact is None and c.in_contact:
                 t_contact = t
             if (
@@ -280,7 +288,7 @@ class _Run:
                 t_fault = t + world.sim.dt_s  # the first physics step that runs with it
                 self._inject(fault)
         if fault is not None:
-            return _score_fault(rows, modes, fault, t_fault, loop)
+            return _score_fault(rows, modes, fault, t_fault, t_reach)
         return _score(rows, self.way, self.force_n, seconds, started)
 
     def _inject(self, fault: str) -> None:
@@ -307,18 +315,29 @@ def _rms(xs: list[float]) -> float:
 
 
 def _score_fault(
-    rows: list[Row], modes: list[str], kind: str, t_fault: float | None, loop: Any
+    rows: list[Row], modes: list[str], kind: str, t_fault: float | None, t_reach: float | None
 ) -> dict[str, Any]:
     """``force_below_0p5_n_after_ms`` from the fault's first physics step, ``peak_n`` over
     ``FAULT_SCORED_S`` from it, and ``retracted``: untouched for the last half second of
-    that and the arm not limp (a mode with a target: not DISABLED)."""
+    that and the arm not limp (a mode with a target: not DISABLED); ``out_of_reach_after_ms``:
+    when the arm's goal first left its workspace (the push's effect), and the force below
+    0.5 N after that instant."""
     if t_fault is None:
         return {"kind": kind, "injected": False}
     after = [r for r in rows if t_fault <= r[0] <= t_fault + FAULT_SCORED_S]
     below = next((r[0] for r in after if r[1] < 0.5), None)
     tail = [r for r in after if r[0] >= t_fault + FAULT_SCORED_S - 0.5]
     mode = modes[len([r for r in rows if r[0] <= t_fault + FAULT_SCORED_S]) - 1]
+    reach: dict[str, Any] = {}
+    if kind == "out_of_reach" and t_reach is not None:
+        below_r = next((r[0] for r in after if r[0] >= t_reach and r[1] < 0.5), None)
+        reach = {
+            "out_of_reach_after_ms": 1e3 * (t_reach - t_fault),
+            "force_below_0p5_n_after_out_of_reach_ms": None if below_r is None
+            else 1e3 * max(0.0, below_r - t_reach),
+        }  # fmt: skip
     return {
+        **reach,
         "kind": kind,
         "force_below_0p5_n_after_ms": None if below is None else 1000.0 * (below - t_fault),
         "peak_n": max(r[1] for r in after),
@@ -338,6 +357,8 @@ def _score(
     first = next(r for r in rows if r[3])
     det = next((r[0] for r in rows if r[4] == TouchPhase.PRESS), None)
     res["detect_latency_ms"] = [None if det is None or way != "ours" else 1e3 * (det - t0)]
+    if det is not None and way == "ours":
+        res["force_at_detect_n"] = next(r[1] for r in rows if r[0] >= det)
     t1 = t0 + seconds if way == "ours" else rows[-1][0]
     press = [r for r in rows if t0 + SETTLE_S <= r[0] <= t1 - 0.1]
     err = [r[1] - force_n for r in press]

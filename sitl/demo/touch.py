@@ -35,6 +35,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from companion.control.touch import TouchSettings
 from sitl.bench.touch import WORK_BASE_M, draw_wall
 
 from ..harness import GcsClient
@@ -44,7 +45,7 @@ __all__ = ["FAULTS", "SET_FORCE_N", "WALL_M", "wall_spec", "touch_script"]
 WALL_M = 0.04  # the wall north of the plate held ahead of home (m): beyond the hover's wander
 SET_FORCE_N = 2.0
 NOMINAL_K_N_M = 3000.0  # the position baselines' guess of the wall's stiffness
-APPROACH_M_S = 0.015  # the touch mode's approach speed; the baselines walk their goal as fast
+APPROACH_M_S = TouchSettings().approach_speed_m_s  # the baselines walk their goal as fast
 FAULTS = ("pose_stale", "link_lost", "out_of_reach", "servo_alarm")
 FAULT_AFTER_S = 1.0  # pressing this long before the fault
 FAULT_HOLD_S = 1.5  # the fault lasts this long; its figures are scored over it
