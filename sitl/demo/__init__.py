@@ -29,6 +29,11 @@ Scenarios:
    IMU alone; ``hold_world_gust_step`` (on request): mocap, the mean wind steps up by
    ``GUST_STEP_M_S`` (PARAM_SET SIM_WIND_SPD) a third into the hold, "after_step" scored
    from then on (its own off run).
+4. ``touch`` (on request: ``--scenarios touch``, not in ``--all``): the plate pressed on a
+   wall at 2 N, then one press per fault (pose stale, link lost, pushed out of reach, servo
+   alarm); ``thesis`` is position control to a point behind the wall, ``off`` the same in the
+   base frame; scored against the truth's contact force (:mod:`.touch`,
+   :func:`.score.score_touch`).
 Every hold also reports, per controller, the motion limiter's share of ticks
 (``rate_limited_fraction``) and the error it added (``limited_minus_wanted_rms_m``), the
 error split into frequency bands (``band_rmse_m``: < 0.5, 0.5–5, > 5 Hz, from the truth
@@ -41,7 +46,8 @@ The runs of the plan go ``parallel`` at a time (one per two cores, at most 3;
 "off" uses no pose, so one run of it serves the three hold tables; every run waits the same
 settling time after the arm is up, so all are scored over the same stretch of the wind.
 
-Where each part lives: :mod:`.runs` (one run: world, companion, GCS script), :mod:`.score`
+Where each part lives: :mod:`.runs` (one run: world, companion, GCS script; the touch's
+script in :mod:`.touch`), :mod:`.score`
 (a run's logs scored), :mod:`.plan` (the plan and the summary), :mod:`.report` (tables and
 plots), :mod:`.cli` (``delta-companion demo``).
 """

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.control.arm_api import Flags
+
 from ..harness import (
     Q_FRD_FROM_BASE,
 )
@@ -245,6 +247,7 @@ def band_ratios(sec: dict[str, Any]) -> None:
 
 # ------------------------------------------------------------------------------ touch
 
+_OUT_OF_REACH = int(Flags.CLAMPED_WORKSPACE | Flags.JOINT_LIMITED)
 TOUCH_SETTLE_S = 0.5  # a press's first half second is the approach's transient
 FORCE_LIMIT_N = 5.0  # the touch's default limit (ARM_TCH_FMAX_N)
 
@@ -379,7 +382,17 @@ def _score_faults(
         tail = (t >= t_end - 0.5) & (t <= t_end)
         mode = next((k["mode"] for k in reversed(ticks) if k["t"] <= t_end), None)
         i0 = int(np.searchsorted(t, t_fault))
+        reach: dict[str, Any] = {}
+        if fl["kind"] == "out_of_reach":  # when the push put the goal beyond the arm's reach
+            t_r = next((k["t"] for k in ticks if t_fault <= k["t"] <= t_end
+                        and int(k.get("flags", 0)) & _OUT_OF_REACH), None)  # fmt: skip
+            if t_r is not None:
+                b = np.flatnonzero(w & (t >= t_r) & (f < 0.5))
+                reach = {"out_of_reach_after_ms": 1e3 * (t_r - t_fault),
+                         "force_below_0p5_n_after_out_of_reach_ms": None if not len(b)
+                         else 1e3 * max(0.0, float(t[b[0]]) - t_r)}  # fmt: skip
         out.append({
+            **reach,
             "kind": fl["kind"],
             "force_below_0p5_n_after_ms": None if not len(below)
             else 1e3 * (float(t[below[0]]) - t_fault),
