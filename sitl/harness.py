@@ -361,14 +361,15 @@ class GcsClient:
             self.pump(0.3)
         return r
 
-    def wait_text(self, needle: str, seconds: float) -> float | None:
-        """When (monotonic s) a STATUSTEXT containing ``needle`` arrived within ``seconds``,
-        else None."""
+    def wait_text(self, needle: str | tuple[str, ...], seconds: float) -> float | None:
+        """When (monotonic s) a STATUSTEXT containing ``needle`` (or one of them) arrived
+        within ``seconds``, else None."""
+        needles = (needle,) if isinstance(needle, str) else needle
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             self._heartbeat()
             m = self.conn.recv_match(type="STATUSTEXT", blocking=True, timeout=0.1)
-            if m is not None and needle in str(m.text):
+            if m is not None and any(n in str(m.text) for n in needles):
                 return time.monotonic()
         return None
 

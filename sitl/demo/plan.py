@@ -135,7 +135,7 @@ def touch_section(runs: dict[str, RunResult]) -> dict[str, Any]:
     sec: dict[str, Any] = {c: score_touch(r, SET_FORCE_N) for c, r in runs.items()}
     any_run = next(iter(runs.values()))
     sec["pose_source"] = any_run.spec.pose_source
-    sec["wall"] = wall_spec(any_run.spec.seed)
+    sec["wall"] = wall_spec(any_run.spec.seed, any_run.spec.touch_wall_m)
     sec["set_force_n"] = SET_FORCE_N
     lags = [sec[c]["health"]["world_pace_lag_p99_ms"] for c in runs]
     sec["worlds_kept_real_time"] = all(x is not None and x <= PACE_LAG_OK_MS for x in lags)

@@ -70,6 +70,7 @@ class RunSpec:
     flavor: str
     calib_error: bool = False
     settle_s: float = 2.5
+    touch_wall_m: float = 0.04  # touch: the wall north of the held plate (sitl.demo.touch)
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,8 +182,9 @@ def run_one(
         flavor=spec.flavor,
         truth_log=truth,
         mocap_hz=100 if spec.pose_source == "mocap" else None,
-        surfaces=[wall_spec(spec.seed)] if touching else (),
+        surfaces=[wall_spec(spec.seed, spec.touch_wall_m)] if touching else (),
         truth_rate_hz=200.0 if touching else None,
+        imu=not touching,  # the touch's pose sources use no external IMU
     )
     t_hold: float | None = None
     t_step: float | None = None
@@ -219,7 +221,9 @@ def run_one(
 
             gcs.pump(spec.settle_s)
             t0 = time.monotonic()
-            kw = {} if touch_faults is None else {"faults": touch_faults}
+            kw: dict[str, Any] = {"wall_m": spec.touch_wall_m}
+            if touch_faults is not None:
+                kw["faults"] = touch_faults
             marks = touch_script(gcs, spec.controller, spec.pose_source, spec.duration_s, **kw)
             t_hold = marks.get("t_hold")
             t1 = time.monotonic()

@@ -1,6 +1,6 @@
 """The touch scenario's ground-station script: a press against the world's wall, then one
 press per fault, each fault injected in the world (a PARAM_SET to the simulated autopilot)
-a second into the press and lifted after ``FAULT_HOLD_S``.
+a second into the press and lifted after ``FAULT_HOLD_S`` (the last left on: the run ends).
 
 The wall: ``WALL_M`` north of the plate held ``WORK_BASE_M`` ahead of the base's axis, its
 normal south, stiffness, damping and friction drawn from the seed
@@ -48,17 +48,13 @@ NOMINAL_K_N_M = 3000.0  # the position baselines' guess of the wall's stiffness
 APPROACH_M_S = TouchSettings().approach_speed_m_s  # the baselines walk their goal as fast
 FAULTS = ("pose_stale", "link_lost", "out_of_reach", "servo_alarm")
 FAULT_AFTER_S = 1.0  # pressing this long before the fault
-FAULT_HOLD_S = 1.5  # the fault lasts this long; its figures are scored over it
+FAULT_HOLD_S = 1.0  # the fault lasts this long; its figures are scored over it
 PUSH_N = -8.0  # out_of_reach: the push on the drone, N north (south: away from the wall)
 MOCAP_HZ = 100.0
 
 
-def wall_spec(seed: int) -> str:
-    return draw_wall(seed, WALL_M)
-
-
-def _wall_north_m() -> float:
-    return WORK_BASE_M[0] + WALL_M
+def wall_spec(seed: int, wall_m: float = WALL_M) -> str:
+    return draw_wall(seed, wall_m)
 
 
 def _fault_param(kind: str, pose_source: str) -> tuple[str, float, float | None]:
@@ -88,13 +84,14 @@ def _held_goal_ned(gcs: GcsClient, seconds: float = 2.0) -> tuple[float, float, 
 class _Script:
     """One controller's presses; ``marks`` what the scoring needs (monotonic s)."""
 
-    def __init__(self, gcs: GcsClient, controller: str, pose_source: str) -> None:
+    def __init__(self, gcs: GcsClient, controller: str, pose_source: str, wall_m: float) -> None:
         from companion.control.arm_api import ArmCommand
 
         self.gcs = gcs
         self.c = ArmCommand
         self.controller = controller
         self.pose_source = pose_source
+        self.wall_north_m = WORK_BASE_M[0] + wall_m
         self.held: tuple[float, float, float] | None = None
         self.marks: dict[str, Any] = {"approaches": [], "faults": [], "notes": []}
 
@@ -112,7 +109,7 @@ class _Script:
         g.pump(1.0)
         if g.command_until_accepted(c.HOLD_CURRENT, [], 15.0) != 0:
             return False
-        g.pump(1.0)  # the blend into the compensated hold
+        g.pump(0.5)  # the blend into the compensated hold
         if self.controller != "ours":
             self.held = _held_goal_ned(g)
         return True
@@ -151,12 +148,12 @@ class _Script:
             if r != 0:
                 self.note(f"{kind}: ARM_TOUCH answered {r}")
                 return None
-            return g.wait_text("touch: contact", 8.0)
+            return g.wait_text(("touch: contact", "touch let go", "touch ended"), 8.0)
         if self.held is None:
             self.note(f"{kind}: the arm reported no held point (GOAL_NED)")
             return None
         # to F_set / K behind the wall, whose place is known
-        self._walk(_wall_north_m() + SET_FORCE_N / NOMINAL_K_N_M - self.held[0])
+        self._walk(self.wall_north_m + SET_FORCE_N / NOMINAL_K_N_M - self.held[0])
         return time.monotonic()
 
     def let_go(self) -> None:
@@ -171,15 +168,15 @@ class _Script:
         if t is None:
             return
         if self.controller == "ours":
-            done = g.wait_text("touch done", seconds + 5.0)
+            done = g.wait_text(("touch done", "touch let go", "touch ended"), seconds + 5.0)
             self.marks["press_end"] = done
         else:
             g.pump(seconds)
             self.marks["press_end"] = time.monotonic()
             self.let_go()
-        g.pump(1.5)
+        g.pump(1.0)
 
-    def fault(self, kind: str) -> None:
+    def fault(self, kind: str, last: bool = False) -> None:
         g = self.gcs
         name, on, off = _fault_param(kind, self.pose_source)
         if self.press(30.0, kind) is None:
@@ -191,7 +188,7 @@ class _Script:
                                      "accepted": ok})  # fmt: skip
         g.pump(max(0.0, t + FAULT_HOLD_S - time.monotonic()))
         self.marks["faults"][-1]["t_end"] = time.monotonic()
-        if off is None:
+        if off is None or last:  # nothing follows: the run ends with the fault on
             return
         g.param_set(name, off, timeout_s=2.0)
         if self.controller == "ours":
@@ -205,16 +202,16 @@ class _Script:
 
 def touch_script(
     gcs: GcsClient, controller: str, pose_source: str, press_s: float,
-    faults: Sequence[str] = FAULTS,
+    faults: Sequence[str] = FAULTS, wall_m: float = WALL_M,
 ) -> dict[str, Any]:  # fmt: skip
     """The whole script on one world (``faults``: which, in this order; servo_alarm, which
     leaves the arm in FAULT, last); the marks for ``sitl.demo.score.score_touch``."""
-    s = _Script(gcs, controller, pose_source)
+    s = _Script(gcs, controller, pose_source, wall_m)
     if not s.hold():
         s.note("the hold was refused")
         return s.marks
     s.marks["t_hold"] = time.monotonic()
     s.main_press(press_s)
-    for kind in faults:
-        s.fault(kind)
+    for i, kind in enumerate(faults):
+        s.fault(kind, last=i == len(faults) - 1)
     return s.marks

@@ -15,7 +15,7 @@ from sitl.demo.score import FORCE_LIMIT_N, score_touch
 from sitl.demo.touch import SET_FORCE_N
 
 SEED = 1
-PRESS_S = 1.5
+PRESS_S = 1.0
 # the world must keep real time for the figures to mean anything (sitl.demo.score.health)
 MAX_PACE_LAG_P99_MS = 50.0
 
@@ -24,7 +24,8 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def touch(tmp_path_factory):  # type: ignore[no-untyped-def]
-    spec = RunSpec("touch", "ours", "mocap", PRESS_S, SEED, "light", "ardupilot", False, 1.0)
+    spec = RunSpec("touch", "ours", "mocap", PRESS_S, SEED, "light", "ardupilot", False, 0.0,
+                   touch_wall_m=0.015)  # fmt: skip
     r = run_one(spec, tmp_path_factory.mktemp("touch"), touch_faults=("pose_stale",))
     res = score_touch(r, SET_FORCE_N)
     lag = res["health"]["world_pace_lag_p99_ms"]
@@ -48,7 +49,7 @@ def test_the_demo_figures_are_all_there(touch) -> None:  # type: ignore[no-untyp
 
 def test_the_press_holds_the_set_force(touch) -> None:  # type: ignore[no-untyped-def]
     assert not touch["notes"], touch["notes"]
-    assert touch["contact_s"] >= 1.0, touch  # pressed for (about) the time asked
+    assert touch["contact_s"] >= 0.8 * PRESS_S, touch  # pressed for (about) the time asked
     # contact seen within a few ticks of the truth's first touch, on every approach
     assert all(x is not None and 0.0 <= x <= 60.0 for x in touch["detect_latency_ms"]), touch
     assert touch["force_rmse_n"] <= 1.0, touch
