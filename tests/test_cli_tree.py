@@ -49,10 +49,13 @@ COMMAND_TREE: dict[str, tuple[str, ...]] = {
         "--fault",
         "--force",
         "--lockstep",
+        "--logs",
         "--out",
+        "--pose-source",
         "--seconds",
         "--seeds",
         "--wall-m",
+        "--wind",
     ),
     "config": (),
     "config example": (

@@ -150,6 +150,7 @@ def test_run_plan_reports_every_failed_run(monkeypatch, tmp_path):
     ("argv", "runs"),
     [
         ([], {("hold", "off"), ("hold", "thesis"), ("hold", "ours")}),  # the short default
+        (["--scenarios", "touch"], {("touch", "off"), ("touch", "thesis"), ("touch", "ours")}),
         (["--all"], None),
     ],
 )
@@ -171,7 +172,8 @@ def test_default_demo_is_the_mocap_hold_and_all_runs_every_scenario(
     err = capsys.readouterr().err
     if runs is not None:
         assert {(s.scenario, s.controller) for s in seen} == runs
-        assert "run 1/3: hold / " in err and "elapsed, about" in err and "left" in err
+        scenario = next(iter(runs))[0]
+        assert f"run 1/3: {scenario} / " in err and "elapsed, about" in err and "left" in err
     else:  # every scenario of the full set: 1 shared off + 3 sources x 2 + gust 3 + tracking 2
         assert len(seen) == 12 and {s.scenario for s in seen} == {"hold", "gust", "tracking"}
         assert {s.pose_source for s in seen if s.scenario == "hold"} >= {"mocap", "imu"}

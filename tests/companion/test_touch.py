@@ -36,6 +36,9 @@ class Rig:
         self.force_ned = (0.0, 0.0, 0.0)
         self.fresh = True
         self.link_ok = True
+        self.pose_age_s = 0.0
+        self.out_of_reach = False
+        self.alarm = False
         goal = world_from_base(self.p_base, self.pose, MOUNT, Q_FB)
         self.modes.set_goal_world(goal)
         assert self.modes.request_mode(ArmMode.HOLD_WORLD).ok
@@ -50,7 +53,8 @@ class Rig:
         ext = joint_torques_of_plate_force(G, self.p_base, th, f_base)
         cur = tuple((float(model[i]) + ext[i]) / KT for i in range(3))
         return TouchInputs(self.t, self.pose, self.fresh, self.link_ok, th, (0.0,) * 3, cur,
-                           self.p_base, G_BASE, Q_FB, MOUNT)  # type: ignore[arg-type]  # fmt: skip
+                           self.p_base, G_BASE, Q_FB, MOUNT, self.pose_age_s,
+                           self.out_of_reach)  # type: ignore[arg-type]  # fmt: skip
 
     def run(self, seconds: float, dt: float = 0.005) -> list[str]:
         ev: list[str] = []
@@ -58,16 +62,16 @@ class Rig:
             self.t += dt
             self.pose = BodyPose(self.t, self.pose.position_ned_m, self.pose.q_ned_from_frd)
             ev += self.touch.update(self.inputs())
-            self.modes.update(_mode_inputs(self.t, self.fresh, self.link_ok))
+            self.modes.update(_mode_inputs(self.t, self.fresh, self.link_ok, self.alarm))
         return ev
 
 
-def _mode_inputs(t: float, fresh: bool = True, link_ok: bool = True):  # type: ignore[no-untyped-def]
+def _mode_inputs(t: float, fresh: bool = True, link_ok: bool = True, alarm: bool = False):  # type: ignore[no-untyped-def]
     from companion.control.modes import ModeInputs
     from companion.control.trajectories import Sample
 
     return ModeInputs(t, Sample((0.0, 0.0, -0.25), (0.0,) * 3, (0.0,) * 3), (0.0, 0.0, -0.25),
-                      pose_fresh=fresh, link_ok=link_ok)  # fmt: skip
+                      pose_fresh=fresh, link_ok=link_ok, servo_alarm=alarm)  # fmt: skip
 
 
 def _start(rig: Rig, force: float = 2.0, seconds: float = 1.0) -> None:
@@ -131,7 +135,9 @@ def test_no_contact_within_the_approach_distance_stops_and_retracts() -> None:
     assert rig.modes.goal_world_ned_m == rig.start_goal and not rig.touch.active
 
 
-@pytest.mark.parametrize("fault", ["force", "drift", "stale", "link", "flicker"])
+@pytest.mark.parametrize(
+    "fault", ["force", "drift", "stale", "link", "flicker", "age", "lost", "reach", "alarm"]
+)
 def test_lets_go_on_a_fault(fault: str) -> None:
     rig = Rig()
     _start(rig, seconds=30.0)
@@ -145,21 +151,36 @@ def test_lets_go_on_a_fault(fault: str) -> None:
         rig.pose = BodyPose(rig.t, (0.0, 0.3, -3.0), rig.pose.q_ned_from_frd)
     elif fault in ("stale", "flicker"):
         rig.fresh = False
+    elif fault == "age":  # fresh for the loop (0.2 s), too old for a press (60 ms)
+        rig.pose_age_s = 0.07
+    elif fault == "lost":
+        rig.force_ned = (0.0, 0.0, 0.0)
+    elif fault == "reach":
+        rig.out_of_reach = True
+    elif fault == "alarm":
+        rig.alarm = True
     else:
         rig.link_ok = False
     before = rig.modes.last_target_m()
     if fault == "flicker":  # stale for one mode tick only: the machine still holds stale
         rig.modes.update(_mode_inputs(rig.t, False))
         rig.fresh = True
-    ev = rig.run(0.05)
+    ev = rig.run(0.2 if fault == "lost" else 0.05)
     assert not rig.touch.active, ev
     want = {"force": "above the limit", "drift": "drifted", "stale": "pose stale",
-            "link": "link lost", "flicker": "pose stale"}[fault]  # fmt: skip
+            "link": "link lost", "flicker": "pose stale", "age": "pose stale",
+            "lost": "contact lost", "reach": "out of the arm's reach",
+            "alarm": "backing off"}[fault]  # fmt: skip
     assert any(want in e for e in ev), ev
-    if fault in ("force", "drift"):
+    if fault in ("force", "drift", "lost", "reach"):
         assert rig.modes.goal_world_ned_m == rig.start_goal  # back to the held point
         assert rig.modes.mode == ArmMode.HOLD_WORLD
-    elif fault in ("stale", "flicker"):  # away from the surface in the base frame (−x: −x)
+    elif fault == "alarm":  # FAULT holding 3 cm back along the direction (base −x)
+        assert rig.modes.mode == ArmMode.FAULT
+        held = rig.modes.last_target_m()
+        assert before is not None and held is not None
+        assert held[0] == pytest.approx(before[0] - 0.03, abs=1e-3)
+    elif fault in ("stale", "flicker", "age"):  # away from the surface in the base frame
         assert rig.modes.mode == ArmMode.HOLD_BODY
         assert before is not None and rig.modes.goal_base_m is not None
         assert rig.modes.goal_base_m[0] == pytest.approx(before[0] - 0.08)
