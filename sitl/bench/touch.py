@@ -302,6 +302,59 @@ def lockstep_seeds(
         a, b = out["ours"][key], out["thesis"][key]
         if a and b and b["median"]:
             out[f"ratio_ours_to_thesis_{key}"] = a["median"] / b["median"]
+    out.update(worst_of_ours(out["ours"]))
+    return out
+
+
+def worst_of_ours(sec: dict[str, Any]) -> dict[str, Any]:
+    """Ours' worst over the seeds, the figures the Goals bound (``ours_worst_*``): detection
+    latency, force RMS error and peak, slip, the estimate's RMS error in and out of contact;
+    per fault kind the slowest fall below 0.5 N (out of reach: from the goal leaving the
+    workspace, the push's start beside it), the highest peak, whether every run retracted."""
+
+    def worst(vals: list[Any]) -> float | None:
+        v = [x for x in vals if x is not None and math.isfinite(x)]
+        return max(v) if v else None
+
+    runs = sec["runs"]
+    lat = sec["detect_latency_ms"]
+    out: dict[str, Any] = {
+        "ours_worst_detect_latency_ms": None if None in lat else worst(lat),
+        "ours_worst_force_rmse_n": worst([r.get("force_rmse_n") for r in runs]),
+        "ours_worst_force_peak_n": worst([r.get("force_peak_n") for r in runs]),
+        "ours_worst_slip_rmse_m": worst([r.get("slip_rmse_m") for r in runs]),
+        "ours_worst_estimate_in_contact_n": worst(
+            [(r.get("estimate_rmse_n") or {}).get("in_contact") for r in runs]
+        ),
+        "ours_worst_estimate_free_n": worst(
+            [(r.get("estimate_rmse_n") or {}).get("free") for r in runs]
+        ),
+    }
+    faults = sec.get("faults") or []
+    if faults:
+        kinds: dict[str, dict[str, Any]] = {}
+        for f in faults:
+            k = kinds.setdefault(f["kind"], {"below_0p5_n_ms": [], "peak_n": [], "retracted": []})
+            ms = f.get("force_below_0p5_n_after_ms")
+            if "force_below_0p5_n_after_out_of_reach_ms" in f:  # from when it was out of reach
+                ms = f["force_below_0p5_n_after_out_of_reach_ms"]
+            k["below_0p5_n_ms"].append(math.inf if ms is None else ms)
+            k["peak_n"].append(f.get("peak_n"))
+            k["retracted"].append(bool(f.get("retracted")))
+
+        def slowest(ms: list[float]) -> float | None:  # None: it never fell below 0.5 N
+            return None if math.inf in ms else max(ms)
+
+        out["ours_worst_faults"] = {
+            kind: {"below_0p5_n_ms": slowest(v["below_0p5_n_ms"]), "peak_n": worst(v["peak_n"]),
+                   "all_retracted": all(v["retracted"])}
+            for kind, v in kinds.items()
+        }  # fmt: skip
+        out["ours_worst_fault_below_0p5_n_ms"] = slowest(
+            [v for k in kinds.values() for v in k["below_0p5_n_ms"]]
+        )
+        push = [f.get("force_below_0p5_n_after_ms") for f in faults if f["kind"] == "out_of_reach"]
+        out["ours_worst_out_of_reach_from_push_ms"] = worst(push)
     return out
 
 
