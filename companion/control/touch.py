@@ -87,9 +87,12 @@ class TouchSettings:
     retract_body_m: float = 0.08
     force_filter_hz: float = 12.0
     contact_dwell_s: float = 0.01  # the force above contact_force_n this long: contact
-    # pressing, the force below contact_lost_n this long: contact lost (the drone blown away)
+    # pressing, the force below contact_lost_n this long: contact lost (the drone blown away);
+    # not in the press's first contact_settle_s (a first touch bounces: the hold's error on
+    # the autopilot's estimate is millimetres, a wall of ~3000 N/m turns that into newtons)
     contact_lost_n: float = 0.3
-    contact_lost_s: float = 0.1
+    contact_lost_s: float = 0.2
+    contact_settle_s: float = 0.5
     # the newest pose sample older than this: stale for the touch (the loop's own limit,
     # ``safety.pose_stale_s``, is 0.2 s: the estimator rides its IMU that long; a press lets
     # go sooner). 6 samples of a 100 Hz mocap, 3 of a 50 Hz LOCAL_POSITION_NED
@@ -289,7 +292,7 @@ class TouchSession:
                     self._release(why, ev, at_once=False)
                     return ev
         else:
-            if f >= s.contact_lost_n:
+            if f >= s.contact_lost_n or inp.now_s - self._t_contact < s.contact_settle_s:
                 self._below_since = None
             elif self._below_since is None:
                 self._below_since = inp.now_s

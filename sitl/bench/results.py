@@ -186,6 +186,25 @@ def _ts(key: str) -> Getter:
     return _join(*(_case(c, key, ".2f") for c in _TS_CASES))
 
 
+def _worst(key: str, fmt: str) -> Getter:
+    """A figure of ``sitl.bench.touch.worst_of_ours`` (computed from the runs when the file
+    predates it)."""
+
+    def get(d: dict[str, Any]) -> str:
+        w = {k: d[k] for k in d if k.startswith("ours_worst_")}
+        if key not in w:
+            from sitl.bench.touch import worst_of_ours
+
+            w = worst_of_ours(d["ours"])
+        return format(_num(w, key), fmt)
+
+    return get
+
+
+def _spread(way: str, key: str, fmt: str) -> Getter:
+    return lambda d: format(_num(d[way][key], "median"), fmt)
+
+
 ROWS: tuple[Row, ...] = (
     Row("scalar IK, one point", "≤ 3 µs", "kinematics",
         _unit(_f("ik_scalar_us", ".2f"), "µs"),
@@ -293,6 +312,20 @@ ROWS: tuple[Row, ...] = (
               _unit(_f("baseline_max_tick_gap_ms", ".0f"), "ms (no flood)")),
         None,
         "delta-companion bench soak --duration 300 --rate 500 --flood 5000 --json"),
+    Row("touch at 2 N, moderate wind, mocap, 20 s press: force RMS error / peak, worst of 5 seeds",
+        "≤ 0.3 N / ≤ 3 N", "touch",
+        _unit(_join(_worst("ours_worst_force_rmse_n", ".2f"),
+                    _worst("ours_worst_force_peak_n", ".2f")), "N"),
+        _unit(_join(_spread("thesis", "force_rmse_n", ".2f"),
+                    _spread("thesis", "force_peak_n", ".2f")), "N (thesis's way, median)"),
+        _x(_f("ratio_ours_to_thesis_force_rmse_n", ".2f")),
+        "delta-companion bench touch --lockstep --fault --seeds 1 2 3 4 5 --seconds 20 "
+        "--wind moderate --wall-m 0.04 --out docs/results/touch.json"),
+    Row("touch: contact seen after the first touch / slowest let-go of 5 faults × 5 seeds",
+        "≤ 20 ms / ≤ 100 ms", "touch",
+        _unit(_join(_worst("ours_worst_detect_latency_ms", ".0f"),
+                    _worst("ours_worst_fault_below_0p5_n_ms", ".0f")), "ms"),
+        None, None, "〃"),
 )  # fmt: skip
 
 

@@ -165,7 +165,9 @@ def test_lets_go_on_a_fault(fault: str) -> None:
     if fault == "flicker":  # stale for one mode tick only: the machine still holds stale
         rig.modes.update(_mode_inputs(rig.t, False))
         rig.fresh = True
-    ev = rig.run(0.2 if fault == "lost" else 0.05)
+    if fault == "lost":
+        rig.run(0.5)  # past the press's first half second, where a bounce is no loss
+    ev = rig.run(0.3 if fault == "lost" else 0.05)
     assert not rig.touch.active, ev
     want = {"force": "above the limit", "drift": "drifted", "stale": "pose stale",
             "link": "link lost", "flicker": "pose stale", "age": "pose stale",
