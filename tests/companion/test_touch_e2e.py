@@ -19,7 +19,7 @@ PRESS_S = 1.0
 # the world must keep real time for the figures to mean anything (sitl.demo.score.health)
 MAX_PACE_LAG_P99_MS = 50.0
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.world]
 
 
 @pytest.fixture(scope="module")
