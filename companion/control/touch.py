@@ -20,7 +20,8 @@ force is −F·d.
 
 Let go at once (retract, never limp, never frozen): the force above ``max_force_n``, the goal
 deeper than ``max_penetration_m`` behind the contact point, the drone more than
-``drift_limit_m`` from where the touch began, the goal out of the arm's reach, contact lost
+``drift_limit_m`` from where the touch began, the goal out of the arm's reach (for
+``out_of_reach_s``), contact lost
 while pressing, the pose stale (its newest sample older than ``pose_stale_s``: a base-frame
 retract along the direction, HOLD_BODY), the autopilot link lost (the mode machine stows), a
 servo alarm (FAULT holding: the hold point backed off along the direction), any other mode
@@ -93,6 +94,7 @@ class TouchSettings:
     contact_lost_n: float = 0.3
     contact_lost_s: float = 0.2
     contact_settle_s: float = 0.5
+    out_of_reach_s: float = 0.05  # the goal clamped to the workspace this long: out of reach
     # the newest pose sample older than this: stale for the touch (the loop's own limit,
     # ``safety.pose_stale_s``, is 0.2 s: the estimator rides its IMU that long; a press lets
     # go sooner). 6 samples of a 100 Hz mocap, 3 of a 50 Hz LOCAL_POSITION_NED
@@ -157,6 +159,7 @@ class TouchSession:
         self._d_base: Vec3 = (0.0, 0.0, -1.0)
         self._above_since: float | None = None
         self._below_since: float | None = None
+        self._reach_lost_since: float | None = None
         self.last_result = ""
 
     @property
@@ -200,6 +203,7 @@ class TouchSession:
         self._t_last = None
         self._above_since = None
         self._below_since = None
+        self._reach_lost_since = None
         self.phase = TouchPhase.TARE
         return accepted(f"touch: {force_n:g} N for {seconds:g} s along ({d[0]:.2f}, "
                         f"{d[1]:.2f}, {d[2]:.2f}) NED")  # fmt: skip
@@ -270,7 +274,13 @@ class TouchSession:
             self._release(f"touch let go: the drone drifted {drift:.3f} m "
                           f"(limit {s.drift_limit_m:g} m)", ev)  # fmt: skip
             return ev
-        if inp.out_of_reach and self.phase != TouchPhase.TARE:
+        if not inp.out_of_reach or self.phase == TouchPhase.TARE:
+            self._reach_lost_since = None
+        elif self._reach_lost_since is None:
+            self._reach_lost_since = inp.now_s
+        if self._reach_lost_since is not None and (
+            inp.now_s - self._reach_lost_since >= s.out_of_reach_s
+        ):
             self._release("touch let go: the goal is out of the arm's reach", ev)
             return ev
         if self.phase == TouchPhase.APPROACH:

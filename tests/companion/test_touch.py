@@ -167,7 +167,7 @@ def test_lets_go_on_a_fault(fault: str) -> None:
         rig.fresh = True
     if fault == "lost":
         rig.run(0.5)  # past the press's first half second, where a bounce is no loss
-    ev = rig.run(0.3 if fault == "lost" else 0.05)
+    ev = rig.run(0.3 if fault == "lost" else 0.1 if fault == "reach" else 0.05)
     assert not rig.touch.active, ev
     want = {"force": "above the limit", "drift": "drifted", "stale": "pose stale",
             "link": "link lost", "flicker": "pose stale", "age": "pose stale",
