@@ -48,6 +48,7 @@ COMMAND_TREE: dict[str, tuple[str, ...]] = {
     "bench touch": (
         "--fault",
         "--force",
+        "--json",
         "--lockstep",
         "--logs",
         "--out",

@@ -44,7 +44,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from sitl.bench.results import add_out_option, write_out
+from sitl.bench.results import add_output_options, write_out
 from sitl.harness import (
     ARM_COMPID,
     GcsClient,
@@ -368,7 +368,7 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         help="faults during a press on the first seed: the force limit exceeded (and, with "
         "--lockstep, the pose stale and the autopilot link lost)",
     )  # fmt: skip
-    add_out_option(p)
+    add_output_options(p)  # the result is JSON on stdout either way
     p.add_argument(
         "--logs",
         type=Path,
