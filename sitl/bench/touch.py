@@ -365,8 +365,9 @@ def _add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wall-m", type=float, default=0.025, help="wall north of home (m)")
     p.add_argument(
         "--fault", action="store_true",
-        help="faults during a press on the first seed: the force limit exceeded (and, with "
-        "--lockstep, the pose stale and the autopilot link lost)",
+        help="faults during a press: the force limit exceeded on the first seed; with "
+        "--lockstep also the pose stale, the link lost, a servo alarm and the drone pushed out "
+        "of reach, each on every seed for ours and on the first for the baselines",
     )  # fmt: skip
     add_output_options(p)  # the result is JSON on stdout either way
     p.add_argument(
