@@ -90,7 +90,7 @@ def register_demo(subparsers: Subparsers) -> None:
         help="comma-separated, from: tracking, fk_vs_truth, hold_world, hold_world_autopilot, "
         "hold_world_imu_only, hold_world_gust_step, touch (default: hold_world, the three "
         "controllers holding a world point on mocap-grade pose; touch: the plate pressed on a "
-        "wall at 2 N, then one press per fault, about 4 min, not in --all)",
+        "wall at 2 N, then one press per fault, about 4 min in all, not in --all)",
     )
     d.add_argument(
         "--all",

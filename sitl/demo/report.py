@@ -150,10 +150,10 @@ def print_touch(t: dict[str, Any]) -> None:
     ctls = ("off", "thesis", "ours")
     print(f"\n4. Touch: the plate pressed on a wall at {t['set_force_n']:g} N "
           f"({t['pose_source']} pose; {t['wall']})")  # fmt: skip
-    print(f"   {'':<34}" + "".join(f"{c:>16}" for c in ctls))
+    print(f"   {'':<44}" + "".join(f"{c:>18}" for c in ctls))
 
     def row(label: str, vals: list[str]) -> None:
-        print(f"   {label:<34}" + "".join(f"{v:>16}" for v in vals))
+        print(f"   {label:<44}" + "".join(f"{v:>18}" for v in vals))
 
     row("contact detected after (ms)", [
         " ".join(_cell(x, "{:.0f}") for x in t[c]["detect_latency_ms"]) or "—" for c in ctls
