@@ -49,11 +49,15 @@ COMMAND_TREE: dict[str, tuple[str, ...]] = {
     "bench touch": (
         "--fault",
         "--force",
+        "--json",
         "--lockstep",
+        "--logs",
         "--out",
+        "--pose-source",
         "--seconds",
         "--seeds",
         "--wall-m",
+        "--wind",
     ),
     "config": (),
     "config example": (

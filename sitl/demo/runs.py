@@ -7,6 +7,7 @@ import contextlib
 import json
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,10 @@ ALL_SCENARIOS = (
     "hold_world_gust_step",
 )
 DEFAULT_SCENARIOS = ("hold_world",)  # three runs (off, thesis, ours); --all for the rest
+# on request only (--scenarios touch): three runs of about 70 s each (``sitl.demo.touch``)
+TOUCH_SCENARIOS = ("touch",)
+SCENARIOS = ALL_SCENARIOS + TOUCH_SCENARIOS
+TOUCH_EXTRA_S = 75.0  # the touch script beyond its press: holds, approaches, four faults
 GUST_STEP_M_S = 5.0  # the gust step: the mean wind's speed up by this, a third into the hold
 
 
@@ -56,7 +61,7 @@ class DemoError(HarnessError):
 
 @dataclass(frozen=True, slots=True)
 class RunSpec:
-    scenario: str  # tracking | hold
+    scenario: str  # tracking | hold | gust | touch
     controller: str  # off | thesis | ours
     pose_source: str  # mocap | autopilot | imu
     duration_s: float
@@ -65,6 +70,7 @@ class RunSpec:
     flavor: str
     calib_error: bool = False
     settle_s: float = 2.5
+    touch_wall_m: float = 0.04  # touch: the wall north of the held plate (sitl.demo.touch)
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,6 +85,7 @@ class RunResult:
     t_hold: float | None = None  # when HOLD_CURRENT was acknowledged (monotonic s)
     world_status: dict[str, Any] | None = None  # the world's exit line (pace error)
     t_step: float | None = None  # gust step: when the wind stepped (monotonic s)
+    touch: dict[str, Any] | None = None  # the touch script's marks (sitl.demo.touch)
 
 
 # ------------------------------------------------------------------------------ one run
@@ -146,6 +153,7 @@ def run_one(
     cancel: Any = None,
     cpu_cap: Any = None,
     cpu_cap_after_s: float | None = None,
+    touch_faults: Sequence[str] | None = None,
 ) -> RunResult:
     """One world + one companion + the GCS script; returns the logs to score.
 
@@ -155,7 +163,8 @@ def run_one(
     ``threading.Event``): once set, the run ends within 0.2 s and its processes are stopped.
     ``cpu_cap`` (a :class:`sitl.cpu_cap.CpuCap`): the companion capped by it once its arm's
     heartbeat is in (its start-up uncapped), or with ``cpu_cap_after_s`` (a hold) that many
-    seconds into the scored stretch: before it, the same run's uncapped baseline."""
+    seconds into the scored stretch: before it, the same run's uncapped baseline.
+    ``touch_faults``: the touch scenario's faults (default all, ``sitl.demo.touch.FAULTS``)."""
     from companion.control.arm_api import ArmCommand, ArmMode, GoalFrame, TrajectoryKind
 
     folder = out / f"{spec.scenario}-{spec.pose_source}-{spec.controller}"
@@ -166,6 +175,11 @@ def run_one(
     env = dict(os.environ, MAVLINK20="1")
     env.setdefault("HOME", str(folder))
     total = spec.settle_s + spec.duration_s + 6.0
+    touching = spec.scenario == "touch"
+    if touching:
+        from .touch import wall_spec
+
+        total += TOUCH_EXTRA_S
     wargs = world_args(
         seed=spec.seed,
         duration_s=total + 20.0,
@@ -173,9 +187,13 @@ def run_one(
         flavor=spec.flavor,
         truth_log=truth,
         mocap_hz=100 if spec.pose_source == "mocap" else None,
+        surfaces=[wall_spec(spec.seed, spec.touch_wall_m)] if touching else (),
+        truth_rate_hz=200.0 if touching else None,
+        imu=not touching,  # the touch's pose sources use no external IMU
     )
     t_hold: float | None = None
     t_step: float | None = None
+    marks: dict[str, Any] | None = None
     acks: dict[str, int] = {}
     summary: dict[str, Any] = {}
     gate = start_gate if start_gate is not None else contextlib.nullcontext()
@@ -205,7 +223,18 @@ def run_one(
                 cpu_cap.add(comp.pid)
             gcs.pump(0.5)
         c = ArmCommand
-        if spec.scenario == "tracking":
+        if touching:
+            from .touch import touch_script
+
+            gcs.pump(spec.settle_s)
+            t0 = time.monotonic()
+            kw: dict[str, Any] = {"wall_m": spec.touch_wall_m}
+            if touch_faults is not None:
+                kw["faults"] = touch_faults
+            marks = touch_script(gcs, spec.controller, spec.pose_source, spec.duration_s, **kw)
+            t_hold = marks.get("t_hold")
+            t1 = time.monotonic()
+        elif spec.scenario == "tracking":
             gcs.pump(spec.settle_s)  # scored over the same stretch of wind as the holds
             acks["trajectory"] = gcs.command(
                 c.TRAJECTORY, [1, float(TrajectoryKind.SINUSOID), 0.0, 1.0]
@@ -262,4 +291,5 @@ def run_one(
         t_hold,
         world_status(folder),
         t_step,
+        marks,
     )
