@@ -17,6 +17,7 @@ COMMAND_TREE: dict[str, tuple[str, ...]] = {
     "bench imu-hold": (
         "--config",
         "--duration-s",
+        "--gust-step",
         "--hold-s",
         "--imu-crossover-hz",
         "--imu-crossover-vertical-hz",
@@ -48,11 +49,15 @@ COMMAND_TREE: dict[str, tuple[str, ...]] = {
     "bench touch": (
         "--fault",
         "--force",
+        "--json",
         "--lockstep",
+        "--logs",
         "--out",
+        "--pose-source",
         "--seconds",
         "--seeds",
         "--wall-m",
+        "--wind",
     ),
     "bench tune": (
         "--duration-s",

@@ -147,36 +147,17 @@ def crc16(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
     return _fastcrc16.umts(bytes(data), crc)  # type: ignore[no-any-return]
 
 
+_HEADER_TAIL = b"\xff\xff\xfd"  # the header's FF FF FD, stuffed where it recurs in a body
+
+
 def stuff(body: bytes) -> bytes:
     """Insert an FD after every FF FF FD in INST..PARAMS (the header bytes precede them)."""
-    if b"\xff\xff\xfd" not in body:
-        return bytes(body)
-    out = bytearray()
-    i = 0
-    n = len(body)
-    while i < n:
-        out.append(body[i])
-        if body[i] == 0xFD and i >= 2 and body[i - 1] == 0xFF and body[i - 2] == 0xFF:
-            out.append(0xFD)
-        i += 1
-    return bytes(out)
+    return bytes(body).replace(_HEADER_TAIL, _HEADER_TAIL + b"\xfd")
 
 
 def unstuff(body: bytes) -> bytes:
     """Remove the FD that follows every FF FF FD (inverse of ``stuff``)."""
-    if b"\xff\xff\xfd\xfd" not in body:
-        return bytes(body)
-    out = bytearray()
-    i = 0
-    n = len(body)
-    while i < n:
-        b = body[i]
-        out.append(b)
-        if b == 0xFD and len(out) >= 3 and out[-2] == 0xFF and out[-3] == 0xFF:
-            if i + 1 < n and body[i + 1] == 0xFD:
-                i += 1  # skip the stuffing byte
-        i += 1
-    return bytes(out)
+    return bytes(body).replace(_HEADER_TAIL + b"\xfd", _HEADER_TAIL)
 
 
 @dataclass(frozen=True, slots=True)
@@ -316,6 +297,34 @@ class StreamParser:
                 return _finish(frame[4], frame[7:-2])
             except ProtocolError as e:
                 return CorruptFrame(frame[4], str(e))
+
+    def pop_statuses(self, ids: Sequence[int], length: int) -> list[tuple[int, bytes]] | None:
+        """The status packets of ``ids``, in that order, each with ``length`` parameter bytes
+        (a SYNC_READ's replies), when the buffer starts with exactly them, CRCs right and
+        nothing stuffed: [(error byte, params)], consumed. Else None and nothing consumed
+        (:meth:`pop` then sorts out what is there)."""
+        buf = self._buf
+        size = 11 + length
+        if len(buf) < size * len(ids):
+            return None
+        out = []
+        off = 0
+        n_field = length + 4
+        for sid in ids:
+            if (
+                buf[off : off + 4] != HEADER
+                or buf[off + 4] != sid
+                or buf[off + 5] | (buf[off + 6] << 8) != n_field
+                or buf[off + 7] != STATUS_INSTRUCTION
+            ):
+                return None
+            frame = bytes(buf[off : off + size])
+            if crc16(frame[:-2]) != frame[-2] | (frame[-1] << 8) or b"\xff\xff\xfd" in frame[7:-2]:
+                return None
+            out.append((frame[8], frame[9:-2]))
+            off += size
+        del buf[:off]
+        return out
 
 
 # ---- little-endian helpers -------------------------------------------------------------

@@ -34,7 +34,8 @@ import time
 from collections import deque
 from typing import Any
 
-from sitl.bench.results import add_out_option, write_out
+from companion.cli import float_in
+from sitl.bench.results import add_output_options, report
 
 __all__ = ["register", "run_bench", "MinRttEstimator", "CASES"]
 
@@ -172,28 +173,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p = subparsers.add_parser(
         "timesync", help="TIMESYNC sample-age error vs the simulator's truth clock, vs min-RTT"
     )
-    p.add_argument("--json", action="store_true")
-    add_out_option(p)
-    p.add_argument("--duration", type=float, default=20.0, help="s measured per case")
+    add_output_options(p)
     p.add_argument(
-        "--warmup", type=float, default=5.0, help="s after the autopilot is found, not measured"
+        "--duration", type=float_in(1.0, 600.0), default=20.0, help="s measured per case"
+    )
+    p.add_argument(
+        "--warmup",
+        type=float_in(0.0, 600.0),
+        default=5.0,
+        help="s after the autopilot is found, not measured",
     )
     p.set_defaults(handler=_handler)
 
 
 def _handler(args: argparse.Namespace) -> int:
-    if not 1.0 <= args.duration <= 600.0:
-        print("delta-companion: --duration must be in [1, 600] s", file=sys.stderr)
-        return 2
-    if not 0.0 <= args.warmup <= 600.0:
-        print("delta-companion: --warmup must be in [0, 600] s", file=sys.stderr)
-        return 2
     r = run_bench(duration_s=args.duration, warmup_s=args.warmup)
-    write_out(args, r)
-    if args.json:
-        print(json.dumps(r, indent=2))
-    else:
-        for name, c in r["cases"].items():
-            print(f"{name:16s} " + " ".join(f"{k}={v}" for k, v in c.items()))
-        print(f"goals_met {r['goals_met']}")
-    return 0
+    return report(args, r, text=_text)
+
+
+def _text(r: dict[str, Any]) -> list[str]:
+    """One line per case (its figures as key=value), then whether the goals were met."""
+    cases = [
+        f"{name:16s} " + " ".join(f"{k}={v}" for k, v in c.items())
+        for name, c in r["cases"].items()
+    ]
+    return [*cases, f"goals_met {r['goals_met']}"]

@@ -161,8 +161,9 @@ def hold_part(
                 row["errors"][f"tune-{c}"] = str(e)
 
         plan = [
-            RunSpec("hold", c, src, duration_s, seed, wind, "ardupilot", False, settle_s, seed,
-                    gains, tuned.get(c, "") if gains == "tuned" else "")
+            RunSpec("hold", c, src, duration_s, seed, wind, "ardupilot", False, settle_s,
+                    servo_draw=seed, gains=gains,
+                    tuned_config=tuned.get(c, "") if gains == "tuned" else "")
             for c, src, gains in [("off", OFF_POSE_SOURCE, "factory")]
             + [(c, "mocap", "factory") for c in CONTROLLERS]
             + [(c, "mocap", "tuned") for c in CONTROLLERS if c in tuned]
@@ -212,7 +213,7 @@ def robust_part(
         cfg = json.dumps(config_extra(source[c]))
         plan = [
             RunSpec("hold", c, "mocap", duration_s, seed, wind, "ardupilot", False, settle_s,
-                    seed, "tuned", cfg)
+                    servo_draw=seed, gains="tuned", tuned_config=cfg)
             for seed in seeds
         ]  # fmt: skip
         results: dict[str, Any] = {}

@@ -9,6 +9,7 @@ import pytest
 
 
 @pytest.mark.slow
+@pytest.mark.world
 def test_demo_json_contract_and_hold_world(tmp_path):
     env = dict(os.environ, HOME=str(tmp_path), MAVLINK20="1")
     r = subprocess.run(
@@ -150,6 +151,7 @@ def test_run_plan_reports_every_failed_run(monkeypatch, tmp_path):
     ("argv", "runs"),
     [
         ([], {("hold", "off"), ("hold", "thesis"), ("hold", "ours")}),  # the short default
+        (["--scenarios", "touch"], {("touch", "off"), ("touch", "thesis"), ("touch", "ours")}),
         (["--all"], None),
         (["--gains", "both"], None),
     ],
@@ -195,7 +197,8 @@ def test_default_demo_is_the_mocap_hold_and_all_runs_every_scenario(
         assert len(seen) == 5  # the factory three and the two tuned
     elif runs is not None:
         assert {(s.scenario, s.controller) for s in seen} == runs
-        assert "run 1/3: hold / " in err and "elapsed, about" in err and "left" in err
+        scenario = next(iter(runs))[0]
+        assert f"run 1/3: {scenario} / " in err and "elapsed, about" in err and "left" in err
     else:  # every scenario of the full set: 1 shared off + 3 sources x 2 + gust 3 + tracking 2
         assert len(seen) == 12 and {s.scenario for s in seen} == {"hold", "gust", "tracking"}
         assert {s.pose_source for s in seen if s.scenario == "hold"} >= {"mocap", "imu"}
