@@ -200,74 +200,36 @@ def run_demo(
         ("hold_world_imu_only", "imu"),
     ]
     plan: list[RunSpec] = []
+
+    def runs(scn: str, ctls: tuple[str, ...], src: str, calib: bool = False, **kw: Any) -> None:
+        plan.extend(RunSpec(scn, c, src, duration_s, seed, wind, flavor, calib, imu_settle_s,
+                            servo_draw=draw, **kw) for c in ctls)  # fmt: skip
+
     wanted_holds = [(name, src) for name, src in holds if name in scenarios]
     if wanted_holds:
         # "off" uses no pose at all (its base-frame goal is frozen when the hold begins), so
         # one run of it serves every pose source's table. Every hold run waits the IMU
         # filter's settling time (its high-pass and gyro bias must settle before it is used)
         # so that all of them are scored over the same stretch of the seeded wind.
-        plan.append(
-            RunSpec("hold", "off", OFF_POSE_SOURCE, duration_s, seed, wind, flavor, False,
-                    imu_settle_s, servo_draw=draw)
-        )  # fmt: skip
+        runs("hold", ("off",), OFF_POSE_SOURCE)
         for name, src in reversed(wanted_holds):  # the IMU runs (slowest start) first
-            if name == "hold_world" and gains == "tuned":
-                continue
-            plan += [
-                RunSpec(
-                    "hold",
-                    c,
-                    src,
-                    duration_s,
-                    seed,
-                    wind,
-                    flavor,
-                    False,
-                    imu_settle_s,
-                    servo_draw=draw,
-                )
-                for c in ("thesis", "ours")
-            ]
+            if not (name == "hold_world" and gains == "tuned"):
+                runs("hold", ("thesis", "ours"), src)
     if "hold_world_gust_step" in scenarios:
-        plan += [
-            RunSpec(
-                "gust",
-                c,
-                "mocap",
-                duration_s,
-                seed,
-                wind,
-                flavor,
-                False,
-                imu_settle_s,
-                servo_draw=draw,
-            )
-            for c in ("off", "thesis", "ours")
-        ]
+        runs("gust", ("off", "thesis", "ours"), "mocap")
     factory_tracking = "fk_vs_truth" in scenarios or ("tracking" in scenarios and gains != "tuned")
     if factory_tracking:
-        plan += [
-            RunSpec("tracking", c, "autopilot", duration_s, seed, wind, flavor, True,
-                    imu_settle_s, servo_draw=draw)
-            for c in ("thesis", "ours")
-        ]  # fmt: skip
+        runs("tracking", ("thesis", "ours"), "autopilot", True)
     for scn, src, name, calib in (
         ("hold", "mocap", "hold_world", False),
         ("tracking", "autopilot", "tracking", True),
     ):
         if want_tuned and name in scenarios:
-            plan += [
-                RunSpec(scn, c, src, duration_s, seed, wind, flavor, calib, imu_settle_s,
-                        servo_draw=draw, gains="tuned", tuned_config=tuned_cfg[c])
-                for c in ("thesis", "ours")
-            ]  # fmt: skip
+            for c in ("thesis", "ours"):
+                runs(scn, (c,), src, calib, gains="tuned", tuned_config=tuned_cfg[c])
     touch_src = "mocap"  # the touch's goals are on the mocap pose
     if "touch" in scenarios:
-        plan += [
-            RunSpec("touch", c, touch_src, duration_s, seed, wind, flavor, False, imu_settle_s,
-                    servo_draw=draw)
-            for c in ("off", "thesis", "ours")
-        ]  # fmt: skip
+        runs("touch", ("off", "thesis", "ours"), touch_src)
     companion: dict[str, Any] = {}
     if foxglove is not None:
         companion["foxglove"] = foxglove
