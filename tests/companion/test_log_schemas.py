@@ -76,7 +76,9 @@ def test_every_message_of_a_run_through_every_mode_is_valid(all_modes_run, tmp_p
     print(json.dumps({"valid_total": counts}))  # the figure (pytest -s)
     assert set(modes) == set(MODES), modes
     assert not errors, (errors, counts)
-    assert set(counts) == set(schemas.SCHEMA_NAMES)  # every schema, the arm's scene included
+    # every schema, the arm's scene included, but a touch's own (this run presses nothing:
+    # tests/companion/test_touch_e2e.py checks the messages of a real press)
+    assert set(counts) == set(schemas.SCHEMA_NAMES) - {"delta.Touch"}
     for name, data in carried.items():
         assert json.loads(data) == schemas.schema(name), name  # the published schema itself
     # log levels mean something: the fault is an ERROR, a mode change INFO

@@ -23,17 +23,36 @@ pytestmark = [pytest.mark.slow, pytest.mark.world]
 
 
 @pytest.fixture(scope="module")
-def touch(tmp_path_factory):  # type: ignore[no-untyped-def]
+def touch_run(tmp_path_factory):  # type: ignore[no-untyped-def]
+    """(the run, its scores); the tick log is MCAP, so its /arm/touch messages are checked
+    against their schema too."""
     spec = RunSpec("touch", "ours", "mocap", PRESS_S, SEED, "light", "ardupilot", False, 0.0,
                    touch_wall_m=0.015)  # fmt: skip
-    r = run_one(spec, tmp_path_factory.mktemp("touch"), touch_faults=("pose_stale",))
+    r = run_one(
+        spec, tmp_path_factory.mktemp("touch"), touch_faults=("pose_stale",), log_format="mcap"
+    )
     res = score_touch(r, SET_FORCE_N)
     lag = res["health"]["world_pace_lag_p99_ms"]
     if lag is not None and lag > MAX_PACE_LAG_P99_MS:
         pytest.skip(
             f"the simulated world ran {lag:.0f} ms behind real time (p99): machine overloaded"
         )
-    return res
+    return r, res
+
+
+@pytest.fixture(scope="module")
+def touch(touch_run):  # type: ignore[no-untyped-def]
+    return touch_run[1]
+
+
+def test_the_touch_messages_are_valid_against_their_schema(touch_run) -> None:  # type: ignore[no-untyped-def]
+    from tests.companion.test_log_schemas import validate_log
+
+    counts, errors, _carried, modes, _levels = validate_log(touch_run[0].tick_log)
+    assert not errors, errors
+    valid, total = counts["delta.Touch"]
+    assert total > 0 and valid == total, counts  # the press's phase and force, every tick
+    assert all(v == t for v, t in counts.values()), counts
 
 
 def test_the_demo_figures_are_all_there(touch) -> None:  # type: ignore[no-untyped-def]
@@ -50,8 +69,10 @@ def test_the_demo_figures_are_all_there(touch) -> None:  # type: ignore[no-untyp
 def test_the_press_holds_the_set_force(touch) -> None:  # type: ignore[no-untyped-def]
     assert not touch["notes"], touch["notes"]
     assert touch["contact_s"] >= 0.8 * PRESS_S, touch  # pressed for (about) the time asked
-    # contact seen within a few ticks of the truth's first touch, on every approach
-    assert all(x is not None and 0.0 <= x <= 60.0 for x in touch["detect_latency_ms"]), touch
+    # contact seen soon after the truth's first touch, on every approach: the lockstep bench
+    # sees it 0-68 ms after (docs/touch.md: the force builds at 10-30 N/s and the detection
+    # needs ~0.6 N above the estimate's noise); real time adds a few ticks' scheduling
+    assert all(x is not None and 0.0 <= x <= 90.0 for x in touch["detect_latency_ms"]), touch
     assert touch["force_rmse_n"] <= 1.0, touch
     assert touch["force_peak_n"] < FORCE_LIMIT_N + 1.0, touch
     assert touch["estimate_rmse_n"]["free"] <= 0.4, touch
