@@ -85,9 +85,11 @@ class SitlProcess:
         if spec.name == "ardupilot-sitl":
             self.gcs_url = "tcp:127.0.0.1:5760"
             self.companion_url = "tcp:127.0.0.1:5762"
+            self.truth_url = "tcp:127.0.0.1:5763"  # SERIAL2: SIM_STATE for sitl.real.wall
         else:
             self.gcs_url = "udpin:127.0.0.1:14550"
             self.companion_url = "udpin:127.0.0.1:14540"
+            self.truth_url = ""
 
     def start(self) -> SitlProcess:
         why = check(self.spec)

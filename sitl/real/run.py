@@ -6,10 +6,11 @@ pty in its own process (``sitl.real.servos``), the companion (``delta-companion 
 SITL's companion link with the autopilot's estimate as its pose; then, as a ground station
 on the SITL's GCS link: arm and take off to 5 m (ArduPilot: in 5 ± 1 m/s wind re-drawn
 every 1–2 s), the arm to its work point (HOLD_BODY), HOLD_CURRENT (hold-world) for
-``--hold`` s, stow, land. Then the hold is scored against the SITL's own truth
-(``sitl.real.score``), the FC clock mapped on the host's through this ground station's
-TIMESYNC exchanges. A table (or with ``--json`` one JSON line) on stdout; bad options: one
-line on stderr, exit 2; a failed flight: exit 1.
+``--hold`` s; with ``--touch S`` (ArduPilot) then a press against a wall simulated beside the
+servo chain in the SITL's live truth (``sitl.real.press``); stow, land. Then the hold is
+scored against the SITL's own truth (``sitl.real.score``), the FC clock mapped on the host's
+through this ground station's TIMESYNC exchanges. A table (or with ``--json`` one JSON
+line) on stdout; bad options: one line on stderr, exit 2; a failed flight: exit 1.
 """
 
 from __future__ import annotations
@@ -40,6 +41,9 @@ from .netns import NetnsError, in_private_netns, netns_argv
 __all__ = ["main", "fly", "build_parser"]
 
 TAKEOFF_ALT_M = 5.0
+# the touch: a wall this far beyond the held plate, of the simulated demo wall's make
+WALL_AHEAD_M = 0.025
+WALL = {"stiffness_n_m": 3000.0, "damping_n_s_m": 20.0, "friction": 0.6}
 POSE_STALE_FLAG = 32
 
 
@@ -140,6 +144,8 @@ def fly(
     wind: bool,
     controller: str = "ours",
     progress: Any = None,
+    touch_s: float = 0.0,
+    touch_force_n: float = 2.0,
 ) -> dict[str, Any]:
     """One flight (see the module docstring); the summary dict."""
     from .clock import fit_clock
@@ -174,8 +180,10 @@ def fly(
         say(f"starting {autopilot} …")
         sitl.start()
         env = dict(os.environ, MAVLINK20="1")
+        truth_url = ["--truth-url", sitl.truth_url] if touch_s > 0 else []
         servos = subprocess.Popen(
-            [sys.executable, "-m", "sitl.real.servos", str(theta_csv)], stdout=subprocess.PIPE,
+            [sys.executable, "-m", "sitl.real.servos", str(theta_csv), *truth_url],
+            stdout=subprocess.PIPE, stdin=subprocess.PIPE if truth_url else subprocess.DEVNULL,
             stderr=(out / "servos.err").open("w"), text=True, env=env, start_new_session=True,
         )  # fmt: skip
         assert servos.stdout is not None
@@ -224,6 +232,15 @@ def fly(
         say(f"holding the world point for {hold_s:.0f} s …")
         gcs.pump(hold_s + 1.0)
         t_end = time.monotonic()
+        if touch_s > 0:
+            from .press import press
+
+            say(f"touch: {touch_force_n:g} N against a wall {WALL_AHEAD_M * 100:g} cm ahead "
+                f"for {touch_s:g} s …")  # fmt: skip
+            summary["touch"] = press(
+                gcs, servos, force_n=touch_force_n, seconds=touch_s, ahead_m=WALL_AHEAD_M,
+                wall=dict(WALL), arm_compid=ARM_COMPID,
+            )  # fmt: skip
         gcs.wind = None
         gcs.command(ARM_COMPID, ArmCommand.SET_MODE, [float(ArmMode.STOWED)])
         gcs.pump(2.0)
@@ -293,9 +310,33 @@ def fly(
         "within_50ms": all(v <= 50.0 for v in lat),
     }
     summary["truth"] = {"file": str(truth_file), "source": truth.source}
+    if "touch" in summary:
+        summary["touch"].update(_score_touch(summary["touch"], theta_csv, tick_files[-1],
+                                             truth, clock, touch_force_n))  # fmt: skip
     summary["elapsed_s"] = time.monotonic() - t_start
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _score_touch(
+    touch: dict[str, Any], theta_csv: Path, tick_file: Path, truth: Any, clock: Any,
+    force_n: float,
+) -> dict[str, Any]:  # fmt: skip
+    """The press's figures (``sitl.real.press``) and how far the live truth the wall was
+    placed in strayed from the dataflash log's (SIM2), over the touch, about its mean."""
+    from .press import read_events, score_press
+    from .servos import read_contact
+
+    c = read_contact(theta_csv)
+    res = score_press(c, force_n, touch["wall"]["direction_ned"], read_events(tick_file))
+    live = np.isfinite(c["drone_n"]) & (c["t_s"] >= touch["t_sent_s"])
+    if live.sum() > 10:
+        p_sim2, _ = truth.at(clock.to_fc(c["t_s"][live]))
+        p_live = np.stack([c["drone_n"], c["drone_e"], c["drone_d"]], axis=1)[live]
+        diff = p_live - p_sim2
+        diff -= diff.mean(axis=0)
+        res["live_truth_rmse_m"] = [float(v) for v in np.sqrt(np.mean(diff * diff, axis=0))]
+    return res
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -314,6 +355,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="folder for the logs and summary.json (default: a new folder "
         "$XDG_STATE_HOME/delta-companion/real-<time>, ~/.local/state unless set; printed)",
     )
+    p.add_argument("--touch", type=float, default=0.0, metavar="S",
+                   help="ArduPilot: after the hold, press a wall simulated in the SITL's live "
+                   "truth for S s (0: no touch; 1–120)")  # fmt: skip
+    p.add_argument("--touch-force", type=float, default=2.0, help="set force (N) of --touch")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.add_argument("--json", action="store_true", help="print the JSON summary only")
     return p
@@ -327,6 +372,13 @@ def main(argv: list[str] | None = None) -> int:
         argv += ["--out", args.out]
     if not 5.0 <= args.hold <= 900.0:
         print("sitl.real: --hold must be in [5, 900] s", file=sys.stderr)
+        return 2
+    if args.touch and not (1.0 <= args.touch <= 120.0 and args.autopilot == "ardupilot-sitl"):
+        print("sitl.real: --touch must be in [1, 120] s, on ardupilot-sitl (its SIM_STATE "
+              "truth places the wall)", file=sys.stderr)  # fmt: skip
+        return 2
+    if not 0.5 <= args.touch_force <= 5.0:
+        print("sitl.real: --touch-force must be in [0.5, 5] N", file=sys.stderr)
         return 2
     spec = ap.spec_from_env(args.autopilot)
     var = "DELTA_ARDUPILOT_BIN" if args.autopilot == "ardupilot-sitl" else "DELTA_PX4_DIR"
@@ -353,6 +405,7 @@ def main(argv: list[str] | None = None) -> int:
         s = fly(
             args.autopilot, Path(args.out).resolve(), hold_s=args.hold, seed=args.seed,
             wind=not args.no_wind, controller=args.controller, progress=progress,
+            touch_s=args.touch, touch_force_n=args.touch_force,
         )  # fmt: skip
     except Exception as e:  # noqa: BLE001 - one line, the logs say the rest
         print(f"sitl.real: {type(e).__name__}: {e}", file=sys.stderr)
