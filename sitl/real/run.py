@@ -237,10 +237,13 @@ def fly(
 
             say(f"touch: {touch_force_n:g} N against a wall {WALL_AHEAD_M * 100:g} cm ahead "
                 f"for {touch_s:g} s …")  # fmt: skip
-            summary["touch"] = press(
-                gcs, servos, force_n=touch_force_n, seconds=touch_s, ahead_m=WALL_AHEAD_M,
-                wall=dict(WALL), arm_compid=ARM_COMPID,
-            )  # fmt: skip
+            try:  # a failed touch is reported beside the hold's figures, not instead of them
+                summary["touch"] = press(
+                    gcs, servos, force_n=touch_force_n, seconds=touch_s, ahead_m=WALL_AHEAD_M,
+                    wall=dict(WALL), arm_compid=ARM_COMPID,
+                )  # fmt: skip
+            except Exception as e:  # noqa: BLE001
+                summary["touch"] = {"error": f"{type(e).__name__}: {e}"}
         gcs.wind = None
         gcs.command(ARM_COMPID, ArmCommand.SET_MODE, [float(ArmMode.STOWED)])
         gcs.pump(2.0)
@@ -310,7 +313,7 @@ def fly(
         "within_50ms": all(v <= 50.0 for v in lat),
     }
     summary["truth"] = {"file": str(truth_file), "source": truth.source}
-    if "touch" in summary:
+    if "wall" in summary.get("touch", {}):
         summary["touch"].update(_score_touch(summary["touch"], theta_csv, tick_files[-1],
                                              truth, clock, touch_force_n))  # fmt: skip
     summary["elapsed_s"] = time.monotonic() - t_start
@@ -444,3 +447,12 @@ def print_table(s: dict[str, Any]) -> None:
     print(f"ticks {t['ticks']}, stale {t['stale_ticks']}, clamped {t['clamped_fraction']:.1%}; "
           f"arm commands {a['acked']}/{a['n']} acked, max {a['latency_max_ms']:.1f} ms; "
           f"FC clock {c['rate_error_ppm']:+.0f} ppm vs host")  # fmt: skip
+    if "touch" in s:
+        tc = s["touch"]
+        if "error" in tc or "force_rmse_n" not in tc:
+            print(f"touch: {tc.get('error') or tc.get('end_text') or 'no press scored'}")
+        else:
+            print(f"touch {tc['set_force_n']:g} N: contact detected after "
+                  f"{tc['detect_latency_ms'] or float('nan'):.0f} ms, force RMS error "
+                  f"{tc['force_rmse_n']:.2f} N, peak {tc['force_peak_n']:.2f} N over "
+                  f"{tc['press_s']:.1f} s, slip {tc['slip_rmse_m'] * 1e3:.1f} mm RMS")  # fmt: skip
