@@ -260,6 +260,11 @@ class AutopilotState:
 
     def request_rates(self, now: float) -> None:
         for r in self.rates.values():
+            if r.state == "gave_up" and r.measured_hz(now) >= 0.5 * r.ask_hz:
+                # it came after all: ArduPilot accepts LOCAL_POSITION_NED's interval at boot
+                # but sends none until its EKF has an origin, tens of seconds later
+                r.state, r.reported = "asking", False
+                r.last_request_s = min(r.last_request_s, now - 3.0)  # said below, at once
             if r.state != "asking":
                 continue
             # over the time since the last request when shorter than 2 s: a stream that

@@ -496,3 +496,28 @@ def test_tcp_waits_for_an_autopilot_that_listens_later(caplog):
         served.set()
         conn.close()
         th.join(5)
+
+
+def test_a_stream_that_comes_after_the_requests_gave_up_is_ok_again(caplog):
+    """ArduPilot accepts LOCAL_POSITION_NED's interval at boot but sends none until its EKF
+    has an origin (tens of seconds later): the requests give up (one warning), and once the
+    stream arrives it is "ok" again and its rate is said once, not left as "gave_up"."""
+    from drivers.mavlink.autopilot import MSG_IDS, AutopilotState
+
+    t = [0.0]
+    st = AutopilotState({"LOCAL_POSITION_NED": 50}, clock=lambda: t[0],
+                        send=lambda *_a: None, autopilot_system_id=1)  # fmt: skip
+    st.component_id = 1
+    for k in range(100):  # 10 s of nothing
+        t[0] = k * 0.1
+        st.request_rates(t[0])
+    assert [r.state for r in st.rate_status()] == ["gave_up"]
+    arrivals = st.arrivals_by_id()[MSG_IDS["LOCAL_POSITION_NED"]]
+    with caplog.at_level("INFO", logger="drivers.mavlink.autopilot"):
+        for k in range(150):  # then 3 s at 50 Hz
+            t[0] = 10.0 + k * 0.02
+            arrivals.append(t[0])
+            st.request_rates(t[0])
+    assert [r.state for r in st.rate_status()] == ["ok"]
+    said = [r.getMessage() for r in caplog.records if "arrives at" in r.getMessage()]
+    assert len(said) == 1 and "LOCAL_POSITION_NED" in said[0]
