@@ -68,11 +68,12 @@ def press(
     while r.result == 0 and time.monotonic() < end and not done:
         gcs.pump(0.2)
         for _, _, text in gcs.state.statustext[n_text:]:
+            text = text.removeprefix("ARM: ")  # the companion's STATUSTEXT prefix
             if text.startswith(("touch done", "touch let go", "touch ended", "touch: no contact")):
                 done = text
         n_text = len(gcs.state.statustext) if not done else n_text
     out["end_text"] = done
-    out["texts"] = [t for _, _, t in gcs.state.statustext if t.startswith("touch")][-8:]
+    out["texts"] = [t for _, _, t in gcs.state.statustext if "touch" in t][-8:]
     gcs.pump(2.0)  # the retract
     _ask(servos, {"wall": None})
     return out

@@ -7,10 +7,10 @@ NED from FRD, w,x,y,z), velocity (vn, ve, vd, m/s) and position (lat_int/lon_int
 alt in m). Its horizontal position is quantised to 1e-7° (≈ 1.1 cm north, 0.9 cm east at
 the SITL's home): the position used is the true velocity integrated over the host's arrival
 times, pulled toward the quantised fix with a time constant of ``fix_tau_s`` (the
-quantisation's ±5 mm then averages to a tenth of a millimetre); down is −alt (a float32 of
-≈ 600 m: 0.06 mm steps). NED is a flat-earth frame about the first fix (ArduPilot's 1e-7° =
-0.011131884502145034 m, longitude scaled by cos lat). ``pose(t)`` extrapolates the last
-sample to host time t with its velocity.
+quantisation's ±5 mm then averages out); down is −alt, which ArduPilot 4.6 SITL sends in
+1 cm steps, smoothed the same way. NED is a flat-earth frame about the first fix
+(ArduPilot's 1e-7° = 0.011131884502145034 m, longitude scaled by cos lat). ``pose(t)``
+extrapolates the last sample to host time t with its velocity.
 
 ``Wall`` places a ``sitl.contact.Surface`` ``ahead_m`` beyond the true plate along the
 drone's true heading (horizontal, normal back toward the drone), and is the chain's
@@ -112,8 +112,8 @@ class LiveTruth:
             t0, p0, v0, _, _ = last
             dt = min(max(now_s - t0, 0.0), 0.1)
             a = min(1.0, dt / self.fix_tau_s)
-            p = [p0[i] + 0.5 * (v0[i] + v[i]) * dt for i in range(2)]
-            p = [p[i] + a * (fix[i] - p[i]) for i in range(2)] + [fix[2]]
+            p = [p0[i] + 0.5 * (v0[i] + v[i]) * dt for i in range(3)]
+            p = [p[i] + a * (fix[i] - p[i]) for i in range(3)]
         self._last = (now_s, p, v, r, float(m.yaw))
         self.samples += 1
 
