@@ -25,6 +25,7 @@ from .bench import (
     soak,
     timesync,
     touch,
+    tune,
 )
 from .harness import DEMO_SETTLE_S, default_out_dir
 from .servos import cli as servos_cli
@@ -88,8 +89,9 @@ def register_demo(subparsers: Subparsers) -> None:
         "--scenarios",
         default=None,
         help="comma-separated, from: tracking, fk_vs_truth, hold_world, hold_world_autopilot, "
-        "hold_world_imu_only, hold_world_gust_step (default: hold_world, the three controllers "
-        "holding a world point on mocap-grade pose)",
+        "hold_world_imu_only, hold_world_gust_step, touch (default: hold_world, the three "
+        "controllers holding a world point on mocap-grade pose; touch: the plate pressed on a "
+        "wall at 2 N, then one press per fault, about 4 min in all, not in --all)",
     )
     d.add_argument(
         "--all",
@@ -104,6 +106,14 @@ def register_demo(subparsers: Subparsers) -> None:
         help="seconds every run waits after the arm is up before its hold or trajectory "
         "(the IMU filter's settling after the world releases the drone into the wind; the "
         "same for all runs so all face the same wind; default 15)",
+    )
+    gains_help = (
+        "the servos' position-loop gains: factory (default: the plain demo within its 3 "
+        "minutes), tuned (each controller at the gains `servos tune` chooses for it on a chain "
+        "drawn like the world's: hold_world_tuned, tracking_tuned) or both"
+    )
+    d.add_argument(
+        "--gains", default="factory", choices=("factory", "tuned", "both"), help=gains_help
     )
     d.add_argument("--no-plots", action="store_true")
     d.add_argument(
@@ -151,6 +161,7 @@ def register_bench(subparsers: Subparsers) -> None:
         soak,
         fuzz,
         touch,
+        tune,
         results,
     ):
         module.register(group)  # results: bench table (the README's figures, docs/results)

@@ -111,6 +111,13 @@ class Session:
     companion: subprocess.Popen[str] | None = None
     config_path: Path | None = None
 
+    def companion_config(self, **settings: Any) -> dict[str, Any]:
+        """:func:`companion_config` for a companion on this world: its servo chain and the
+        autopilot's companion endpoint, the rest as ``settings`` say."""
+        return companion_config(
+            servo_port=self.ready["servo_port"], autopilot_url=self.ready["companion"], **settings
+        )
+
 
 @contextlib.contextmanager
 def session(
@@ -147,16 +154,18 @@ def session(
         stop(world)
 
 
-def stop(proc: subprocess.Popen[str] | None, timeout_s: float = 10.0) -> None:
-    """SIGTERM, wait up to ``timeout_s``, then kill."""
-    if proc is None or proc.poll() is not None:
-        return
-    try:
+def stop(proc: subprocess.Popen[Any] | None, timeout_s: float = 10.0) -> int | None:
+    """SIGTERM, wait up to ``timeout_s`` for a clean exit, then SIGKILL; the exit status
+    (None when there was no process). The tests stop what they start with it too."""
+    if proc is None:
+        return None
+    if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=5)
+        try:
+            return proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.wait(timeout=5)
 
 
 def read_json_line(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any]:
@@ -202,9 +211,14 @@ def world_args(
     mocap_hz: float | None = None,
     mount: bool = True,
     imu: bool = True,
+    surfaces: Sequence[str] = (),
+    truth_rate_hz: float | None = None,
+    servo_draw: int | None = None,
 ) -> list[str]:
     """`sitl world` with the demo's settings: airborne 5 m, servo bus at 4 Mbaud, the demo's
-    mount (``mount=False``: the world's default), ``--duration`` as given."""
+    mount (``mount=False``: the world's default), ``--duration`` as given; ``surfaces``: the
+    ``--surface`` specs the plate can touch; ``servo_draw``: the servos' figures drawn from
+    that seed (``--servo-draw``)."""
     args = ["sitl", "world"]
     if flavor is not None:
         args += ["--flavor", flavor]
@@ -215,6 +229,12 @@ def world_args(
         args += ["--mocap-hz", f"{mocap_hz:g}"]
     if not imu:
         args += ["--no-imu"]
+    for spec in surfaces:
+        args += ["--surface", spec]
+    if truth_rate_hz is not None:
+        args += ["--truth-rate", f"{truth_rate_hz:g}"]
+    if servo_draw is not None:
+        args += ["--servo-draw", str(servo_draw)]
     if mount:
         args += ["--mount", ",".join(str(v) for v in (*MOUNT_FRD_M, *Q_FRD_FROM_BASE))]
     return [*args, "--duration", str(duration_s)]
@@ -340,6 +360,31 @@ class GcsClient:
             if m is not None and m.command == cmd and m.get_srcComponent() == self.tc:
                 return int(m.result)
         return -1
+
+    def command_until_accepted(self, cmd: int, params: list[float], seconds: float) -> int:
+        """:meth:`command` again every 0.3 s until ACCEPTED (0) or ``seconds`` pass (the arm
+        answers TEMPORARILY_REJECTED while its pose is stale): the last MAV_RESULT, -1 if
+        none came."""
+        end = time.monotonic() + seconds
+        r = -1
+        while time.monotonic() < end:
+            r = self.command(cmd, params)
+            if r == 0:
+                return r
+            self.pump(0.3)
+        return r
+
+    def wait_text(self, needle: str | tuple[str, ...], seconds: float) -> float | None:
+        """When (monotonic s) a STATUSTEXT containing ``needle`` (or one of them) arrived
+        within ``seconds``, else None."""
+        needles = (needle,) if isinstance(needle, str) else needle
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self._heartbeat()
+            m = self.conn.recv_match(type="STATUSTEXT", blocking=True, timeout=0.1)
+            if m is not None and any(n in str(m.text) for n in needles):
+                return time.monotonic()
+        return None
 
     def param_set(self, name: str, value: float, timeout_s: float = 3.0) -> bool:
         """PARAM_SET to the autopilot (component 1), re-sent every 0.5 s until its

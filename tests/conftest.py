@@ -12,6 +12,13 @@ A companion config written from dicts is ``tests._toml.write_companion_toml``.
 
 The fast subset is ``python -m pytest -m "not slow"``; ``slow`` marks real-process,
 closed-loop and long tests (README, "Tests").
+
+Run on two workers (``-n 2 --dist loadgroup``, pytest-xdist), the modules marked ``world``
+(a simulated world, its servo chain and a companion in real time) and the users of the
+session's bench runs go to one worker, one after another: two worlds never share the two
+cores of a small machine, and each module's shared world and each ``bench_json`` run is made
+once (and ``all_modes_run``, tests/companion/conftest.py); every other module runs whole on
+whichever worker is free.
 """
 
 from __future__ import annotations
@@ -26,6 +33,21 @@ from typing import Any
 import pytest
 
 from sitl.servos import SimulatedServoChain
+
+# the session fixtures that run worlds: every test using one joins the world worker, so that
+# each is made once (a session fixture is made once per worker)
+SESSION_WORLDS = ("bench_json", "all_modes_run")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if not (hasattr(config, "workerinput") or getattr(config.option, "numprocesses", None)):
+        return  # not under pytest-xdist: one process runs everything in order anyway
+    worlds = {item.path for item in items if item.get_closest_marker("world") is not None}
+    for item in items:
+        shared = set(SESSION_WORLDS) & set(getattr(item, "fixturenames", ()))
+        # the others by module, as --dist loadfile would: a module's own fixtures made once
+        group = "world" if item.path in worlds or shared else str(item.path)
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 class ChainFactory:

@@ -34,6 +34,7 @@ modules of its own.
 
 from __future__ import annotations
 
+import bisect
 import collections
 import dataclasses
 import logging
@@ -50,6 +51,7 @@ from companion.control import tick_cost as tc
 from companion.control.arm_api import (
     ArmMode,
 )
+from companion.control.axis_gain import partial_goal, partial_velocity
 from companion.control.controller import (
     BodyPose,
     Command,
@@ -115,17 +117,28 @@ class LoopStats:
     nonfinite_goals: int = 0  # non-finite servo goals caught before the bus (should stay 0)
     max_late_s: float = 0.0
     compute_s: list[float] = field(default_factory=list)  # the first `keep` ticks'
-    # the last 50 ticks' (the measured lead), however long the run
+    # the last 50 ticks' (the measured lead), however long the run, and the same sorted
     recent_compute_s: collections.deque[float] = field(
         default_factory=lambda: collections.deque(maxlen=50)
     )
+    _recent_sorted: list[float] = field(default_factory=list)
     pose_to_write_s: list[float] = field(default_factory=list)
     keep: int = 20000
 
     def add_compute(self, s: float) -> None:
-        self.recent_compute_s.append(s)
+        recent, srt = self.recent_compute_s, self._recent_sorted
+        if len(recent) == recent.maxlen:  # the oldest leaves the sorted copy too
+            del srt[bisect.bisect_left(srt, recent[0])]
+        recent.append(s)
+        bisect.insort(srt, s)
         if len(self.compute_s) < self.keep:
             self.compute_s.append(s)
+
+    def recent_compute_median_s(self) -> float | None:
+        """The median of the last 50 ticks' compute time (a running median: no sort per
+        tick); None before the first."""
+        srt = self._recent_sorted
+        return srt[len(srt) // 2] if srt else None
 
     def add_latency(self, s: float) -> None:
         if len(self.pose_to_write_s) < self.keep:
@@ -204,6 +217,10 @@ class ControlLoop:
         self.body_pose: BodyPose | None = None
         self.pose_fresh = False
         self._off_frozen: Vec3 | None = None
+        # per NED axis, how much of a world hold the pose source says to compensate (None:
+        # all of it; companion.control.axis_gain)
+        wg = getattr(pose.estimator, "world_axis_gain", None)
+        self._world_axis_gain: Vec3 | None = None if wg is None or min(wg) >= 1.0 else wg
         self._torque_on = False
         self._stop_requested = False
         self._stopped = False
@@ -431,10 +448,17 @@ class ControlLoop:
                     self._off_frozen = base_from_world(goal_w, pose, mount_b, mount_q)
                 world_target = Sample(self._off_frozen, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             else:
+                w = self._world_axis_gain if self.controller_kind == "ours" else None
+                if w is not None:  # an axis the pose source says to leave to the drone
+                    if self.modes.mode != ArmMode.HOLD_WORLD or self._off_frozen is None:
+                        self._off_frozen = base_from_world(goal_w, pose, mount_b, mount_q)
+                    goal_w = partial_goal(goal_w, self._off_frozen, pose, mount_b, mount_q, w)
                 g = base_from_world(goal_w, pose, mount_b, mount_q)
                 v = None
                 if self.controller_kind == "ours":
                     v = base_velocity_from_world(goal_w, pose, mount_b, mount_q)
+                    if v is not None and w is not None:
+                        v = partial_velocity(v, pose, mount_q, w)
                 world_target = Sample(g, v or (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         out = self.modes.update(
             ModeInputs(
@@ -530,6 +554,9 @@ class ControlLoop:
             tuple(st.current_a) if st is not None else None,  # type: ignore[arg-type]
             self.fk_base, self._gravity_base(pose), self.ctl.q_frd_from_base,
             self.ctl.base_position_frd_m,
+            pose_age_s=now - min(self.pose.raw_q_rx, self.pose.raw_p_rx),
+            out_of_reach=self.last_cmd is not None
+            and bool(int(self.last_cmd.flags) & _OUT_OF_REACH),
         )  # fmt: skip
         for ev in self.touch.update(inp):
             self._event(now, ev)
@@ -575,8 +602,9 @@ class ControlLoop:
 
     def _measured_lead_s(self) -> float:
         # loop latency: compute from tick start to the write, measured (median of recent)
-        cs = self.stats.recent_compute_s
-        loop = sorted(cs)[len(cs) // 2] if cs else 0.001
+        loop = self.stats.recent_compute_median_s()
+        if loop is None:
+            loop = 0.001
         return loop + (0.0 if self.ctl.feedforward else self.cfg.control.servo_lag_s)
 
     def _servo_tick(self, goal: Sequence[float]) -> None:
@@ -671,6 +699,7 @@ class ControlLoop:
                 self.fk_base, pose, self.ctl.base_position_frd_m, self.ctl.q_frd_from_base
             )
         assert self.tick_log is not None
+        tch = self.touch
         self.tick_log.write(
             TickRecord(
                 t=now,
@@ -691,6 +720,8 @@ class ControlLoop:
                 late=late,
                 ovr=self.stats.overruns,
                 tm=getattr(self.arm_state, "t_s", None),
+                tch=int(tch.phase) if tch is not None else 0,
+                f_tch=tch.press_force_n if tch is not None and tch.active else None,
             )
         )
 
@@ -714,8 +745,9 @@ class ControlLoop:
         self.refiner.queue(p_base_m, goal_ned_m)
 
     def forget_frozen_goal(self) -> None:
-        """Controller ``off``: drop the base-frame goal frozen on entering HOLD_WORLD; the next
-        tick in HOLD_WORLD freezes the (new) world goal again (a new HOLD_CURRENT)."""
+        """Controller ``off`` (and ``ours`` on an axis left to the drone): drop the base-frame
+        goal frozen on entering HOLD_WORLD; the next tick in HOLD_WORLD freezes the (new) world
+        goal again (a new HOLD_CURRENT)."""
         self._off_frozen = None
 
     @property

@@ -221,13 +221,20 @@ class PoseKeeper:
         """The filter's pose at t_s (extrapolated): (pose, fresh)."""
         if self.estimator is None:
             return self.raw_pose(now_s)
+        if self.raw_p is None or (self.source != "imu" and self.raw_q is None):
+            # nothing received from the pose source yet: no pose (the filter's would be the
+            # origin, level), not one made up
+            return None, False
         try:
             e = self.estimator.estimate_at(t_s)
         except Exception:  # noqa: BLE001
             log.exception("estimate_at failed")
             return None, False
-        vals = (*e.position_ned_m, *e.q_ned_from_frd, *e.velocity_ned_m_s, *e.rates_frd_rad_s)
-        if not all(math.isfinite(v) for v in vals):
+        # one NaN or inf makes the sum so (as would values past 1e307, a broken state too)
+        if not math.isfinite(
+            sum(e.position_ned_m) + sum(e.q_ned_from_frd)
+            + sum(e.velocity_ned_m_s) + sum(e.rates_frd_rad_s)
+        ):  # fmt: skip
             return None, False
         fresh = (not e.stale) and e.healthy  # IMU only: healthy once the high-pass settled
         if self.source != "imu" and e.position_kind == "none":
@@ -258,6 +265,7 @@ def make_estimator(cfg: Config) -> Any:
             # excess 2 k f_b/f_c is small (docs/estimators.md, bench imu-hold)
             dc_block_hz=(fh / 20.0, fh / 20.0, fv / 300.0),
             gain=(cfg.pose.imu_gain_horizontal,) * 2 + (cfg.pose.imu_gain_vertical,),
+            accel_noise_m_s2_sqrt_hz=cfg.pose.imu_accel_noise_m_s2_sqrt_hz,
             settle_s=cfg.pose.imu_settle_s,
         )
         est.set_stale_after_s(cfg.safety.pose_stale_s)  # what ARM_POSE_TMO_S shows

@@ -35,8 +35,9 @@ GAIN_KEYS = (
 
 
 def write_gains_to_config(path: str | Path, gains: list[dict[str, int]]) -> None:
-    """Set ``[servos]`` gains (lists in id order) in the TOML file at ``path`` (created if
-    missing), checked by ``parse_config`` before the file is replaced."""
+    """Set ``[servos]`` gains (lists in id order; ours' ``servo_lag_s`` as ``[control]
+    servo_lag_s``) in the TOML file at ``path`` (created if missing), checked by
+    ``parse_config`` before the file is replaced."""
     import tomli_w
 
     from companion.config import parse_config
@@ -47,6 +48,10 @@ def write_gains_to_config(path: str | Path, gains: list[dict[str, int]]) -> None
     for key in GAIN_KEYS:
         servos[key] = [int(g[key]) for g in gains]
     servos["profile_acceleration"] = 0  # the gains were verified with a rectangular profile
+    if "servo_lag_s" in gains[0]:  # ours' own lag term, chosen with its gains
+        data.setdefault("control", {})["servo_lag_s"] = float(gains[0]["servo_lag_s"])
+    else:  # a τ₁ chosen for other gains would not fit these: the service derives it again
+        data.get("control", {}).pop("servo_lag_s", None)
     parse_config(data)  # raises ConfigError: the file stays as it was
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
@@ -101,6 +106,21 @@ def _run(args: argparse.Namespace) -> int:
             print(f"servos tune: {name} must be in [{lo}, {hi}], got {v}", file=sys.stderr)
             return 2
     s = cfg.servos
+    feedforward = None
+    if args.controller == "ours":
+        from dataclasses import replace
+
+        from companion.control.servo_ff import servo_model_ff
+
+        def feedforward(gains: Any) -> dict[str, float]:
+            sv = replace(
+                s,
+                position_p_gain=tuple(g.position_p_gain for g in gains),
+                feedforward_1st_gain=tuple(g.feedforward_1st_gain for g in gains),
+                profile_velocity=tuple(g.profile_velocity for g in gains),
+            )
+            return servo_model_ff(replace(cfg, servos=sv))
+
     settings = TuneSettings(
         ids=s.ids,
         zero_offset_ticks=s.zero_offset_ticks,
@@ -115,6 +135,8 @@ def _run(args: argparse.Namespace) -> int:
         verify_factory=not args.no_factory,
         max_deviation_rad=args.max_deviation_rad,
         models=s.model_numbers,
+        controller=args.controller,
+        feedforward=feedforward,
     )
     port = args.port or s.port
     baud = args.baud or s.baud
@@ -174,6 +196,13 @@ def register(servos: argparse._SubParsersAction) -> None:  # type: ignore[type-a
         default=0.2,
         help="stop when a joint is this far (plus half its predicted tracking error) from "
         "where the model predicted it (0.2)",
+    )
+    sp.add_argument(
+        "--controller",
+        choices=("thesis", "ours"),
+        default="thesis",
+        help="the controller the gains are for: the thesis's way streams the goals as they "
+        "are, ours adds its feed-forward (default: thesis)",
     )
     sp.add_argument(
         "--no-factory", action="store_true", help="verify the tuned gains only (a re-run)"

@@ -33,7 +33,6 @@ losses, 0 crashes, 0 bad inputs applied.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import multiprocessing as mp
@@ -48,7 +47,7 @@ from typing import Any
 
 from companion.cli import float_in, int_in
 from sitl import harness
-from sitl.bench.results import add_out_option, run_and_report
+from sitl.bench.results import add_output_options, run_and_report
 
 __all__ = ["register", "bench_fuzz"]
 
@@ -197,23 +196,6 @@ def _phase(svc: Any, watch: _Watch, seconds: float) -> dict[str, Any]:
     }
 
 
-def _world_stats(err: Path) -> dict[str, Any]:
-    """The exit summary `sitl world` prints (its last JSON line on stderr), or {}."""
-    try:
-        lines = err.read_text().splitlines()
-    except OSError:
-        return {}
-    for line in reversed(lines):
-        if line.startswith("{"):
-            try:
-                d = json.loads(line)
-            except ValueError:
-                continue
-            if isinstance(d, dict):
-                return d
-    return {}
-
-
 def bench_fuzz(
     *, datagrams: int = 10_000, rate: float = 7000.0, hold_s: float = 3.0, seed: int = 1
 ) -> dict[str, Any]:
@@ -230,10 +212,7 @@ def bench_fuzz(
             seed=seed, duration_s=hold_s + fuzz_s + 60, wind="light", mount=False, imu=False
         )
         with harness.session(wargs, folder, env) as world:
-            ready = world.ready
-            cfg = harness.companion_config(
-                servo_port=ready["servo_port"],
-                autopilot_url=ready["companion"],
+            cfg = world.companion_config(
                 folder=folder,
                 pose_source="autopilot",
                 servo_timeout_s=0.01,
@@ -283,7 +262,7 @@ def bench_fuzz(
                 }
             finally:
                 harness.shut_down(svc, 3.0)
-        world_stats = _world_stats(folder / "world.err")
+        world_stats = harness.world_status(folder) or {}
     out["datagrams"] = sent["sent"]
     out["send_seconds"] = round(sent["seconds"], 3)
     for k in (
@@ -344,8 +323,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p = subparsers.add_parser(
         "fuzz", help="junk datagrams at the companion's socket while it holds: gaps, losses"
     )
-    p.add_argument("--json", action="store_true")
-    add_out_option(p)
+    add_output_options(p)
     p.add_argument(
         "--datagrams", type=int_in(1, 10_000_000), default=10_000, help="junk datagrams to send"
     )

@@ -20,7 +20,7 @@ import math
 import os
 import platform
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +29,7 @@ __all__ = [
     "ROWS",
     "Row",
     "add_out_option",
+    "add_output_options",
     "machine_block",
     "register",
     "render_table",
@@ -46,6 +47,13 @@ NOT_MEASURED = "not measured"
 
 
 # ------------------------------------------------------------------ writing (bench --out)
+def add_output_options(parser: argparse.ArgumentParser) -> None:
+    """The ``--json`` and ``--out FILE`` options a bench command takes (what :func:`report`
+    reads)."""
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    add_out_option(parser)
+
+
 def add_out_option(parser: argparse.ArgumentParser) -> None:
     """The ``--out FILE`` option every bench command takes."""
     parser.add_argument(
@@ -105,16 +113,28 @@ def write_out(args: argparse.Namespace, result: dict[str, Any]) -> None:
     out.path.write_text(json.dumps(doc, indent=2, sort_keys=True, allow_nan=True) + "\n")
 
 
-def report(args: argparse.Namespace, result: dict[str, Any], *, width: int = 40) -> int:
+def report(
+    args: argparse.Namespace,
+    result: dict[str, Any],
+    *,
+    width: int = 40,
+    text: Callable[[dict[str, Any]], Iterable[str]] | None = None,
+) -> int:
     """A bench handler's last step: ``--out`` (:func:`write_out`), then the result as one JSON
-    line with ``--json``, else one ``key value`` line per key; exit status 0."""
+    line with ``--json``, else the lines of ``text(result)`` (by default one ``key value``
+    line per key, keys padded to ``width``, floats to 6 digits); exit status 0."""
     write_out(args, result)
     if args.json:
         print(json.dumps(result))
-    else:
-        for k, v in result.items():
-            print(f"{k:{width}s} {v}")
+        return 0
+    for line in text(result) if text else (_line(k, v, width) for k, v in result.items()):
+        print(line)
     return 0
+
+
+def _line(key: str, value: Any, width: int) -> str:
+    """``key value``, a float to 6 significant digits (the JSON keeps every digit)."""
+    return f"{key:{width}s} {value:.6g}" if isinstance(value, float) else f"{key:{width}s} {value}"
 
 
 def run_and_report(
@@ -186,6 +206,25 @@ def _ts(key: str) -> Getter:
     return _join(*(_case(c, key, ".2f") for c in _TS_CASES))
 
 
+def _worst(key: str, fmt: str) -> Getter:
+    """A figure of ``sitl.bench.touch.worst_of_ours`` (computed from the runs when the file
+    predates it)."""
+
+    def get(d: dict[str, Any]) -> str:
+        w = {k: d[k] for k in d if k.startswith("ours_worst_")}
+        if key not in w:
+            from sitl.bench.touch import worst_of_ours
+
+            w = worst_of_ours(d["ours"])
+        return format(_num(w, key), fmt)
+
+    return get
+
+
+def _spread(way: str, key: str, fmt: str) -> Getter:
+    return lambda d: format(_num(d[way][key], "median"), fmt)
+
+
 ROWS: tuple[Row, ...] = (
     Row("scalar IK, one point", "≤ 3 µs", "kinematics",
         _unit(_f("ik_scalar_us", ".2f"), "µs"),
@@ -243,12 +282,54 @@ ROWS: tuple[Row, ...] = (
         _unit(_f("prediction_latest_sample_rms_m", ".1f", 1e3), "mm (latest sample)"),
         _x(_f("prediction_ratio", ".3f")),
         "〃"),
-    Row("IMU-only hold, ours / arm off: worst band, horizontal / vertical (any seed); whole "
-        "spectrum, horizontal (median)", "≤ 1 ×", "imu_hold",
-        _x(_join(_f("worst_band_ratio_horizontal", ".2f"), _f("worst_band_ratio_vertical", ".2f"))),
-        lambda d: "arm off, same flights",
-        _x(_f("median_ratio_horizontal_all", ".2f")),
-        "delta-companion bench imu-hold --json"),
+    *(
+        Row(f"IMU-only hold, {wind}, ours / arm off, whole spectrum: worst axis of any seed / "
+            "horizontal (mean over seeds of the N, E mean)", "≤ 1 × / ≤ 0.8 ×", bench,
+            _x(_join(_f("worst_all_ratio", ".3f"), _f("mean_ratio_horizontal_all", ".2f"))),
+            lambda d: "arm off, same flights", None,
+            f"delta-companion bench imu-hold --json{flag}")
+        for wind, bench, flag in (
+            ("moderate wind", "imu_hold", ""),
+            ("strong wind", "imu_hold_strong", " --wind strong"),
+            ("the gust step", "imu_hold_gust", " --gust-step"),
+        )
+    ),
+    Row("servos tune, 10 drawn chains × thesis's way / ours: longest tuning; accepted",
+        "≤ 60 s; all", "tune",
+        _join(_unit(_f("tune_duration_s_max", ".0f"), "s"),
+              lambda d: f"{_num(d, 'tune_accepted'):.0f} of {_num(d, 'tune_count'):.0f}",
+              sep="; "),
+        None, None,
+        "delta-companion bench tune --json"),
+    Row("thesis sinusoid, tuned / factory gains, worst axis of the worst chain: thesis's way / "
+        "ours (measured; the fitted model at the 5 ms period)", "≤ 0.5 ×", "tune",
+        _x(_join(_f("tune_thesis_tuned_to_factory_max", ".2f"),
+                 _f("tune_ours_tuned_to_factory_max", ".2f"))),
+        _x(_join(_f("tune_thesis_predicted_tuned_to_factory_max", ".2f"),
+                 _f("tune_ours_predicted_tuned_to_factory_max", ".2f"))),
+        None,
+        "〃"),
+    Row("mocap hold, moderate wind, worst axis and seed (drawn servos): ours at factory / at "
+        "its tuned gains", "≤ 2 mm / ≤ 0.2 mm", "tune",
+        _unit(_join(_f("hold_factory_ours_rmse_m_max", ".2f", 1e3),
+                    _f("hold_tuned_ours_rmse_m_max", ".2f", 1e3)), "mm"),
+        _unit(_join(_f("hold_factory_thesis_rmse_m_max", ".2f", 1e3),
+                    _f("hold_tuned_thesis_rmse_m_max", ".2f", 1e3)),
+              "mm (thesis's way, at its own)"),
+        _x(_join(_f("hold_ratio_factory_max", ".2f"), _f("hold_ratio_tuned_max", ".2f"))),
+        "〃"),
+    Row("same: ours' standing z offset (mean against the truth), factory / tuned gains", "—",
+        "tune",
+        _unit(_join(_f("hold_ours_mean_z_m_factory_max", ".3f", 1e3),
+                    _f("hold_ours_mean_z_m_tuned_max", ".3f", 1e3)), "mm"),
+        None, None,
+        "〃"),
+    Row("one chain's tuned gains held on 5 others / their own tuned hold, worst axis: thesis's "
+        "way / ours", "≤ 1.5 ×", "tune",
+        _x(_join(_f("robust_thesis_to_own_tuned_max", ".2f"),
+                 _f("robust_ours_to_own_tuned_max", ".2f"))),
+        None, None,
+        "〃"),
     Row("pose datagram → servo bytes, p50 / p99", "≤ 1 ms / ≤ 3 ms", "loop",
         _unit(_join(_f("pose_to_servo_ms_p50", ".2f"), _f("pose_to_servo_ms_p99", ".2f")), "ms"),
         _unit(_join(_f("baseline_fixed_rate_pose_to_servo_ms_p50", ".2f"),
@@ -293,6 +374,20 @@ ROWS: tuple[Row, ...] = (
               _unit(_f("baseline_max_tick_gap_ms", ".0f"), "ms (no flood)")),
         None,
         "delta-companion bench soak --duration 300 --rate 500 --flood 5000 --json"),
+    Row("touch at 2 N, moderate wind, mocap, 20 s press: force RMS error / peak, worst of 5 seeds",
+        "≤ 0.3 N / ≤ 3 N", "touch",
+        _unit(_join(_worst("ours_worst_force_rmse_n", ".2f"),
+                    _worst("ours_worst_force_peak_n", ".2f")), "N"),
+        _unit(_join(_spread("thesis", "force_rmse_n", ".2f"),
+                    _spread("thesis", "force_peak_n", ".2f")), "N (thesis's way, median)"),
+        _x(_f("ratio_ours_to_thesis_force_rmse_n", ".2f")),
+        "delta-companion bench touch --lockstep --fault --seeds 1 2 3 4 5 --seconds 20 "
+        "--wind moderate --wall-m 0.04 --out docs/results/touch.json"),
+    Row("touch: contact seen after the first touch / slowest let-go of 5 faults × 5 seeds",
+        "≤ 20 ms / ≤ 100 ms", "touch",
+        _unit(_join(_worst("ours_worst_detect_latency_ms", ".0f"),
+                    _worst("ours_worst_fault_below_0p5_n_ms", ".0f")), "ms"),
+        None, None, "〃"),
 )  # fmt: skip
 
 

@@ -4,6 +4,7 @@ and the summary of the scored runs."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import threading
 import time
@@ -25,8 +26,11 @@ from .runs import (
     RunSpec,
     run_one,
 )
-from .score import band_ratios, ratio, score_fk_vs_truth, score_hold, score_tracking
+from .score import band_ratios, ratio, score_fk_vs_truth, score_hold, score_touch, score_tracking
+from .tuning import config_extra, tune_for, tuning_summary
 
+# a world this far behind real time (p99) freezes its physics and catches up in bursts
+PACE_LAG_OK_MS = 50.0
 RUN_OVERHEAD_S = 12.0  # a run's start-up and shutdown beyond its settle and scored window
 
 
@@ -45,7 +49,8 @@ def progress_line(
     def mmss(x: float) -> str:
         return f"{int(x) // 60}:{int(x) % 60:02d}"
 
-    return (f"run {n}/{total}: {spec.scenario} / {spec.pose_source} / {spec.controller} — "
+    tag = " (tuned)" if spec.gains == "tuned" else ""
+    return (f"run {n}/{total}: {spec.scenario} / {spec.pose_source} / {spec.controller}{tag} — "
             f"{mmss(elapsed_s)} elapsed, about {mmss(left)} left")  # fmt: skip
 
 
@@ -100,7 +105,7 @@ def run_plan(
                 f.cancel()
             raise
         for sp, f in futures:
-            key = f"{sp.scenario}-{sp.pose_source}-{sp.controller}"
+            key = sp.key
             try:
                 results[key] = f.result()
             except HarnessError as e:
@@ -124,6 +129,24 @@ def hold_section(
     return sec
 
 
+def touch_section(runs: dict[str, RunResult]) -> dict[str, Any]:
+    """The touch table: each controller's run scored against the truth's force, and ours
+    against the thesis's way (force error, slip)."""
+    from .touch import SET_FORCE_N, wall_spec
+
+    sec: dict[str, Any] = {c: score_touch(r, SET_FORCE_N) for c, r in runs.items()}
+    any_run = next(iter(runs.values()))
+    sec["pose_source"] = any_run.spec.pose_source
+    sec["wall"] = wall_spec(any_run.spec.seed, any_run.spec.touch_wall_m)
+    sec["set_force_n"] = SET_FORCE_N
+    lags = [sec[c]["health"]["world_pace_lag_p99_ms"] for c in runs]
+    sec["worlds_kept_real_time"] = all(x is not None and x <= PACE_LAG_OK_MS for x in lags)
+    for key in ("force_rmse_n", "slip_rmse_m"):
+        a, b = sec["ours"].get(key), sec["thesis"].get(key)
+        sec[f"ratio_ours_to_thesis_way_{key}"] = a / b if a is not None and b else math.nan
+    return sec
+
+
 def run_demo(
     *,
     seed: int,
@@ -139,7 +162,12 @@ def run_demo(
     view: str | None = None,
     foxglove: str | None = None,
     log_format: str = "jsonl",
+    gains: str = "factory",
 ) -> dict[str, Any]:
+    """The plan for ``scenarios`` run and scored. Every world's servos are drawn from
+    ``seed``. ``gains``: factory (the servos' own), tuned (hold_world and tracking with
+    each controller at the gains ``servos tune`` chose for it, as ``hold_world_tuned`` /
+    ``tracking_tuned``) or both."""
     from companion.offline.analyze import THESIS_TABLES
 
     t_start = time.monotonic()
@@ -150,8 +178,21 @@ def run_demo(
         "duration_s": duration_s,
         "flavor": flavor,
         "parallel": parallel,
+        "gains": gains,
+        "servo_draw": seed,
     }
     results: dict[str, RunResult] = {}
+    tuned_cfg: dict[str, str] = {}
+    want_tuned = gains != "factory" and ("hold_world" in scenarios or "tracking" in scenarios)
+    if want_tuned:  # on the bench first, as a builder would: each controller its own gains
+        summary["tuning"] = {}
+        for c in ("thesis", "ours"):
+            if progress:
+                progress(f"tuning the servos for {c} (servos tune on a chain drawn from {seed})")
+            rep = tune_for(c, seed, out / "tuning")
+            tuned_cfg[c] = json.dumps(config_extra(rep))
+            summary["tuning"][c] = tuning_summary(rep)
+    draw = seed
 
     holds = [
         ("hold_world", "mocap"),
@@ -159,31 +200,36 @@ def run_demo(
         ("hold_world_imu_only", "imu"),
     ]
     plan: list[RunSpec] = []
+
+    def runs(scn: str, ctls: tuple[str, ...], src: str, calib: bool = False, **kw: Any) -> None:
+        plan.extend(RunSpec(scn, c, src, duration_s, seed, wind, flavor, calib, imu_settle_s,
+                            servo_draw=draw, **kw) for c in ctls)  # fmt: skip
+
     wanted_holds = [(name, src) for name, src in holds if name in scenarios]
     if wanted_holds:
         # "off" uses no pose at all (its base-frame goal is frozen when the hold begins), so
         # one run of it serves every pose source's table. Every hold run waits the IMU
         # filter's settling time (its high-pass and gyro bias must settle before it is used)
         # so that all of them are scored over the same stretch of the seeded wind.
-        plan.append(
-            RunSpec("hold", "off", OFF_POSE_SOURCE, duration_s, seed, wind, flavor, False,
-                    imu_settle_s)
-        )  # fmt: skip
-        for _name, src in reversed(wanted_holds):  # the IMU runs (slowest start) first
-            plan += [
-                RunSpec("hold", c, src, duration_s, seed, wind, flavor, False, imu_settle_s)
-                for c in ("thesis", "ours")
-            ]
+        runs("hold", ("off",), OFF_POSE_SOURCE)
+        for name, src in reversed(wanted_holds):  # the IMU runs (slowest start) first
+            if not (name == "hold_world" and gains == "tuned"):
+                runs("hold", ("thesis", "ours"), src)
     if "hold_world_gust_step" in scenarios:
-        plan += [
-            RunSpec("gust", c, "mocap", duration_s, seed, wind, flavor, False, imu_settle_s)
-            for c in ("off", "thesis", "ours")
-        ]
-    if "tracking" in scenarios or "fk_vs_truth" in scenarios:
-        plan += [
-            RunSpec("tracking", c, "autopilot", duration_s, seed, wind, flavor, True, imu_settle_s)
-            for c in ("thesis", "ours")
-        ]
+        runs("gust", ("off", "thesis", "ours"), "mocap")
+    factory_tracking = "fk_vs_truth" in scenarios or ("tracking" in scenarios and gains != "tuned")
+    if factory_tracking:
+        runs("tracking", ("thesis", "ours"), "autopilot", True)
+    for scn, src, name, calib in (
+        ("hold", "mocap", "hold_world", False),
+        ("tracking", "autopilot", "tracking", True),
+    ):
+        if want_tuned and name in scenarios:
+            for c in ("thesis", "ours"):
+                runs(scn, (c,), src, calib, gains="tuned", tuned_config=tuned_cfg[c])
+    touch_src = "mocap"  # the touch's goals are on the mocap pose
+    if "touch" in scenarios:
+        runs("touch", ("off", "thesis", "ours"), touch_src)
     companion: dict[str, Any] = {}
     if foxglove is not None:
         companion["foxglove"] = foxglove
@@ -192,28 +238,42 @@ def run_demo(
     one_at_a_time = view is not None or foxglove is not None  # one port for every run
     run_plan(plan, out, 1 if one_at_a_time else parallel, results, progress, view, **companion)
 
-    def run_all(scn: str, ctls: tuple[str, ...], src: str) -> dict[str, RunResult]:
-        return {c: results[f"{scn}-{src}-{c}"] for c in ctls}
+    def run_all(scn: str, ctls: tuple[str, ...], src: str, tag: str = "") -> dict[str, RunResult]:
+        return {c: results[f"{scn}-{src}-{c}{tag}"] for c in ctls}
 
-    if "tracking" in scenarios or "fk_vs_truth" in scenarios:
+    def tracking_section(tr: dict[str, RunResult]) -> dict[str, Any]:
+        sec: dict[str, Any] = {c: score_tracking(r) for c, r in tr.items()}
+        sec["off"] = dict(sec["thesis"], note="base-frame tracking: off ≡ thesis")
+        sec["thesis_table_6_1_rmse_m"] = list(THESIS_TABLES["tracking"])
+        sec["ratio_ours_to_table_6_1"] = ratio(
+            sec["ours"]["rmse_m"], list(THESIS_TABLES["tracking"])
+        )
+        sec["ratio_ours_to_thesis_way"] = ratio(sec["ours"]["rmse_m"], sec["thesis"]["rmse_m"])
+        sec["disturbance_rms_m"] = sec["ours"]["disturbance_rms_m"]
+        sec["rmse_m"] = sec["ours"]["rmse_m"]
+        return sec
+
+    if factory_tracking:
         tr = run_all("tracking", ("thesis", "ours"), "autopilot")
-        if "tracking" in scenarios:
-            sec: dict[str, Any] = {c: score_tracking(r) for c, r in tr.items()}
-            sec["off"] = dict(sec["thesis"], note="base-frame tracking: off ≡ thesis")
-            sec["thesis_table_6_1_rmse_m"] = list(THESIS_TABLES["tracking"])
-            sec["ratio_ours_to_table_6_1"] = ratio(
-                sec["ours"]["rmse_m"], list(THESIS_TABLES["tracking"])
-            )
-            sec["ratio_ours_to_thesis_way"] = ratio(sec["ours"]["rmse_m"], sec["thesis"]["rmse_m"])
-            sec["disturbance_rms_m"] = sec["ours"]["disturbance_rms_m"]
-            sec["rmse_m"] = sec["ours"]["rmse_m"]
-            summary["tracking"] = sec
+        if "tracking" in scenarios and gains != "tuned":
+            summary["tracking"] = tracking_section(tr)
         if "fk_vs_truth" in scenarios:
             fk = score_fk_vs_truth(tr["ours"], seed)
             fk["thesis_table_6_2_rmse_m"] = list(THESIS_TABLES["fk_vs_truth"])
             summary["fk_vs_truth"] = fk
+    if want_tuned and "tracking" in scenarios:
+        sec = tracking_section(run_all("tracking", ("thesis", "ours"), "autopilot", "-tuned"))
+        sec["gains"] = {c: json.loads(tuned_cfg[c]) for c in ("thesis", "ours")}
+        summary["tracking_tuned"] = sec
+    if want_tuned and "hold_world" in scenarios:
+        runs = {"off": results[f"hold-{OFF_POSE_SOURCE}-off"]}
+        runs.update(run_all("hold", ("thesis", "ours"), "mocap", "-tuned"))
+        sec = hold_section(runs, "mocap", THESIS_TABLES["hold_world"])
+        sec["off"]["note"] = "the one run of off (it uses no pose, at the servos' own gains)"
+        sec["gains"] = {c: json.loads(tuned_cfg[c]) for c in ("thesis", "ours")}
+        summary["hold_world_tuned"] = sec
     for name, src in holds:
-        if name not in scenarios:
+        if name not in scenarios or (name == "hold_world" and gains == "tuned"):
             continue
         runs = {"off": results[f"hold-{OFF_POSE_SOURCE}-off"]}
         runs.update(run_all("hold", ("thesis", "ours"), src))
@@ -225,6 +285,8 @@ def run_demo(
         sec = hold_section(runs, "mocap", THESIS_TABLES["hold_world"])
         sec["gust_step_m_s"] = GUST_STEP_M_S
         summary["hold_world_gust_step"] = sec
+    if "touch" in scenarios:
+        summary["touch"] = touch_section(run_all("touch", ("off", "thesis", "ours"), touch_src))
     summary["elapsed_s"] = time.monotonic() - t_start
     if plots:
         summary["plots"] = plots_of(results, out)

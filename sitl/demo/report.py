@@ -78,6 +78,11 @@ def _print_disturbance_note(s: dict[str, Any], sec: dict[str, Any]) -> None:
         )
 
 
+def _present(s: dict[str, Any], titled: Any) -> list[tuple[dict[str, Any], str]]:
+    """(section, title) for each (key, title) whose section the summary has, in order."""
+    return [(s[k], title) for k, title in titled if k in s]
+
+
 def print_tables(s: dict[str, Any]) -> None:
     print(f"delta-companion demo — seed {s['seed']}, wind {s['wind']}, {s['flavor']}, "
           f"{s['duration_s']:.0f} s per run ({s['elapsed_s']:.0f} s in all)")  # fmt: skip
@@ -85,9 +90,22 @@ def print_tables(s: dict[str, Any]) -> None:
         "RMSE per axis in mm (x y z); disturbance = RMS of the base's true motion; holds "
         "are scored against where the plate truly was when the companion took the point"
     )
-    if "tracking" in s:
-        t = s["tracking"]
-        print("\n1. Tracking the thesis sinusoid: commanded vs FK of measured (Table 6.1)")
+    for c, t in s.get("tuning", {}).items():
+        g = t["gains"]["servos"]
+        lag = t["gains"].get("control", {}).get("servo_lag_s")
+
+        def per(k: str, g: dict[str, Any] = g) -> str:
+            return "/".join(str(v) for v in g[k])
+
+        print(f"tuned for {c}: P {per('position_p_gain')} I {per('position_i_gain')} "
+              f"D {per('position_d_gain')} FF1 {per('feedforward_1st_gain')}"
+              + ("" if lag is None else f", τ₁ {lag * 1e3:.1f} ms")
+              + ("" if t["accepted"] else " (rejected: the servos' own gains kept)"))  # fmt: skip
+    for t, title in _present(s, (
+        ("tracking", "1. Tracking the thesis sinusoid: commanded vs FK of measured (Table 6.1)"),
+        ("tracking_tuned", "1t. Tracking the thesis sinusoid, each controller at its tuned gains"),
+    )):  # fmt: skip
+        print(f"\n{title}")
         print(f"   thesis Table 6.1     {_fmt3(t['thesis_table_6_1_rmse_m'])}")
         print(f"   thesis way (here)    {_fmt3(t['thesis']['rmse_m'])}")
         print(f"   ours                 {_fmt3(t['ours']['rmse_m'])}")
@@ -101,15 +119,13 @@ def print_tables(s: dict[str, Any]) -> None:
         print(f"   thesis Table 6.2     {_fmt3(f['thesis_table_6_2_rmse_m'])}")
         print(f"   before calibration   {_fmt3(f['rmse_m'])}")
         print(f"   after least squares  {_fmt3(f['calibrated']['rmse_m'])}  (held-out half)")
-    for name, title in (
+    for h, title in _present(s, (
         ("hold_world", "3. Hold a world point, mocap-grade pose (Table 6.3)"),
+        ("hold_world_tuned", "3t. Hold a world point, mocap, each controller at its tuned gains"),
         ("hold_world_autopilot", "3b. Hold a world point, the autopilot's estimate"),
         ("hold_world_imu_only", "3c. Hold a world point, IMU only"),
         ("hold_world_gust_step", "3d. Hold a world point, mocap, the wind steps up a third in"),
-    ):
-        if name not in s:
-            continue
-        h = s[name]
+    )):  # fmt: skip
         print(f"\n{title}")
         print(f"   disturbance          {_fmt3(h['disturbance_rms_m'])}")
         _print_disturbance_note(s, h)
@@ -133,3 +149,49 @@ def print_tables(s: dict[str, Any]) -> None:
                         for c in ("off", "thesis", "ours"))  # fmt: skip
         print(f"   (RATE_LIMITED on {lim} of the ticks)")
         _print_health(h)
+    if "touch" in s:
+        print_touch(s["touch"])
+
+
+def _cell(v: Any, fmt: str = "{:.2f}") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "NO"
+    return fmt.format(v)
+
+
+def print_touch(t: dict[str, Any]) -> None:
+    """The touch table: the three controllers side by side, the truth's force."""
+    ctls = ("off", "thesis", "ours")
+    print(f"\n4. Touch: the plate pressed on a wall at {t['set_force_n']:g} N "
+          f"({t['pose_source']} pose; {t['wall']})")  # fmt: skip
+    print(f"   {'':<44}" + "".join(f"{c:>18}" for c in ctls))
+
+    def row(label: str, vals: list[str]) -> None:
+        print(f"   {label:<44}" + "".join(f"{v:>18}" for v in vals))
+
+    row("contact detected after (ms)", [
+        " ".join(_cell(x, "{:.0f}") for x in t[c]["detect_latency_ms"]) or "—" for c in ctls
+    ])  # fmt: skip
+    row("force RMS error (N)", [_cell(t[c].get("force_rmse_n")) for c in ctls])
+    row("force peak (N)", [_cell(t[c].get("force_peak_n")) for c in ctls])
+    row("tangential slip RMS (mm)", [_cell(1e3 * t[c].get("slip_rmse_m", math.nan), "{:.1f}")
+                                     for c in ctls])  # fmt: skip
+    for key, label in (("in_contact", "estimate − truth RMS, contact (N)"),
+                       ("free", "estimate RMS, untouched (N)")):  # fmt: skip
+        row(label, [_cell(t[c]["estimate_rmse_n"].get(key)) for c in ctls])
+    kinds = [f["kind"] for f in t["ours"]["faults"]]
+    for i, kind in enumerate(kinds):
+        cells = []
+        for c in ctls:
+            fl = t[c]["faults"][i] if i < len(t[c]["faults"]) else {}
+            ms = fl.get("force_below_0p5_n_after_ms")
+            cells.append(f"{_cell(ms, '{:.0f}')} ms/{_cell(fl.get('peak_n'), '{:.1f}')} N/"
+                         f"{_cell(fl.get('retracted'))}")  # fmt: skip
+        row(f"{kind}: < 0.5 N after/peak/retracted", cells)
+    _print_health(t)
+    if not t.get("worlds_kept_real_time", True):
+        print("   (a world ran more than 50 ms behind real time: its physics froze and caught up "
+              "in bursts, so these figures measure the machine's load; `delta-companion bench "
+              "touch --lockstep` measures the same on any machine)")  # fmt: skip
