@@ -50,6 +50,59 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         item.add_marker(pytest.mark.xdist_group(group))
 
 
+# niceness of the offline tests under -n 2: CPU-bound (kinematics over the workspace, the
+# estimators' long replays, the CLI's refusals four at a time), they took the core a world's
+# processes need; the closed loops beside them (tests/companion, drivers, sitl) keep nice 0
+BESIDE_WORLD_NICE = 10
+OFFLINE_DIRS = ("kinematics", "estimators")
+
+
+def _offline(item: pytest.Item) -> bool:
+    parts = os.path.relpath(item.path, os.path.dirname(__file__)).split(os.sep)
+    return len(parts) == 1 or parts[0] in OFFLINE_DIRS or item.get_closest_marker("offline")
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item: pytest.Item) -> Iterator[None]:
+    """Under pytest-xdist as root (CI), an offline test (tests/kinematics, tests/estimators,
+    the top-level tests, or marked ``offline``) runs at niceness ``BESIDE_WORLD_NICE`` (its
+    thread and every process it starts), then back to 0: the simulated world on the other
+    worker keeps real time. Elsewhere nothing changes."""
+    lower = (
+        item.get_closest_marker("xdist_group") is not None
+        and os.geteuid() == 0
+        and bool(_offline(item))
+    )
+    if lower:
+        os.setpriority(os.PRIO_PROCESS, 0, BESIDE_WORLD_NICE)
+    try:
+        return (yield)
+    finally:
+        if lower:
+            os.setpriority(os.PRIO_PROCESS, 0, 0)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    """Under pytest-xdist, a test marked ``alone`` (the demo: it refuses to score a world that
+    fell behind real time) holds an exclusive lock shared by the workers, every other test a
+    shared one: while it runs, the other worker finishes its test and waits."""
+    run = getattr(item.config, "workerinput", {}).get("testrunuid")
+    if run is None:
+        return (yield)
+    import fcntl
+    import tempfile
+
+    path = os.path.join(tempfile.gettempdir(), f"delta-companion-tests-{run}.lock")
+    with open(path, "a") as fh:
+        alone = item.get_closest_marker("alone") is not None
+        fcntl.flock(fh, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        try:
+            return (yield)
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 class ChainFactory:
     """``factory(ids, **SimulatedServoChain kwargs, run_physics=…, serve=…)`` starts a chain on
     a new pty and returns it; every chain it started is closed by ``close_all``."""

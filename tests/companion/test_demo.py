@@ -10,6 +10,7 @@ import pytest
 
 @pytest.mark.slow
 @pytest.mark.world
+@pytest.mark.alone
 def test_demo_json_contract_and_hold_world(tmp_path):
     env = dict(os.environ, HOME=str(tmp_path), MAVLINK20="1")
     r = subprocess.run(

@@ -13,6 +13,8 @@ from companion.config import Config
 from companion.control.pose_source import make_estimator
 from sitl.bench import imu_hold
 
+pytestmark = pytest.mark.offline  # faster than real time, CPU-bound (tests/conftest.py)
+
 SEED = 4
 FLIGHT_S = 60.0
 

@@ -20,6 +20,8 @@ from sitl.vehicle import (
     WindSettings,
 )
 
+pytestmark = pytest.mark.offline  # faster than real time, CPU-bound (tests/conftest.py)
+
 MOUNT_OFFSET_FRD_M = (0.0, 0.0, 0.12)
 
 
