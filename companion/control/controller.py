@@ -20,6 +20,9 @@ point IK cannot solve (the thin ring near the base plane where the plate would s
 knees), the follower stops at the last solvable point of that tick's step and detours toward
 the deepest point of the z axis (from where every reachable point is in a straight line)
 until the straight way to the goal is clear again (``Flags.IK_FAILED`` on those ticks).
+
+Over 600 lines because the control law is one job: the two controllers share its goal,
+clamp and follower steps, and splitting them would split one tick's arithmetic.
 """
 
 from __future__ import annotations

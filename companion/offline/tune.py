@@ -33,6 +33,9 @@ clock stands for more than 8 ms in over 30 % of a move's reads (they do not keep
 time: a starved simulator) — stops it: goals := present positions (torque kept, the arm
 held), the gains found restored, exit 1. Reads while the clock stood are neither checked
 nor scored. The servos' EEPROM is never written (gains are RAM in the XM430).
+
+Just over 600 lines because the tuning run is one job: identify, choose, verify and apply
+share one safety rule (the arm held on any surprise) that must not be split.
 """
 
 from __future__ import annotations
