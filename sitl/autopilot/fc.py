@@ -60,6 +60,8 @@ __all__ = [
 ]
 
 MOCAP_COMPONENT_ID = 197  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
+# what the FC sends only once its EKF has an origin (SIM_NO_ORIGIN 0), as real ArduPilot
+ORIGIN_MESSAGES = frozenset({"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"})
 # what SIM_LINK_CUT 2 withholds on the companion link: every message a pose source reads
 POSE_MESSAGES = frozenset(
     ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ODOMETRY", "GLOBAL_POSITION_INT")
@@ -268,7 +270,9 @@ class FlightController:
                         if stream.next_t_s < t_s:
                             stream.next_t_s = t_s + stream.interval_s
                     name = self._streamable[msg_id]
-                    if not (link.withhold_pose and name in POSE_MESSAGES):
+                    if not (link.withhold_pose and name in POSE_MESSAGES) and not (
+                        name in ORIGIN_MESSAGES and self.params["SIM_NO_ORIGIN"].value
+                    ):
                         self._send(link, name)
             link.next_due_s = min((x.next_t_s for x in streams.values()), default=math.inf)
         mocap_hz = self.params["SIM_MOC_HZ"].value

@@ -68,6 +68,9 @@ SIM_PARAMS: tuple[SimParam, ...] = (
     SimParam("SIM_LINK_CUT", 0.0, 2.0, "fc", integer=True),
     SimParam("SIM_SRV_ALARM", 0.0, 253.0, "fc", integer=True),  # a servo id: overload alarm
     SimParam("SIM_PUSH_N", -50.0, 50.0, "fc"),  # a steady push on the drone, north (N)
+    # 1: no EKF origin yet (real ArduPilot for tens of seconds after boot): LOCAL_POSITION_NED
+    # and GLOBAL_POSITION_INT requests accepted, nothing sent until it is set back to 0
+    SimParam("SIM_NO_ORIGIN", 0.0, 1.0, "fc", integer=True),
 )
 _BY_NAME = {p.name: p for p in SIM_PARAMS}
 
@@ -78,7 +81,7 @@ def make_params(
     """Every parameter with its start value (the simulation's settings, the FC's options)."""
     settings = {"wind": sim.wind.settings, "estimate": sim.estimator.settings}
     fc = {"SIM_MOC_HZ": float(mocap_hz), "SIM_MOC_MSG": float(mocap_msg), "SIM_LINK_CUT": 0.0,
-          "SIM_SRV_ALARM": 0.0, "SIM_PUSH_N": 0.0}  # fmt: skip
+          "SIM_SRV_ALARM": 0.0, "SIM_PUSH_N": 0.0, "SIM_NO_ORIGIN": 0.0}  # fmt: skip
     p: dict[str, Param] = {}
     for r in SIM_PARAMS:
         if r.group == "fc":

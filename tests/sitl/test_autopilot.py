@@ -185,6 +185,22 @@ def test_params_change_the_weather_in_flight(autopilot: dict[str, str]) -> None:
     assert {"SIM_WIND_TURB", "SIM_EST_POS_NSE", "SIM_MOC_HZ"} <= names
 
 
+def test_position_streams_wait_for_the_ekf_origin_as_real_ardupilot(autopilot) -> None:
+    # real ArduCopter SITL accepts LOCAL_POSITION_NED at boot and sends nothing until its EKF
+    # has an origin, tens of seconds later (the companion must take the stream when it comes)
+    m = _client(autopilot["gcs"])
+    m.mav.param_set_send(1, 1, b"SIM_NO_ORIGIN", 1.0, 9)
+    assert m.recv_match(type="PARAM_VALUE", blocking=True, timeout=2).param_value == 1.0
+    m.mav.command_long_send(1, 1, 511, 0, 32, 20_000, 0, 0, 0, 0, 0)  # LOCAL_POSITION_NED 50 Hz
+    assert _ack(m, 511).result == 0  # accepted
+    got = _collect(m, 0.5)
+    assert "LOCAL_POSITION_NED" not in got and "GLOBAL_POSITION_INT" not in got, got.keys()
+    assert got.get("ATTITUDE")  # the rest of the telemetry flows
+    m.mav.param_set_send(1, 1, b"SIM_NO_ORIGIN", 0.0, 9)
+    n = len(_collect(m, 0.5).get("LOCAL_POSITION_NED", []))
+    assert 15 <= n <= 30, n  # the origin set: the stream at the rate asked
+
+
 @pytest.mark.parametrize("autopilot", [("--flavor", "ardupilot", "--wind", "calm")], indirect=True)
 def test_commands_and_bad_input(autopilot: dict[str, str]) -> None:
     m = _client(autopilot["gcs"])
