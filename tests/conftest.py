@@ -59,7 +59,8 @@ OFFLINE_DIRS = ("kinematics", "estimators")
 
 def _offline(item: pytest.Item) -> bool:
     parts = os.path.relpath(item.path, os.path.dirname(__file__)).split(os.sep)
-    return len(parts) == 1 or parts[0] in OFFLINE_DIRS or item.get_closest_marker("offline")
+    offline = item.get_closest_marker("offline") is not None
+    return len(parts) == 1 or parts[0] in OFFLINE_DIRS or offline
 
 
 @pytest.hookimpl(wrapper=True)
@@ -69,9 +70,7 @@ def pytest_runtest_call(item: pytest.Item) -> Iterator[None]:
     thread and every process it starts), then back to 0: the simulated world on the other
     worker keeps real time. Elsewhere nothing changes."""
     lower = (
-        item.get_closest_marker("xdist_group") is not None
-        and os.geteuid() == 0
-        and bool(_offline(item))
+        item.get_closest_marker("xdist_group") is not None and os.geteuid() == 0 and _offline(item)
     )
     if lower:
         os.setpriority(os.PRIO_PROCESS, 0, BESIDE_WORLD_NICE)

@@ -132,6 +132,10 @@ MORE_CASES: dict[str, Case] = {
     "world_servo_baud": Case("sitl world --servo-baud 5", "--servo-baud"),
     "autopilot_lockstep": Case("sitl autopilot --lockstep 2", "--lockstep"),
     "servos_scan_range": Case("servos scan --first 9 --last 2", "--first 9"),
+    "servos_tune_no_port": Case(
+        "servos tune --port {tmp}/no-such-tty --json", "--port: cannot open"
+    ),
+    "imu_hold_seeds_bad": Case("bench imu-hold --seeds x", "--seeds must be"),
     "imu_rate": Case("imu configure --rate 5000 --port {tmp}/x", "--rate"),
     "export_suffix": Case("export {jsonl} {tmp}/out.txt", ".mcap or .jsonl", absent="out.txt"),
     "ik_joint_range": Case("ik 0 0 -0.3 --joint-range 1 0", "--joint-range"),

@@ -143,8 +143,10 @@ def _run(args: argparse.Namespace) -> int:
     try:
         bus = DynamixelBus(open_transport(port, baud), baudrate=baud, timeout_s=args.timeout)
     except (OSError, ValueError, DynamixelError) as e:
-        print(f"servos tune: cannot open {port}: {e}", file=sys.stderr)
-        return 1
+        # as the other servos commands: a port that is not there is a usage mistake
+        msg = str(e) if str(e).startswith("cannot open") else f"cannot open {port}: {e}"
+        print(f"delta-companion servos tune: --port: {msg}", file=sys.stderr)
+        return 2
     log = (
         (lambda m: print(f"servos tune: {m}", file=sys.stderr))
         if args.verbose

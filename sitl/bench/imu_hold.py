@@ -428,10 +428,18 @@ def _handler(args: argparse.Namespace) -> int:
     try:
         seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     except ValueError:
-        print(f"--seeds must be comma-separated integers, got {args.seeds!r}", file=sys.stderr)
+        print(
+            f"delta-companion bench imu-hold: --seeds must be comma-separated integers, "
+            f"got {args.seeds!r}",
+            file=sys.stderr,
+        )
         return 2
     if not seeds or not 30.0 + args.hold_s <= args.duration_s <= 3600.0:
-        print("--seeds needs one seed; --duration-s in [30 + hold, 3600] s", file=sys.stderr)
+        print(
+            "delta-companion bench imu-hold: --seeds needs one seed; "
+            "--duration-s in [30 + hold, 3600] s",
+            file=sys.stderr,
+        )
         return 2
     make = _make_from(args)
     try:
