@@ -15,6 +15,7 @@ from kinematics.transforms import Vec3
 from .checks import Checker, ConfigError
 from .sections import (
     CONTROLLERS,
+    MOCAP_DEFAULT_RATES_HZ,
     POSE_SOURCES,
     START_MODES,
     STOP_POLICIES,
@@ -414,6 +415,10 @@ def parse_config(
     autopilot = _autopilot(c, data)
     pose = _pose(c, data)
     imu = _imu(c, data)
+    at = data.get("autopilot")
+    if pose.source == "mocap" and not (isinstance(at, dict) and "rates_hz" in at):
+        # no table written: the defaults of the mocap source (no autopilot pose streams)
+        autopilot = dataclasses.replace(autopilot, rates_hz=tuple(MOCAP_DEFAULT_RATES_HZ.items()))
     mavlink = _mavlink(c, data)
     control = _control(c, data)
     safety = _safety(c, data)

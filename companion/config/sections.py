@@ -21,6 +21,7 @@ __all__ = [
     "STOP_POLICIES",
     "START_MODES",
     "DEFAULT_RATES_HZ",
+    "MOCAP_DEFAULT_RATES_HZ",
     "MountConfig",
     "ServoConfig",
     "AutopilotConfig",
@@ -45,6 +46,12 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "ODOMETRY": 100.0,
     "HIGHRES_IMU": 200.0,  # one IMU stream only: two would feed every sample twice
     "EXTENDED_SYS_STATE": 2.0,
+}
+# The mocap source's pose comes from the relay; of the autopilot it uses the IMU (the pose
+# filter's prediction) and the landed state: its pose streams are not asked for by default
+# (at 250 datagrams/s they would cost the loop a decode and a wake-up each, for nothing).
+MOCAP_DEFAULT_RATES_HZ: dict[str, float] = {
+    k: v for k, v in DEFAULT_RATES_HZ.items() if k in ("HIGHRES_IMU", "EXTENDED_SYS_STATE")
 }
 
 

@@ -167,3 +167,9 @@ def test_rates_table_replaces_the_defaults():
     cfg = parse_config({"autopilot": {"rates_hz": {"ATTITUDE_QUATERNION": 50, "HIGHRES_IMU": 0}}})
     assert cfg.autopilot.rates == {"ATTITUDE_QUATERNION": 50.0, "HIGHRES_IMU": 0.0}
     assert parse_config({}).autopilot.rates == DEFAULT_RATES_HZ  # no table: the defaults
+    # the mocap source's defaults leave out the autopilot's pose streams (the pose is the
+    # relay's); a table written is still taken as written
+    mocap = parse_config({"pose": {"source": "mocap"}}).autopilot.rates
+    assert mocap == {"HIGHRES_IMU": 200.0, "EXTENDED_SYS_STATE": 2.0}
+    mocap_t = {"pose": {"source": "mocap"}, "autopilot": {"rates_hz": {"ODOMETRY": 30}}}
+    assert parse_config(mocap_t).autopilot.rates == {"ODOMETRY": 30.0}
