@@ -365,26 +365,34 @@ class ControlLoop:
             self.tick(now, late=max(0.0, late))
 
     def _wait_until(self, deadline: float) -> bool:
-        """Block until the deadline, consuming samples; True if a new pose cut it short."""
+        """Block until the deadline, consuming samples; True if a new pose cut it short.
+
+        With descriptors to wait on, the sources are read when ``select`` says one is
+        readable: the tick before has read them, and after a ``select`` that timed out
+        they are empty; a poll then would cost a system call and the link's housekeeping
+        for nothing (the tick reads them first anyway)."""
         fds = self.wait_fds
+        ready = not fds  # without descriptors: poll, then sleep
         while True:
             now = self.clock()
             rem = deadline - now
             st = self.stage_times
             if st is not None:
                 st.lap(tc.WAIT)
-            self._ingest(now)
-            if st is not None:
-                st.lap(tc.INGEST)
-            if self.pose_sync and self.pose.new_pose:
-                return True
+            if ready:
+                self._ingest(now)
+                if st is not None:
+                    st.lap(tc.INGEST)
+                if self.pose_sync and self.pose.new_pose:
+                    return True
             if rem <= 0.0:
                 return False
             if fds:
                 try:
-                    select.select(fds, [], [], rem)
+                    ready = bool(select.select(fds, [], [], rem)[0])
                 except (OSError, ValueError):
                     time.sleep(min(rem, 0.001))
+                    ready = True
             else:
                 time.sleep(rem)
 
