@@ -162,6 +162,12 @@ class DynamixelBus:
             self._fd: int | None = int(transport.fileno())
         except (AttributeError, OSError, ValueError, TypeError):
             self._fd = None
+        # a non-blocking descriptor (pyserial's, open_transport's) is read before select is
+        # asked: after the hold-off the replies are usually there, one system call not two
+        try:
+            self._read_first = self._fd is not None and not os.get_blocking(self._fd)
+        except OSError:
+            self._read_first = False
         self.closed = False
 
     # ---- raw I/O ---------------------------------------------------------------------
@@ -204,13 +210,20 @@ class DynamixelBus:
             return False
         try:
             if self._fd is not None:
-                r, _, _ = select.select((self._fd,), (), (), left)
-                if not r:
-                    return False
-                try:
-                    data = os.read(self._fd, 4096)
-                except BlockingIOError:
-                    return True
+                data = b""
+                if self._read_first:  # a tty at VMIN 0 answers b"" when it has nothing
+                    try:
+                        data = os.read(self._fd, 4096)
+                    except BlockingIOError:
+                        pass
+                if not data:
+                    r, _, _ = select.select((self._fd,), (), (), left)
+                    if not r:
+                        return False
+                    try:
+                        data = os.read(self._fd, 4096)
+                    except BlockingIOError:
+                        return True
                 if not data:
                     raise self._gone(OSError(errno.EIO, "device returned no data (unplugged?)"))
             else:
