@@ -1,12 +1,14 @@
 """The decode table: one decoder per message id, message fields → sample.
 
-Each row of :data:`DECODE_TABLE` names a message's fields (in wire order where the row has a
-``core`` struct format) and one decoder for it, ``(fields, rx_t_s) → sample or None``, per
-source: the autopilot (the latched system/component) and anyone else (mocap). Both paths use
-that one decoder: :meth:`AutopilotLink.handle_message` hands it the fields of a message
-object (``operator.attrgetter``); :meth:`MessageReader.read_samples` hands it the fields
-unpacked straight from the frame (one ``struct.unpack_from`` of ``core``), for the rows with
-a ``core`` format — the autopilot's high-rate streams — so they need no message object.
+Each row of :data:`DECODE_TABLE` names a message's fields and one decoder for it,
+``(fields, rx_t_s) → sample or None``, per source: the autopilot (the latched
+system/component) and anyone else (mocap). Both paths use that one decoder:
+:meth:`AutopilotLink.handle_message` hands it the fields of a message object
+(``operator.attrgetter``); :meth:`MessageReader.read_samples` hands it the fields unpacked
+straight from the frame (one ``struct.unpack_from`` of ``core``, the leading wire fields
+that hold them, then ``from_wire`` where their order or grouping differs), for the rows with
+a ``core`` format — the autopilot's high-rate streams and the mocap relay's pose — so they
+need no message object.
 
 Decoders are closures over what they use (:class:`DecodeContext`): no attribute look-ups of
 the link on the way (the pose path runs cold, right after a wake-up). An autopilot decoder
@@ -72,15 +74,18 @@ class DecodeContext:
 
 @dataclass(frozen=True, slots=True)
 class MessageDecoder:
-    """One row: ``fields`` (the decoders' argument, in this order); ``core``: their struct
-    format when they are the message's leading wire fields (decoded straight from the frame),
-    else None; ``make(ctx)`` → (decoder for the autopilot's message, for anyone else's);
-    None where that source's message is not a sample (it goes on to ``other_sink``)."""
+    """One row: ``fields`` (the decoders' argument, in this order); ``core``: the struct
+    format of the message's leading wire fields that hold them (pad bytes for those skipped),
+    to decode straight from the frame, else None; ``from_wire``: that unpacked tuple → the
+    fields in the row's order (None: it is already); ``make(ctx)`` → (decoder for the
+    autopilot's message, for anyone else's); None where that source's message is not a
+    sample (it goes on to ``other_sink``)."""
 
     name: str
     fields: tuple[str, ...]
     core: str | None
     make: Callable[[DecodeContext], tuple[Decode | None, Decode | None]]
+    from_wire: Callable[[tuple[Any, ...]], tuple[Any, ...]] | None = None
 
     def getter(self) -> Callable[[Any], tuple[Any, ...]]:
         """Message object → the decoder's field tuple."""
@@ -200,6 +205,34 @@ def new_imu() -> Callable[..., ImuSample]:
         s4(o, frame)
         s5(o, source)
         s6(o, q)
+        return o
+
+    return build
+
+
+def new_odometry() -> Callable[..., OdometrySample]:
+    """``OdometrySample(t_s, rx_t_s, position_ned_m, q_ned_from_frd, velocity_ned_m_s,
+    rates_frd_rad_s, source)``, faster."""
+    cls, new = OdometrySample, object.__new__
+    s0, s1, s2, s3, s4, s5, s6 = _slot_setters(
+        cls,
+        (
+            "t_s", "rx_t_s", "position_ned_m", "q_ned_from_frd", "velocity_ned_m_s",
+            "rates_frd_rad_s", "source",
+        ),
+    )  # fmt: skip
+
+    def build(
+        t_s: Any, rx_t_s: Any, pos: Any, q: Any, vel: Any, rates: Any, source: Any
+    ) -> OdometrySample:
+        o = new(cls)
+        s0(o, t_s)
+        s1(o, rx_t_s)
+        s2(o, pos)
+        s3(o, q)
+        s4(o, vel)
+        s5(o, rates)
+        s6(o, source)
         return o
 
     return build
@@ -326,26 +359,27 @@ def _odometry(ctx: DecodeContext) -> tuple[Decode, Decode]:
     """ODOMETRY: the autopilot's (stamp mapped by TIMESYNC) or mocap's (epoch stamp)."""
     arrived, drop = _counter(ctx, ids.ODOMETRY), ctx.on_drop
     local_s = _local_s(ctx.timesync)
+    sqrt, inf, new = math.sqrt, math.inf, new_odometry()
+    ned, frd, body_frd = ids.MAV_FRAME_LOCAL_NED, ids.MAV_FRAME_LOCAL_FRD, ids.MAV_FRAME_BODY_FRD
 
     def sample(f: tuple[Any, ...], rx: float, source: str, t: float) -> OdometrySample | None:
         _, frame_id, child_frame_id, x, y, z, q_wxyz, vx, vy, vz, p, q, r = f
         # LOCAL_NED (or LOCAL_FRD, accepted as NED-aligned); child BODY_FRD
-        if frame_id not in (ids.MAV_FRAME_LOCAL_NED, ids.MAV_FRAME_LOCAL_FRD):
+        if frame_id != ned and frame_id != frd:
             drop()
             return None
-        quat = _norm_q(q_wxyz)
-        if quat is None or not _finite(x, y, z):
+        qw, qx, qy, qz = q_wxyz
+        n = sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        if not 1e-6 <= n < inf or (x + y + z) * 0.0 != 0.0:
             drop()
             return None
+        quat = (qw / n, qx / n, qy / n, qz / n)
         vel = None
-        v = (vx, vy, vz)
-        if _finite(*v):
+        if (vx + vy + vz) * 0.0 == 0.0:
             # body velocity → NED
-            vel = rotate(quat, v) if child_frame_id == ids.MAV_FRAME_BODY_FRD else v
-        rates = (p, q, r)
-        return OdometrySample(
-            t, rx, (x, y, z), quat, vel, rates if _finite(*rates) else None, source
-        )
+            vel = rotate(quat, (vx, vy, vz)) if child_frame_id == body_frd else (vx, vy, vz)
+        rates = (p, q, r) if (p + q + r) * 0.0 == 0.0 else None
+        return new(t, rx, (x, y, z), quat, vel, rates, source)
 
     def from_autopilot(f: tuple[Any, ...], rx: float) -> OdometrySample | None:
         arrived(rx)
@@ -439,16 +473,23 @@ DECODE_TABLE: dict[int, MessageDecoder] = {
             "pitchspeed",
             "yawspeed",
         ),  # fmt: skip
-        None,
+        # time_usec, x y z, q[4], vx vy vz, rates; the two covariances (21 floats each)
+        # skipped; frame_id, child_frame_id
+        "<Q3f4f3f3f168xBB",
         _odometry,
+        lambda w: (w[0], w[14], w[15], w[1], w[2], w[3], w[4:8], *w[8:14]),
     ),
     ids.ATT_POS_MOCAP: MessageDecoder(
-        "ATT_POS_MOCAP", ("time_usec", "q", "x", "y", "z"), None, _att_pos_mocap
+        "ATT_POS_MOCAP",
+        ("time_usec", "q", "x", "y", "z"),
+        "<Q4f3f",
+        _att_pos_mocap,
+        lambda w: (w[0], w[1:5], w[5], w[6], w[7]),
     ),
     ids.VISION_POSITION_ESTIMATE: MessageDecoder(
         "VISION_POSITION_ESTIMATE",
         ("usec", "x", "y", "z", "roll", "pitch", "yaw"),
-        None,
+        "<Q6f",
         _vision_position_estimate,
     ),
 }
@@ -475,23 +516,40 @@ def build_decoders(ctx: DecodeContext) -> dict[int, BoundDecoder]:
     return out
 
 
+def _tuples(v: tuple[Any, ...]) -> tuple[Any, ...]:
+    return tuple(tuple(c) if isinstance(c, list | tuple) else c for c in v)
+
+
 def direct_table(mavlink: Any, decoders: Mapping[int, BoundDecoder]) -> dict[int, tuple[Any, ...]]:
-    """Per message id: (crc_extra byte, core Struct, core size, the autopilot's decoder) for
-    :meth:`MessageReader.read_samples`: the rows with a ``core`` format; an id whose
-    pymavlink definition does not start with the row's fields (another dialect) is left out
-    (it takes the message-object path)."""
+    """Per message id: (crc_extra byte, core Struct, core size, the autopilot's decoder,
+    anyone else's, from_wire) for :meth:`MessageReader.read_samples`: the rows with a
+    ``core`` format. Each is checked against pymavlink's definition of the message: a probe
+    payload decoded both ways must give the same fields; an id where it does not (another
+    dialect) is left out (it takes the message-object path)."""
     table: dict[int, tuple[Any, ...]] = {}
     for mid, bound in decoders.items():
         row = DECODE_TABLE[mid]
         cls = mavlink.mavlink_map.get(mid)
-        if row.core is None or bound.autopilot is None or cls is None:
-            continue
-        if tuple(cls.ordered_fieldnames[: len(row.fields)]) != row.fields:
+        if row.core is None or cls is None or (bound.autopilot is None and bound.other is None):
             continue
         core = struct.Struct(row.core)
         full = struct.Struct(cls.unpacker.format)
-        probe = bytes(range(1, full.size + 1))
-        if full.unpack(probe)[: len(row.fields)] != core.unpack_from(probe):
+        if core.size > full.size:
             continue
-        table[mid] = (bytes([cls.crc_extra]), core, core.size, bound.autopilot)
+        probe = bytes((7 * k + 1) & 0x7F for k in range(full.size))  # no NaN among its floats
+        flat = full.unpack(probe)
+        values: dict[str, Any] = {}
+        at = 0
+        for name, n in zip(cls.ordered_fieldnames, cls.lengths, strict=True):
+            values[name] = flat[at] if n == 1 else flat[at : at + n]
+            at += n
+        if not set(row.fields) <= set(values):
+            continue
+        wire = core.unpack_from(probe)
+        mine = wire if row.from_wire is None else row.from_wire(wire)
+        if _tuples(mine) != _tuples(tuple(values[f] for f in row.fields)):
+            continue
+        table[mid] = (
+            bytes([cls.crc_extra]), core, core.size, bound.autopilot, bound.other, row.from_wire
+        )  # fmt: skip
     return table

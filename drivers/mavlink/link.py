@@ -21,9 +21,11 @@ Autopilot (:class:`AutopilotLink`)
 
 The pose path (:meth:`AutopilotLink.poll` on UDP)
     :meth:`MessageReader.read_samples` with the decode table's direct decoders: the
-    autopilot's unsigned ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED and HIGHRES_IMU
-    frames go from the frame straight to the sample. ``poll(until_sample=True)`` hands the
-    sample over as soon as its datagram is decoded, before the rest of the drain.
+    autopilot's unsigned ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED, ODOMETRY and
+    HIGHRES_IMU frames, and a mocap relay's unsigned ODOMETRY, ATT_POS_MOCAP and
+    VISION_POSITION_ESTIMATE, go from the frame straight to the sample.
+    ``poll(until_sample=True)`` hands the sample over as soon as its datagram is decoded,
+    before the rest of the drain.
 """
 
 from __future__ import annotations

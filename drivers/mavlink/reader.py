@@ -16,10 +16,12 @@ read.
 
 The pose path (:meth:`MessageReader.read_samples`, used by ``AutopilotLink.poll`` on UDP)
     Datagrams land in one preallocated buffer (``recvfrom_into``); the autopilot's unsigned
-    ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED and HIGHRES_IMU frames go from the
-    frame straight to the sample (CRC, one ``struct.unpack_from`` of the fields used, the
-    sample built by setting its slots; the decoders are ``drivers.mavlink.decode``'s): no
-    message object, no field dict. Everything else takes the path above, in arrival order.
+    ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED and HIGHRES_IMU frames, and the
+    unsigned ODOMETRY, ATT_POS_MOCAP and VISION_POSITION_ESTIMATE frames of anyone (a mocap
+    relay), go from the frame straight to the sample (CRC, one ``struct.unpack_from`` of
+    the fields used, the sample built by setting its slots where the decoder does; the
+    decoders are ``drivers.mavlink.decode``'s): no message object, no field dict. Everything
+    else takes the path above, in arrival order.
 """
 
 from __future__ import annotations
@@ -228,9 +230,12 @@ class MessageReader:
     ) -> bool:
         """UDP only: read datagrams and append their samples to ``out``, in arrival order.
 
-        Unsigned frames from ``direct_src`` (system, component) whose id is in ``direct`` go
-        straight from the frame to a sample: CRC, one ``struct.unpack_from`` of the fields the
-        decoder needs, ``decoder(fields, rx)`` (no message object); every other frame is
+        Unsigned frames whose id is in ``direct`` and that have a decoder for their sender
+        (``direct_src``, the autopilot, or anyone else) go straight from the frame to a
+        sample: CRC, one ``struct.unpack_from`` of the fields the decoder needs,
+        ``decoder(fields, rx)`` (no message object; a sample from anyone but the autopilot
+        adds its sender to ``keep_senders``, as the link's message path does); every other
+        frame is
         decoded as by :meth:`read` and given to ``handle(msg, rx)``, whose non-None result is
         appended. With ``until_sample``, returns True right after the first datagram that
         yielded a sample (the rest stays queued in the socket: call again while it is
@@ -335,8 +340,11 @@ class MessageReader:
                     continue
                 if not iflags & 1:
                     d = direct.get(msg_id)
-                    if d is not None and data[i + 5] == src_sys and data[i + 6] == src_comp:
-                        crc_extra, core, core_size, decoder = d
+                    if d is not None:
+                        from_ap = data[i + 5] == src_sys and data[i + 6] == src_comp
+                        decoder = d[3] if from_ap else d[4]
+                    if d is not None and decoder is not None:
+                        crc_extra, core, core_size, _, _, from_wire = d
                         end = i + 10 + plen
                         if crc16(data[i + 1 : end] + crc_extra) != data[end] | (data[end + 1] << 8):
                             self.bad_frames += 1
@@ -345,9 +353,13 @@ class MessageReader:
                                 t = core.unpack_from(data, i + 10)
                             else:  # MAVLink 2 trims trailing zeros
                                 t = core.unpack(data[i + 10 : end] + bytes(core_size - plen))
+                            if from_wire is not None:
+                                t = from_wire(t)
                             s = decoder(t, rx)
                             if s is not None:
                                 append(s)
+                                if not from_ap:  # a mocap source: kept in a backlog
+                                    keep.add(data[i + 5] << 8 | data[i + 6])
                         i += flen
                         continue
                     fast = fast_tbl.get(msg_id)

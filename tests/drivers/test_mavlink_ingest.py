@@ -84,12 +84,14 @@ def _send_all(peer, dst, datagrams):
 def test_direct_decoders_equal_the_generic_path(rig):
     """For the directly decoded ids, the sample (and drop count) equals handle_message's on
     pymavlink's decode of the same frame, incl. trimmed payloads, NaN/inf, and a TIMESYNC
-    offset (t_s mapped onto the local clock)."""
+    offset (t_s mapped onto the local clock): the autopilot's streams, and the poses of a
+    mocap relay (another component) and of the autopilot's ODOMETRY."""
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
     link, peer, dst, mav, m, _ = rig
-    assert set(link._direct) == {30, 31, 32, 105}
+    assert set(link._direct) == {30, 31, 32, 102, 105, 138, 331}
+    relay = m.MAVLink(None, srcSystem=1, srcComponent=197)
     special = st.sampled_from([0.0, -0.0, 1.0, math.nan, math.inf, -math.inf, 1e-30, 3e38])
     fl = st.one_of(special, st.floats(width=32))
     ref_link = AutopilotLink(
@@ -104,22 +106,30 @@ def test_direct_decoders_equal_the_generic_path(rig):
     @given(
         st.integers(0, 2**32 - 1),
         st.integers(0, 2**64 - 1),
-        st.lists(fl, min_size=7, max_size=7),
+        st.lists(fl, min_size=13, max_size=13),
         st.booleans(),
+        st.sampled_from([1, 20, 0, 8]),  # LOCAL_NED, LOCAL_FRD, other frames
+        st.sampled_from([8, 12, 1]),  # BODY_FRD, BODY_FLU?, LOCAL_NED
     )
-    def check(tb, tu, f, synced):
+    def check(tb, tu, f, synced, frame_id, child_id):
         for lk in (link, ref_link):
             lk.timesync.reset()
             if synced:  # remote clock = local + 1234.5 s, exchange RX-ish
                 lk.timesync.add_exchange(10**12, 10**12 + 1_234_500_000_000, 10**12 + 2000)
+        cov = [math.nan] + [0.0] * 20
+        odo = (tu, frame_id, child_id, *f[:3], f[3:7], *f[7:13], cov, cov)
         msgs = (
-            m.MAVLink_attitude_quaternion_message(tb, *f),
-            m.MAVLink_local_position_ned_message(tb, *f[:6]),
-            m.MAVLink_attitude_message(tb, *f[:6]),
-            m.MAVLink_highres_imu_message(tu, *f[:6], *[0.0] * 7, 0, 0),
+            (mav, m.MAVLink_attitude_quaternion_message(tb, *f[:7])),
+            (mav, m.MAVLink_local_position_ned_message(tb, *f[:6])),
+            (mav, m.MAVLink_attitude_message(tb, *f[:6])),
+            (mav, m.MAVLink_highres_imu_message(tu, *f[:6], *[0.0] * 7, 0, 0)),
+            (mav, m.MAVLink_odometry_message(*odo)),
+            (relay, m.MAVLink_odometry_message(*odo)),
+            (relay, m.MAVLink_att_pos_mocap_message(tu, f[:4], *f[4:7])),
+            (relay, m.MAVLink_vision_position_estimate_message(tu, *f[:6])),
         )
-        for msg in msgs:
-            frame = msg.pack(mav)
+        for sender, msg in msgs:
+            frame = msg.pack(sender)
             d0, r0 = link.dropped_samples, ref_link.dropped_samples
             peer.sendto(frame, dst)
             select.select([link.reader.fileno()], [], [], 1.0)
@@ -393,19 +403,37 @@ def test_builder_refuses_a_class_whose_fields_changed():
 
 
 def test_core_formats_match_pymavlink():
-    """The direct decoders' field layouts are pymavlink's (the wire order of common.xml)."""
+    """The direct decoders' field layouts are pymavlink's (the wire order of common.xml): a
+    message pymavlink packs with a distinct value in every field, unpacked from its frame by
+    the row's ``core`` (and ``from_wire``), gives the row's fields as pymavlink has them."""
     from pymavlink.dialects.v20 import common as m
 
     from drivers.mavlink.decode import DECODE_TABLE
 
-    direct = {mid: (r.core, r.fields) for mid, r in DECODE_TABLE.items() if r.core is not None}
-    assert set(direct) == {30, 31, 32, 105}
-    for mid, (fmt, names) in direct.items():
+    mav = m.MAVLink(None, srcSystem=1, srcComponent=1)
+    direct = {mid: r for mid, r in DECODE_TABLE.items() if r.core is not None}
+    assert set(direct) == {30, 31, 32, 102, 105, 138, 331}
+    for mid, row in direct.items():
         cls = m.mavlink_map[mid]
-        assert tuple(cls.ordered_fieldnames[: len(names)]) == names
-        full = struct.Struct(cls.unpacker.format)
-        probe = bytes(range(7, 7 + full.size))
-        assert full.unpack(probe)[: len(names)] == struct.unpack_from(fmt, probe)
+        length = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+        kind = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        args, k = [], 1
+        for name in cls.fieldnames:  # the constructor's order
+            n = length[name] or 1
+            vals = [k + j if "int" in kind[name] else k + j + 0.5 for j in range(n)]
+            args.append(vals if length[name] else vals[0])
+            k += n
+        msg = cls(*args)
+        frame = msg.pack(mav)
+        core = struct.Struct(row.core)
+        payload = frame[10:-2] + bytes(max(0, core.size - (len(frame) - 12)))
+        got = core.unpack_from(payload)
+        if row.from_wire is not None:
+            got = row.from_wire(got)
+        want = [getattr(msg, f) for f in row.fields]
+        assert [tuple(g) if isinstance(g, tuple) else g for g in got] == [
+            tuple(w) if isinstance(w, list) else w for w in want
+        ], row.name
 
 
 def test_tlog_gets_every_frame_in_and_out_on_the_fast_path(rig, tmp_path):
