@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.config import PoseConfig
+from companion.config import MOCAP_DEFAULT_RATES_HZ, PoseConfig
 
 from ..harness import (
     WORK_POINT_BASE_M,
@@ -119,7 +119,10 @@ def run_config(
     offsets = [2048.0, 2048.0, 2048.0]
     extra: dict[str, dict[str, Any]] = {
         "autopilot": {"link_timeout_s": 3.0},
-        "autopilot.rates_hz": {
+        # the mocap source's pose is the relay's: its streams as the service asks them
+        "autopilot.rates_hz": dict(MOCAP_DEFAULT_RATES_HZ)
+        if spec.pose_source == "mocap"
+        else {
             "ATTITUDE_QUATERNION": 100,
             "LOCAL_POSITION_NED": 50,
             "HIGHRES_IMU": 200,
