@@ -26,6 +26,7 @@ from kinematics.fk import below_knee_plane as _below_knee_plane
 from kinematics.fk import fk as _fk
 from kinematics.geometry import Geometry
 from kinematics.ik import ik as _ik
+from kinematics.ik import ik_and_knee_out as _ik_and_knee_out
 from kinematics.jacobian import LegVectors
 from kinematics.jacobian import jacobian as _jacobian
 from kinematics.jacobian import joint_velocity_of as _joint_velocity_of
@@ -44,6 +45,7 @@ __all__ = [
     "joint_rates_of",
     "workspace_margin_m",
     "nearest_reachable",
+    "nearest_reachable_ik",
     "deepest_axis_point",
 ]
 
@@ -151,8 +153,52 @@ def nearest_reachable(
         return q, False
     if _plate_below_knees(g, q):
         return q, True
-    # Near the base plane the projection can land where the plate would sit above its knee
-    # plane (fk gives the mirror point there): back off toward the deepest axis point.
+    return _back_off(g, q, margin_m), True
+
+
+def nearest_reachable_ik(
+    g: Geometry,
+    p_m: Sequence[float],
+    margin_m: float,
+    current_theta_rad: Sequence[float],
+    *,
+    start_m: Sequence[float] | None = None,
+) -> tuple[Vec3, bool, Vec3 | None]:
+    """(point, clamped, θ): ``nearest_reachable(g, p_m, margin_m, start_m=start_m)`` and
+    ``ik_least_travel(g, point, current_theta_rad)`` of its point (None where that raises),
+    with one IK solve where the two share it (the knee-out branch the reachability check
+    uses is the least-travel one, or is computed beside it). Raises KinematicsError for
+    non-finite input."""
+    p = (float(p_m[0]), float(p_m[1]), float(p_m[2]))
+    try:
+        q = _nearest_reachable(g, p, margin_m, z_max_m=0.0, start_m=start_m)
+        th, out = _ik_and_knee_out(g, q, current_theta_rad)
+    except ValueError as exc:
+        if isinstance(exc, _kerr.UnreachableError) or not isinstance(exc, _kerr.KinematicsError):
+            # unreachable (or a bad current angle): the two calls, each as it decides
+            q, clamped = nearest_reachable(g, p, margin_m, start_m=start_m)
+            return q, clamped, _ik_least_travel_or_none(g, q, current_theta_rad)
+        raise _as_kin_error(exc) from None
+    if not _below_knee_plane(g, q, out):
+        q = _back_off(g, q, margin_m)
+        return q, True, _ik_least_travel_or_none(g, q, current_theta_rad)
+    if th != out and not _below_knee_plane(g, q, th):
+        return q, q != p, None
+    return q, q != p, th
+
+
+def _ik_least_travel_or_none(
+    g: Geometry, p: Sequence[float], current_theta_rad: Sequence[float]
+) -> Vec3 | None:
+    try:
+        return ik_least_travel(g, p, current_theta_rad)
+    except KinematicsError:
+        return None
+
+
+def _back_off(g: Geometry, q: Vec3, margin_m: float) -> Vec3:
+    """Near the base plane the projection can land where the plate would sit above its knee
+    plane (fk gives the mirror point there): back off toward the deepest axis point."""
     a = _deepest_axis_point(g)
     lo, hi = 0.0, 1.0
     for _ in range(24):
@@ -162,7 +208,7 @@ def nearest_reachable(
             lo = mid
         else:
             hi = mid
-    return (a[0] + lo * (q[0] - a[0]), a[1] + lo * (q[1] - a[1]), a[2] + lo * (q[2] - a[2])), True
+    return (a[0] + lo * (q[0] - a[0]), a[1] + lo * (q[1] - a[1]), a[2] + lo * (q[2] - a[2]))
 
 
 def deepest_axis_point(g: Geometry) -> Vec3:

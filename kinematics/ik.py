@@ -40,7 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 from kinematics.errors import UnreachableError
 from kinematics.geometry import LEG_COS, LEG_SIN, Geometry
 
-__all__ = ["ik", "ik_or_none", "ik_branches", "ik_batch", "UnreachableError"]
+__all__ = ["ik", "ik_and_knee_out", "ik_or_none", "ik_branches", "ik_batch", "UnreachableError"]
 
 _C2 = LEG_COS[1]  # cos(2π/3) = cos(4π/3)
 _S2 = LEG_SIN[1]  # sin(2π/3) = −sin(4π/3)
@@ -78,6 +78,25 @@ def ik(
     point or in the current angles).
     Pure Python on floats: this is the control-loop path.
     """
+    return _solve(geometry, p_m, current_theta_rad)[0]
+
+
+def ik_and_knee_out(
+    geometry: Geometry,
+    p_m: Sequence[float] | NDArray[np.float64],
+    current_theta_rad: Sequence[float] | NDArray[np.float64] | None = None,
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(``ik(geometry, p_m, current_theta_rad)``, the knee-out branch θ⁺ of ``p_m``): one
+    solve for both, for a caller that needs each (the same errors as ``ik``)."""
+    return _solve(geometry, p_m, current_theta_rad)
+
+
+def _solve(
+    geometry: Geometry,
+    p_m: Sequence[float] | NDArray[np.float64],
+    current_theta_rad: Sequence[float] | NDArray[np.float64] | None,
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(least-travel branch from ``current_theta_rad`` or θ⁺ without it, θ⁺)."""
     if type(p_m) is np.ndarray:  # numpy scalars would make the arithmetic 4× slower
         p_m = p_m.tolist()
     L = geometry.L_m
@@ -108,11 +127,12 @@ def ik(
     r3 = math.sqrt(d3)
     atan2 = math.atan2
     if current_theta_rad is None:
-        return (
+        out = (
             atan2(e1 * r1 - f * g1, -e1 * g1 - f * r1),
             atan2(e2 * r2 - f * g2, -e2 * g2 - f * r2),
             atan2(e3 * r3 - f * g3, -e3 * g3 - f * r3),
         )
+        return out, out
     if type(current_theta_rad) is np.ndarray:
         current_theta_rad = current_theta_rad.tolist()
     c1, c2, c3 = current_theta_rad
@@ -120,16 +140,16 @@ def ik(
         raise ValueError(
             f"current_theta_rad must be three finite angles (rad), got {tuple(current_theta_rad)!r}"
         )
-    a = atan2(e1 * r1 - f * g1, -e1 * g1 - f * r1)
+    a1 = atan2(e1 * r1 - f * g1, -e1 * g1 - f * r1)
     b = atan2(-e1 * r1 - f * g1, -e1 * g1 + f * r1)
-    t1 = a if abs(a - c1) <= abs(b - c1) else b
-    a = atan2(e2 * r2 - f * g2, -e2 * g2 - f * r2)
+    t1 = a1 if abs(a1 - c1) <= abs(b - c1) else b
+    a2 = atan2(e2 * r2 - f * g2, -e2 * g2 - f * r2)
     b = atan2(-e2 * r2 - f * g2, -e2 * g2 + f * r2)
-    t2 = a if abs(a - c2) <= abs(b - c2) else b
-    a = atan2(e3 * r3 - f * g3, -e3 * g3 - f * r3)
+    t2 = a2 if abs(a2 - c2) <= abs(b - c2) else b
+    a3 = atan2(e3 * r3 - f * g3, -e3 * g3 - f * r3)
     b = atan2(-e3 * r3 - f * g3, -e3 * g3 + f * r3)
-    t3 = a if abs(a - c3) <= abs(b - c3) else b
-    return (t1, t2, t3)
+    t3 = a3 if abs(a3 - c3) <= abs(b - c3) else b
+    return (t1, t2, t3), (a1, a2, a3)
 
 
 def ik_or_none(

@@ -349,10 +349,11 @@ def step(
     if gv is not None and not _finite(gv):
         gv = None
     # 1. workspace check and clamp
-    clamped, was_clamped = kin.nearest_reachable(
-        s.geometry, goal, s.workspace_margin_m, start_m=state.target_m
+    # the clamp's IK (least travel, within the joint limits) is also p's when p lands on it
+    clamped, was_clamped, th_lt = kin.nearest_reachable_ik(
+        s.geometry, goal, s.workspace_margin_m, state.branch_rad, start_m=state.target_m
     )
-    th_clamped = _ik_or_none(s, clamped, state.branch_rad)  # also p's when p lands on it
+    th_clamped = _within_limits(s, th_lt)
     if th_clamped is None:
         # inside the workspace but beyond a joint limit: back off toward the axis
         clamped = _toward_axis(s, clamped, state.branch_rad)
@@ -535,6 +536,13 @@ def _ik_or_none(s: ControllerSettings, p: Sequence[float], theta: Sequence[float
     try:
         th = kin.ik_least_travel(s.geometry, p, theta)
     except kin.KinematicsError:
+        return None
+    return _within_limits(s, th)
+
+
+def _within_limits(s: ControllerSettings, th: Vec3 | None) -> Vec3 | None:
+    """``th`` if every joint is within its limits, else None."""
+    if th is None:
         return None
     lo, hi = s.joint_min_rad - 1e-9, s.joint_max_rad + 1e-9
     return th if all(lo <= t <= hi for t in th) else None

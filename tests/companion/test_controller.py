@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from companion import kin
@@ -186,6 +186,27 @@ def test_nearest_reachable_clamps_with_margin():
     assert abs(q[0]) < 1e-3 and abs(q[1]) < 1e-3  # straight up, not sideways
     inside = (0.01, 0.02, -0.24)
     assert kin.nearest_reachable(G, inside, 0.005) == (inside, False)
+
+
+@settings(max_examples=60, deadline=None)
+@example((0.0, 0.0, 0.3), (0.5, 0.5, 0.5), 0.005)  # above the base: backed off the plane
+@example((0.15, 0.05, 0.1), (0.5, 0.5, 0.5), 0.005)
+@example((0.25, 0.0, -0.02), (0.5, 0.5, 0.5), 0.005)  # inside, IK above its knees: None
+@given(
+    st.tuples(*[st.floats(-0.45, 0.45)] * 2, st.floats(-0.7, 0.15)),
+    st.tuples(*[st.floats(-1.5, 2.5)] * 3),
+    st.sampled_from([0.0, 0.005, 0.02]),
+)
+def test_nearest_reachable_ik_is_the_two_calls(p, theta, margin):
+    """The controller's one-solve clamp gives what ``nearest_reachable`` then
+    ``ik_least_travel`` of its point give (None where that raises): inside and outside the
+    workspace, near the base plane, from current angles on either branch."""
+    q, clamped = kin.nearest_reachable(G, p, margin)
+    try:
+        th = kin.ik_least_travel(G, q, theta)
+    except kin.KinematicsError:
+        th = None
+    assert kin.nearest_reachable_ik(G, p, margin, theta) == (q, clamped, th)
 
 
 def settings_(**kw):
