@@ -300,15 +300,9 @@ class ArmServos:
 
     def _tick_once(self, goals: tuple[int, int, int]) -> ArmState:
         t_s = self.clock()
-        data = self.bus.sync_write_read(
-            XM430.GOAL_POSITION.address,
-            4,
-            {sid: p.u32(t) for sid, t in zip(self.ids, goals, strict=True)},
-            INDIRECT_DATA_1,
-            STATE_LEN,
-            self.ids,
-            fast=self.fast_sync_read,
-            read_packet=self._read_packet,
+        out = p.sync_write_u32(XM430.GOAL_POSITION.address, self.ids, goals) + self._read_packet
+        data = self.bus.send_and_sync_read(
+            out, INDIRECT_DATA_1, STATE_LEN, self.ids, fast=self.fast_sync_read
         )
         th, om, cur, temp, hw = [], [], [], [], []
         unpack = _STATE.unpack_from

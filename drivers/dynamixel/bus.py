@@ -407,6 +407,20 @@ class DynamixelBus:
                 read_address, read_length, ids
             )
         out = p.sync_write(write_address, write_length, data) + read_packet
+        return self.send_and_sync_read(out, read_address, read_length, ids, fast=fast)
+
+    def send_and_sync_read(
+        self,
+        out: bytes,
+        read_address: int,
+        read_length: int,
+        ids: Sequence[int],
+        *,
+        fast: bool = False,
+    ) -> dict[int, tuple[int, bytes]]:
+        """Send ``out`` (packets ending with a SYNC_READ or FAST_SYNC_READ of ``ids``, built
+        by the caller) in one write call and receive the read's replies, as
+        ``sync_write_read`` does."""
         self._flush_input()
         self._write(out)
         return self.receive_sync_read(read_address, read_length, ids, fast=fast, n_tx=len(out))

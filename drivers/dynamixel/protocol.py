@@ -24,6 +24,7 @@ Fast status packets are not byte-stuffed.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
@@ -63,6 +64,7 @@ __all__ = [
     "sync_read",
     "fast_sync_read",
     "sync_write",
+    "sync_write_u32",
     "bulk_read",
     "bulk_write",
     "encode_fast_sync_status",
@@ -401,6 +403,32 @@ def sync_write(address: int, length: int, data: Mapping[int, bytes]) -> bytes:
         params.append(sid)
         params += d
     return encode_instruction(BROADCAST_ID, Instruction.SYNC_WRITE, bytes(params))
+
+
+_U32_BODIES: dict[int, struct.Struct] = {}  # SYNC_WRITE bodies of n four-byte values, by n
+
+
+def sync_write_u32(address: int, ids: Sequence[int], values: Sequence[int]) -> bytes:
+    """``sync_write(address, 4, {id: u32(value)})``, the same bytes, by one ``struct`` pack
+    of the body (a control tick's goals; stuffed bodies take ``sync_write``'s way)."""
+    n = len(ids)
+    body_st = _U32_BODIES.get(n)
+    if body_st is None:
+        body_st = _U32_BODIES[n] = struct.Struct("<BHH" + "BI" * n)
+    args: list[int] = [Instruction.SYNC_WRITE, address, 4]
+    for sid, v in zip(ids, values, strict=True):
+        args.append(sid)
+        args.append(v & 0xFFFFFFFF)
+    try:
+        body = body_st.pack(*args)
+    except struct.error:  # an id or address out of range: sync_write says which
+        body = _HEADER_TAIL
+    if _HEADER_TAIL in body or len(set(ids)) != n:
+        return sync_write(address, 4, {sid: u32(v) for sid, v in zip(ids, values, strict=True)})
+    length = n * 5 + 7  # INST + address + length + n (id, value) + CRC
+    pkt = HEADER + bytes((BROADCAST_ID, length & 0xFF, length >> 8)) + body
+    crc = crc16(pkt)
+    return pkt + bytes((crc & 0xFF, crc >> 8))
 
 
 def bulk_read(items: Iterable[tuple[int, int, int]]) -> bytes:

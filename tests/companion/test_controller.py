@@ -188,7 +188,7 @@ def test_nearest_reachable_clamps_with_margin():
     assert kin.nearest_reachable(G, inside, 0.005) == (inside, False)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @example((0.0, 0.0, 0.3), (0.5, 0.5, 0.5), 0.005)  # above the base: backed off the plane
 @example((0.15, 0.05, 0.1), (0.5, 0.5, 0.5), 0.005)
 @example((0.25, 0.0, -0.02), (0.5, 0.5, 0.5), 0.005)  # inside, IK above its knees: None

@@ -134,6 +134,27 @@ def test_sdk_is_the_oracle_for_random_writes() -> None:
 settings_fast = settings(max_examples=300, deadline=None)
 
 
+@settings(max_examples=50, deadline=None)
+@given(
+    ids=st.lists(st.integers(0, 252), min_size=1, max_size=6),
+    values=st.lists(
+        st.one_of(st.integers(0, 4095), st.integers(0, 2**32 - 1), st.just(0xFDFFFF00)),
+        min_size=6,
+        max_size=6,
+    ),
+    address=st.sampled_from([116, 0xFFFD, 0xFDFF]),
+)
+def test_sync_write_u32_is_sync_write(ids: list[int], values: list[int], address: int) -> None:
+    """The tick's one-pack SYNC_WRITE gives sync_write's bytes (stuffed bodies, repeated ids
+    included), and the stream parser reads it back."""
+    values = values[: len(ids)]
+    want = p.sync_write(address, 4, {sid: p.u32(v) for sid, v in zip(ids, values, strict=True)})
+    assert p.sync_write_u32(address, ids, values) == want
+    parser = p.StreamParser()
+    parser.feed(want)
+    assert isinstance(parser.pop(), p.Packet)
+
+
 @settings_fast
 @given(
     sid=st.integers(0, 252),
