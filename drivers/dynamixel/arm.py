@@ -304,29 +304,33 @@ class ArmServos:
         data = self.bus.send_and_sync_read(
             out, INDIRECT_DATA_1, STATE_LEN, self.ids, fast=self.fast_sync_read
         )
-        th, om, cur, temp, hw = [], [], [], [], []
+        # the three servos' state blocks, written out (no per-field lists: every tick)
+        ca, cb, cc = self.calibration
         unpack = _STATE.unpack_from
-        for cal in self.calibration:
-            err, c, v, pos, t, _wd = unpack(data[cal.servo_id][1])
-            hw.append(_HW[err])
-            cur.append(c * CURRENT_UNIT_A * cal.direction)
-            om.append(v * VELOCITY_UNIT_RAD_S * cal.direction)
-            th.append(cal.theta_rad(pos))
-            temp.append(float(t))
+        ra = unpack(data[ca.servo_id][1])
+        rb = unpack(data[cb.servo_id][1])
+        rc = unpack(data[cc.servo_id][1])
+        hw = (_HW[ra[0]], _HW[rb[0]], _HW[rc[0]])
+        # err, current, velocity, position, temperature, bus watchdog
+        da, db, dc = ca.direction, cb.direction, cc.direction
         state = ArmState(
             t_s,
-            (th[0], th[1], th[2]),
-            (om[0], om[1], om[2]),
-            (cur[0], cur[1], cur[2]),
-            (temp[0], temp[1], temp[2]),
-            (hw[0], hw[1], hw[2]),
+            (ca.theta_rad(ra[3]), cb.theta_rad(rb[3]), cc.theta_rad(rc[3])),
+            (
+                ra[2] * VELOCITY_UNIT_RAD_S * da,
+                rb[2] * VELOCITY_UNIT_RAD_S * db,
+                rc[2] * VELOCITY_UNIT_RAD_S * dc,
+            ),
+            (ra[1] * CURRENT_UNIT_A * da, rb[1] * CURRENT_UNIT_A * db, rc[1] * CURRENT_UNIT_A * dc),
+            (float(ra[4]), float(rb[4]), float(rc[4])),
+            hw,
         )
-        for sid, bits in zip(self.ids, hw, strict=True):
+        for cal, bits in zip(self.calibration, hw, strict=True):
             if bits:
-                raise HardwareAlarmError(sid, bits, state)
-        for sid in self.ids:
-            if data[sid][1][12] == 0xFF:  # Bus Watchdog(98) = -1: it stopped, goals locked
-                self._rearm_watchdog(sid)
+                raise HardwareAlarmError(cal.servo_id, bits, state)
+        for cal, r in ((ca, ra), (cb, rb), (cc, rc)):
+            if r[5] == 0xFF:  # Bus Watchdog(98) = -1: it stopped, goals locked
+                self._rearm_watchdog(cal.servo_id)
         return state
 
     def _rearm_watchdog(self, servo_id: int) -> None:
