@@ -2,7 +2,9 @@
 
 Starts ``delta-companion sitl world`` (drone in wind, autopilot on UDP, servo chain on a pty,
 mocap ODOMETRY at 100 Hz), builds the service from a config exactly as `delta-companion run`
-does (``companion.service.build_service``), holds a world point, and measures:
+does (``companion.service.build_service``; the mocap source, so the autopilot streams what
+that source asks for: HIGHRES_IMU at 200 Hz, EXTENDED_SYS_STATE), holds a world point, and
+measures:
 
 - ``pose_to_servo_ms_p50`` / ``_p99``: from the pose datagram's arrival (the time it was read
   off the socket) to the goal bytes written to the servo port by the tick that used it —
