@@ -212,9 +212,9 @@ def new_imu() -> Callable[..., ImuSample]:
 
 def new_odometry() -> Callable[..., OdometrySample]:
     """``OdometrySample(t_s, rx_t_s, position_ned_m, q_ned_from_frd, velocity_ned_m_s,
-    rates_frd_rad_s, source)``, faster."""
+    rates_frd_rad_s, source)``, faster (a loop over the slots: the pose rate, not the IMU's)."""
     cls, new = OdometrySample, object.__new__
-    s0, s1, s2, s3, s4, s5, s6 = _slot_setters(
+    setters = _slot_setters(
         cls,
         (
             "t_s", "rx_t_s", "position_ned_m", "q_ned_from_frd", "velocity_ned_m_s",
@@ -222,17 +222,12 @@ def new_odometry() -> Callable[..., OdometrySample]:
         ),
     )  # fmt: skip
 
-    def build(
-        t_s: Any, rx_t_s: Any, pos: Any, q: Any, vel: Any, rates: Any, source: Any
-    ) -> OdometrySample:
+    def build(*values: Any) -> OdometrySample:
+        if len(values) != len(setters):
+            raise TypeError(f"OdometrySample takes {len(setters)} fields, got {len(values)}")
         o = new(cls)
-        s0(o, t_s)
-        s1(o, rx_t_s)
-        s2(o, pos)
-        s3(o, q)
-        s4(o, vel)
-        s5(o, rates)
-        s6(o, source)
+        for setter, v in zip(setters, values, strict=True):
+            setter(o, v)
         return o
 
     return build

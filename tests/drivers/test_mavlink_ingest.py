@@ -14,7 +14,12 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from drivers.mavlink.decode import new_attitude, new_imu, new_position  # noqa: E402
+from drivers.mavlink.decode import (  # noqa: E402
+    new_attitude,
+    new_imu,
+    new_odometry,
+    new_position,
+)
 from drivers.mavlink.link import (  # noqa: E402
     AutopilotLink,
     enable_signing,
@@ -23,6 +28,7 @@ from drivers.samples import (  # noqa: E402
     AttitudeSample,
     HeartbeatSample,
     ImuSample,
+    OdometrySample,
     PositionSample,
 )
 
@@ -369,6 +375,11 @@ def test_signed_only_link_does_not_decode_unsigned_pose_directly(rig):
         (new_position, PositionSample, (1.0, 2.0, (1.0, 2.0, 3.0), None, "autopilot")),
         (new_imu, ImuSample, (1.0, 2.0, (0, 0, -9.8), (0, 0, 0), "frd", "autopilot")),
         (new_imu, ImuSample, (1.0, 2.0, (0, 0, -9.8), (0, 0, 0), "imu", "x", (1.0, 0.0, 0.0, 0.0))),
+        (
+            new_odometry,
+            OdometrySample,
+            (1.0, 2.0, (1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0), None, (0.1, 0.2, 0.3), "mocap"),
+        ),
     ],
 )
 def test_builder_makes_the_same_frozen_sample(build, cls, args):
