@@ -58,6 +58,7 @@ __all__ = [
     "ControlLoop",
     "build_loop",
     "build_service",
+    "servos_from_config",
     "attach_component",
     "run_service",
     "ServiceError",
@@ -96,7 +97,10 @@ def _stream_report(link: Any) -> dict[str, dict[str, Any]] | None:
 # ------------------------------------------------------------------------------ composition
 
 
-def _servos_from_config(cfg: Config) -> Any:
+def servos_from_config(cfg: Config, *, bus: Any = None, **kw: Any) -> Any:
+    """The arm's driver (``ArmServos``) as the config says: calibration, limits, gains. On
+    ``bus`` (then no reconnect; ``kw``: the driver's clock and sleep) or on the configured
+    port."""
     from drivers.dynamixel.arm import ArmServos, JointCalibration, ServoGains
     from drivers.dynamixel.bus import DynamixelBus, open_transport
 
@@ -129,12 +133,13 @@ def _servos_from_config(cfg: Config) -> Any:
         for k in range(3)
     ]
     return ArmServos(
-        make_bus(),
+        make_bus() if bus is None else bus,
         cal,
         gains,
         stop_policy=s.stop_policy,  # type: ignore[arg-type]
         models=s.model_numbers,
-        reconnect=make_bus,
+        reconnect=make_bus if bus is None else None,
+        **kw,
     )
 
 
@@ -229,7 +234,7 @@ def build_service(cfg: Config, *, log_dir: str | None = None) -> ControlLoop:
                 folder / f"ticks-{stamp}-{os.getpid()}.jsonl", header=header, **lk
             )
     try:
-        servos = _servos_from_config(cfg)
+        servos = servos_from_config(cfg)
     except Exception as e:
         if tick_log is not None:
             tick_log.close()

@@ -65,6 +65,7 @@ COMMAND_TREE: dict[str, tuple[str, ...]] = {
         "--hold-seeds",
         "--json",
         "--out",
+        "--real-time",
         "--robust-from",
         "--seeds",
         "--settle-s",

@@ -22,7 +22,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-__all__ = ["register", "write_gains_to_config"]
+__all__ = ["register", "tune_settings", "write_gains_to_config"]
 
 GAIN_KEYS = (
     "position_p_gain",
@@ -84,11 +84,63 @@ def _text(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def tune_settings(
+    cfg: Any,
+    controller: str = "thesis",
+    *,
+    box_m: float = 0.02,
+    ident_s: float = 1.0,
+    ident_torque_nm: float = 1.2,
+    verify_factory: bool = True,
+    max_deviation_rad: float = 0.2,
+) -> Any:
+    """The tuner's ``TuneSettings`` for the arm of config ``cfg`` (ids, calibration,
+    geometry, work point, servo figures), the gains chosen for ``controller`` (ours: its
+    feed-forward at each candidate's gains, ``servo_model_ff``)."""
+    from companion.config import working_pose_of
+
+    from .tune import TuneSettings
+
+    s = cfg.servos
+    feedforward = None
+    if controller == "ours":
+        from dataclasses import replace
+
+        from companion.control.servo_ff import servo_model_ff
+
+        def feedforward(gains: Any) -> dict[str, float]:
+            sv = replace(
+                s,
+                position_p_gain=tuple(g.position_p_gain for g in gains),
+                feedforward_1st_gain=tuple(g.feedforward_1st_gain for g in gains),
+                profile_velocity=tuple(g.profile_velocity for g in gains),
+            )
+            return servo_model_ff(replace(cfg, servos=sv))
+
+    return TuneSettings(
+        ids=s.ids,
+        zero_offset_ticks=s.zero_offset_ticks,
+        direction=s.direction,
+        geometry=cfg.geometry,
+        work_point_m=working_pose_of(cfg.control, cfg.geometry),
+        stall_torque_nm=s.stall_torque_nm,
+        no_load_speed_rpm=s.no_load_speed_rpm,
+        box_m=box_m,
+        ident_s=ident_s,
+        ident_torque_nm=ident_torque_nm,
+        verify_factory=verify_factory,
+        max_deviation_rad=max_deviation_rad,
+        models=s.model_numbers,
+        controller=controller,
+        feedforward=feedforward,
+    )
+
+
 def _run(args: argparse.Namespace) -> int:
-    from companion.config import Config, ConfigError, load_config, working_pose_of
+    from companion.config import Config, ConfigError, load_config
     from drivers.dynamixel.bus import DynamixelBus, DynamixelError, open_transport
 
-    from .tune import TuneFault, Tuner, TuneSettings
+    from .tune import TuneFault, Tuner
 
     try:
         cfg = load_config(args.config) if args.config else Config()
@@ -106,37 +158,14 @@ def _run(args: argparse.Namespace) -> int:
             print(f"servos tune: {name} must be in [{lo}, {hi}], got {v}", file=sys.stderr)
             return 2
     s = cfg.servos
-    feedforward = None
-    if args.controller == "ours":
-        from dataclasses import replace
-
-        from companion.control.servo_ff import servo_model_ff
-
-        def feedforward(gains: Any) -> dict[str, float]:
-            sv = replace(
-                s,
-                position_p_gain=tuple(g.position_p_gain for g in gains),
-                feedforward_1st_gain=tuple(g.feedforward_1st_gain for g in gains),
-                profile_velocity=tuple(g.profile_velocity for g in gains),
-            )
-            return servo_model_ff(replace(cfg, servos=sv))
-
-    settings = TuneSettings(
-        ids=s.ids,
-        zero_offset_ticks=s.zero_offset_ticks,
-        direction=s.direction,
-        geometry=cfg.geometry,
-        work_point_m=working_pose_of(cfg.control, cfg.geometry),
-        stall_torque_nm=s.stall_torque_nm,
-        no_load_speed_rpm=s.no_load_speed_rpm,
+    settings = tune_settings(
+        cfg,
+        args.controller,
         box_m=args.box_m,
         ident_s=args.ident_s,
         ident_torque_nm=args.ident_torque_nm,
         verify_factory=not args.no_factory,
         max_deviation_rad=args.max_deviation_rad,
-        models=s.model_numbers,
-        controller=args.controller,
-        feedforward=feedforward,
     )
     port = args.port or s.port
     baud = args.baud or s.baud

@@ -1,17 +1,26 @@
 """``delta-companion bench tune``: the servo tuner on drawn chains, and the world's mocap
 hold at the factory gains and at each controller's tuned gains.
 
-1. **Tuner**: for every seed of ``--seeds``, ``servos tune`` on ``sitl servos --arm-load
-   --draw SEED`` for the thesis's way and for ours, and the thesis's tuning again (a re-run
-   on the same chain: how much its choice moves). Per tuning: accepted, tries, duration,
-   the verified sinusoid's plate RMSE at factory and tuned gains and their ratio.
-2. **Hold**: for every seed of ``--hold-seeds``, ``demo --gains both --scenarios
-   hold_world`` (the world's servos drawn from the seed): each controller's mocap hold at
-   factory and at its tuned gains, ours / thesis at each.
+1. **Tuner**: for every seed of ``--seeds``, the tuner on the chain ``sitl servos --arm-load
+   --draw SEED`` simulates, for the thesis's way and for ours, and each again on the tuned
+   arm (a re-run: how much its choice moves). Per tuning: accepted, duration, the verified
+   sinusoid's plate RMSE at factory and tuned gains and their ratio, the peak PWM.
+2. **Hold**: for every seed of ``--hold-seeds``, the demo's mocap hold (its config, its
+   script; the world's servos drawn from the seed): off, each controller at the factory
+   gains and at the gains the tuner chose for it on that chain, ours / thesis at each, and
+   each hold's mean error (the standing offset) beside its RMSE.
 3. **Robustness**: the gains tuned on the chain of ``--robust-from`` (for each
-   controller) held on the chains of ``--hold-seeds``, beside each chain's own tuned figure.
+   controller) held on the chains of ``--hold-seeds`` (the others), beside each chain's own
+   tuned figure.
 
-Everything moves in real time: run it on a quiet machine (the load is in ``machine``).
+By default everything runs in lockstep on a simulated clock (``sitl.bench.tune_lockstep``,
+``sitl.bench.hold_lockstep``: the same tuner, driver, control loop and simulators, the
+world and the chain stepped exactly as long as the code waits): the figures are the arm's
+and the controllers', whatever the machine's load; what lockstep leaves out is the time a
+bus transaction and a tick take. ``--real-time``: the tuner on ``sitl servos`` and the holds
+in ``sitl world`` as the demo runs them; a run the machine starved (its health block:
+scored on under 90 % of its ticks, or the world late by over 5 ms more than 5 % of the time;
+a verification streamed slower than 6 ms a goal) is refused, not scored.
 """
 
 from __future__ import annotations
@@ -68,49 +77,60 @@ def _tuning_row(rep: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def tuner_part(seeds: list[int], folder: Path) -> dict[str, Any]:
+def _tune(controller: str, seed: int, folder: Path, lockstep: bool) -> dict[str, Any]:
+    """The tuner's report on the chain drawn from ``seed``, with a re-run on the tuned arm:
+    in lockstep (``tune_lockstep``) or on ``sitl servos`` in real time (the thesis's only)."""
     from sitl.demo.runs import DemoError
     from sitl.demo.tuning import tune_for
 
+    if lockstep:
+        from .tune_lockstep import tune_lockstep
+
+        return tune_lockstep(controller, seed, rerun=True)
+    try:
+        return tune_for(controller, seed, folder / f"seed{seed}-{controller}",
+                        rerun=controller == "thesis")  # fmt: skip
+    except DemoError as e:
+        return {"accepted": False, "fault": str(e)}
+
+
+def tuner_part(seeds: list[int], folder: Path, lockstep: bool = True) -> dict[str, Any]:
     rows: dict[str, Any] = {}
     reports: dict[int, dict[str, Any]] = {}
     for seed in seeds:
         row: dict[str, Any] = {}
         for c in CONTROLLERS:
-            _progress(f"tuning seed {seed}: {c}" + (" and its re-run" if c == "thesis" else ""))
-            try:
-                rep = tune_for(c, seed, folder / f"seed{seed}-{c}", rerun=c == "thesis")
-            except DemoError as e:
-                rep = {"accepted": False, "fault": str(e)}
+            _progress(f"tuning seed {seed}: {c} and its re-run")
+            rep = _tune(c, seed, folder, lockstep)
             row[c] = _tuning_row(rep)
             reports.setdefault(seed, {})[c] = rep
             if "rerun" in rep:
                 row[f"{c}_rerun"] = _tuning_row(rep["rerun"])
-        a = row["thesis"]["p_gains"]
-        b = row.get("thesis_rerun", {}).get("p_gains")
-        row["rerun_p_change"] = (
-            [y / x - 1.0 for x, y in zip(a, b, strict=True)] if a and b else None
+        for c in CONTROLLERS:  # the re-run on the tuned arm: how much its choice moves
+            a = row[c]["p_gains"]
+            b = row.get(f"{c}_rerun", {}).get("p_gains")
+            row[f"rerun_p_change_{c}"] = (
+                [y / x - 1.0 for x, y in zip(a, b, strict=True)] if a and b else None
+            )
+        row["rerun_p_change"] = row["rerun_p_change_thesis"]
+        row["rerun_same_gains"] = bool(row.get("thesis_rerun", {}).get("p_gains")) and (
+            row["thesis"]["gains"] == row["thesis_rerun"]["gains"]
         )
-        row["rerun_same_gains"] = bool(b) and row["thesis"]["gains"] == row["thesis_rerun"]["gains"]
         rows[str(seed)] = row
     ok = [r[c] for r in rows.values() for c in ("thesis", "ours")]
-    ratios = [max(r["sinusoid_tuned_to_factory"]) for r in ok if r["sinusoid_tuned_to_factory"]]
+    # a starved tuning's sinusoid was streamed late: refused, not scored (counted)
+    ratios = [
+        max(r["sinusoid_tuned_to_factory"])
+        for r in ok
+        if r["sinusoid_tuned_to_factory"] and not r["starved"]
+    ]
     summary = {
         "tunings": len(ok),
         "accepted": sum(bool(r["accepted"]) for r in ok),
         "faulted": sum(r["fault"] is not None for r in ok),
         "duration_s_max": max((r["duration_s"] or 0.0) for r in ok),
-        "worst_axis_tuned_to_factory": {
-            c: [
-                max(r[c]["sinusoid_tuned_to_factory"])
-                for r in rows.values()
-                if r[c]["sinusoid_tuned_to_factory"]
-            ]
-            for c in CONTROLLERS
-        },
-        "worst_axis_tuned_to_factory_max": max(ratios) if ratios else None,
         "starved": sum(bool(r["starved"]) for r in ok),
-        "worst_axis_tuned_to_factory_unstarved": {
+        "worst_axis_tuned_to_factory": {
             c: [
                 max(r[c]["sinusoid_tuned_to_factory"])
                 for r in rows.values()
@@ -118,6 +138,7 @@ def tuner_part(seeds: list[int], folder: Path) -> dict[str, Any]:
             ]
             for c in CONTROLLERS
         },
+        "worst_axis_tuned_to_factory_max": max(ratios) if ratios else None,
         "predicted_worst_axis_tuned_to_factory": {
             c: [
                 max(r[c]["predicted_tuned_to_factory"])
@@ -130,21 +151,79 @@ def tuner_part(seeds: list[int], folder: Path) -> dict[str, Any]:
         "rerun_p_change_abs_max": max(
             (abs(v) for r in rows.values() for v in (r["rerun_p_change"] or [])), default=None
         ),
+        "rerun_p_change_abs_max_by_controller": {
+            c: max(
+                (abs(v) for r in rows.values() for v in (r[f"rerun_p_change_{c}"] or [])),
+                default=None,
+            )
+            for c in CONTROLLERS
+        },
     }
     return {"per_seed": rows, "summary": summary, "_reports": reports}
 
 
+MIN_SCORED_FRACTION = 0.9  # a real-time hold scored on less of its ticks was starved
+MAX_LATE_FRACTION = 0.05  # … or one whose world was late by over 5 ms this often
+
+
+def _starved(health: dict[str, Any] | None) -> str | None:
+    """Why a real-time run's figures are the machine's, not the arm's (None: they are not)."""
+    h = health or {}
+    sf, late = h.get("scored_fraction"), h.get("world_late_over_5ms_fraction")
+    if sf is not None and sf < MIN_SCORED_FRACTION:
+        return f"starved: scored on {sf:.0%} of its ticks (< {MIN_SCORED_FRACTION:.0%})"
+    if late is not None and late > MAX_LATE_FRACTION:
+        return f"starved: the world late by over 5 ms {late:.0%} of the time"
+    return None
+
+
+def _holds(specs: list[Any], folder: Path, lockstep: bool) -> dict[str, dict[str, Any]]:
+    """Each hold's figures (``rmse_m``, ``mean_m``, …) or ``error``, by the spec's key: in
+    lockstep (``hold_lockstep``) or as the demo runs them in real time (a starved run
+    refused: ``_starved``)."""
+    from sitl.demo.plan import run_plan
+    from sitl.demo.score import score_hold
+    from sitl.harness import HarnessError
+
+    from .hold_lockstep import hold_lockstep
+
+    out: dict[str, dict[str, Any]] = {}
+    for sp in specs:
+        if lockstep:
+            _progress(f"hold seed {sp.seed}: {sp.controller} at {sp.gains} gains (lockstep)")
+            tuned = json.loads(sp.tuned_config) if sp.tuned_config else None
+            out[sp.key] = hold_lockstep(sp.seed, sp.controller, tuned_config=tuned,
+                                        duration_s=sp.duration_s, settle_s=sp.settle_s,
+                                        wind=sp.wind, servo_draw=sp.servo_draw)  # fmt: skip
+            continue
+        results: dict[str, Any] = {}
+        try:
+            run_plan([sp], folder, 1, results, _progress)
+            r = score_hold(results[sp.key])
+        except (HarnessError, KeyError) as e:
+            out[sp.key] = {"error": str(e)}
+            continue
+        why = _starved(r.get("health"))
+        out[sp.key] = {"error": why, "health": r.get("health")} if why else r
+    return out
+
+
+def _spec(controller: str, seed: int, gains: str, cfg: str, a: Any, draw: int) -> Any:
+    from sitl.demo.runs import OFF_POSE_SOURCE, RunSpec
+
+    src = OFF_POSE_SOURCE if controller == "off" else "mocap"
+    return RunSpec("hold", controller, src, a.duration_s, seed, a.wind, "ardupilot", False,
+                   a.settle_s, servo_draw=draw, gains=gains, tuned_config=cfg)  # fmt: skip
+
+
 def hold_part(
-    seeds: list[int], folder: Path, duration_s: float, settle_s: float, wind: str
+    seeds: list[int], folder: Path, a: Any, reports: dict[int, dict[str, Any]]
 ) -> dict[str, Any]:
     """Per seed, the demo's mocap hold: off, each controller at the factory gains and at
-    its own tuned gains (tuned as ``demo --gains both`` tunes), each run scored on its own
-    (a run the loaded host left behind real time is reported as such, the others kept)."""
-    from sitl.demo.plan import run_plan
-    from sitl.demo.runs import OFF_POSE_SOURCE, RunSpec
-    from sitl.demo.score import ratio, score_hold
-    from sitl.demo.tuning import config_extra, tune_for
-    from sitl.harness import HarnessError
+    its own tuned gains (the tuner's on that seed's chain, as ``demo --gains both`` tunes),
+    each run scored on its own. ``reports``: tunings already made, by seed (others made)."""
+    from sitl.demo.score import ratio
+    from sitl.demo.tuning import config_extra
 
     out: dict[str, Any] = {}
     for seed in seeds:
@@ -152,38 +231,26 @@ def hold_part(
         out[str(seed)] = row
         tuned: dict[str, str] = {}
         for c in CONTROLLERS:
-            try:
-                rep = tune_for(c, seed, folder / f"hold-seed{seed}" / "tuning")
-                tuned[c] = json.dumps(config_extra(rep))
-                row.setdefault("tuning", {})[c] = {"accepted": rep.get("accepted"),
-                                                   **config_extra(rep)}  # fmt: skip
-            except HarnessError as e:
-                row["errors"][f"tune-{c}"] = str(e)
-
-        plan = [
-            RunSpec("hold", c, src, duration_s, seed, wind, "ardupilot", False, settle_s,
-                    servo_draw=seed, gains=gains,
-                    tuned_config=tuned.get(c, "") if gains == "tuned" else "")
-            for c, src, gains in [("off", OFF_POSE_SOURCE, "factory")]
-            + [(c, "mocap", "factory") for c in CONTROLLERS]
-            + [(c, "mocap", "tuned") for c in CONTROLLERS if c in tuned]
-        ]  # fmt: skip
-        results: dict[str, Any] = {}
-        try:
-            run_plan(plan, folder / f"hold-seed{seed}", 1, results, _progress)
-        except HarnessError as e:  # the runs that went are in results
-            row["errors"]["runs"] = str(e)
-        for sp in plan:
-            if sp.key not in results:
+            rep = reports.get(seed, {}).get(c) or _tune(c, seed, folder / "hold", a.lockstep)
+            if "gains" not in rep and "found_gains" not in rep:
+                row["errors"][f"tune-{c}"] = str(rep.get("fault"))
                 continue
-            try:
-                r = score_hold(results[sp.key])
-            except HarnessError as e:
-                row["errors"][sp.key] = str(e)
+            tuned[c] = json.dumps(config_extra(rep))
+            row.setdefault("tuning", {})[c] = {"accepted": rep.get("accepted"),
+                                               **config_extra(rep)}  # fmt: skip
+        specs = [_spec("off", seed, "factory", "", a, seed)]
+        specs += [_spec(c, seed, "factory", "", a, seed) for c in CONTROLLERS]
+        specs += [_spec(c, seed, "tuned", tuned[c], a, seed) for c in CONTROLLERS if c in tuned]
+        got = _holds(specs, folder / f"hold-seed{seed}", a.lockstep)
+        for sp in specs:
+            r = got[sp.key]
+            if r.get("error"):
+                row["errors"][sp.key] = r["error"]
                 continue
             row[sp.gains][sp.controller] = r["rmse_m"]
             row["mean_m"][f"{sp.controller}_{sp.gains}"] = r["mean_m"]
-            row.setdefault("health", {})[sp.key] = r.get("health")
+            if "health" in r:
+                row.setdefault("health", {})[sp.key] = r["health"]
             if sp.controller == "off":
                 row["disturbance_rms_m"] = r["disturbance_rms_m"]
         for g in ("factory", "tuned"):
@@ -193,55 +260,33 @@ def hold_part(
 
 
 def robust_part(
-    source: dict[str, Any],
-    from_seed: int,
-    seeds: list[int],
-    holds: dict[str, Any],
-    folder: Path,
-    duration_s: float,
-    settle_s: float,
-    wind: str,
-) -> dict[str, Any]:
-    from sitl.demo.plan import run_plan
-    from sitl.demo.runs import RunSpec
-    from sitl.demo.score import score_hold
+    source: dict[str, Any], from_seed: int, seeds: list[int], holds: dict[str, Any],
+    folder: Path, a: Any,
+) -> dict[str, Any]:  # fmt: skip
+    """The gains tuned on ``from_seed``'s chain held on each of ``seeds``' chains (each
+    its own world), beside that chain's own tuned figure."""
     from sitl.demo.tuning import config_extra
-    from sitl.harness import HarnessError
 
     out: dict[str, Any] = {"gains_from_seed": from_seed, "per_seed": {}}
     for c in CONTROLLERS:
         cfg = json.dumps(config_extra(source[c]))
-        plan = [
-            RunSpec("hold", c, "mocap", duration_s, seed, wind, "ardupilot", False, settle_s,
-                    servo_draw=seed, gains="tuned", tuned_config=cfg)
+        specs = [
+            _spec(c, seed, "tuned", cfg, a, seed)
             for seed in seeds
-        ]  # fmt: skip
-        results: dict[str, Any] = {}
-        for spec in plan:  # one world each, its own folder
-            own = holds.get(str(spec.seed), {}).get("tuned", {}).get(c)
-            if own is None:  # no own tuned hold on that chain to compare with
+            if seed != from_seed and holds.get(str(seed), {}).get("tuned", {}).get(c)
+        ]
+        got = _holds(specs, folder / f"robust-{c}", a.lockstep)
+        for sp in specs:
+            r, own = got[sp.key], holds[str(sp.seed)]["tuned"][c]
+            cell = out["per_seed"].setdefault(str(sp.seed), {})
+            if r.get("error"):
+                cell[c] = {"error": r["error"]}
                 continue
-            try:
-                run_plan([spec], folder / f"robust-{c}-seed{spec.seed}", 1, results, _progress)
-                r = score_hold(results[spec.key])
-            except HarnessError as e:
-                out["per_seed"].setdefault(str(spec.seed), {})[c] = {"error": str(e)}
-                continue
-            out["per_seed"].setdefault(str(spec.seed), {})[c] = {
-                "rmse_m": r["rmse_m"],
-                "own_tuned_rmse_m": own,
-                "to_own_tuned": _ratio(r["rmse_m"], own),
-                "health": r.get("health"),
-            }
+            cell[c] = {"rmse_m": r["rmse_m"], "own_tuned_rmse_m": own,
+                       "to_own_tuned": _ratio(r["rmse_m"], own)}  # fmt: skip
+    cells = out["per_seed"].values()
     out["worst_to_own_tuned"] = {
-        c: max(
-            (
-                max(v[c]["to_own_tuned"])
-                for v in out["per_seed"].values()
-                if "rmse_m" in v.get(c, {})
-            ),
-            default=None,
-        )
+        c: max((max(v[c]["to_own_tuned"]) for v in cells if "rmse_m" in v.get(c, {})), default=None)
         for c in CONTROLLERS
     }
     return out
@@ -253,11 +298,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     folder = Path(args.folder or tempfile.mkdtemp(prefix="bench-tune-"))
     t0 = time.monotonic()
     _progress(f"bench tune: logs in {folder}")
-    tuner = tuner_part(seeds, folder)
+    tuner = tuner_part(seeds, folder, args.lockstep)
     reports = tuner.pop("_reports")
-    result: dict[str, Any] = {"folder": str(folder), "tuner": tuner}
+    result: dict[str, Any] = {"folder": str(folder), "lockstep": args.lockstep, "tuner": tuner}
     if hold_seeds:
-        holds = hold_part(hold_seeds, folder, args.duration_s, args.settle_s, args.wind)
+        holds = hold_part(hold_seeds, folder, args, reports)
         result["hold"] = holds
 
         def worst(g: str, c: str) -> float | None:
@@ -282,8 +327,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             src = reports.get(args.robust_from)
             if src is None or not all(k in src for k in CONTROLLERS):
                 raise ValueError(f"--robust-from {args.robust_from} must be one of --seeds")
-            result["robust"] = robust_part(src, args.robust_from, hold_seeds, holds, folder,
-                                           args.duration_s, args.settle_s, args.wind)  # fmt: skip
+            result["robust"] = robust_part(src, args.robust_from, hold_seeds, holds, folder, args)
     result["elapsed_s"] = time.monotonic() - t0
     result.update(flat(result))
     return result
@@ -341,4 +385,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--settle-s", type=float, default=8.0, help="settle before the hold (8 s)")
     p.add_argument("--wind", default="moderate", choices=("calm", "light", "moderate", "gusty"))
     p.add_argument("--folder", help="where the runs' logs go (default: a temporary folder)")
+    p.add_argument(
+        "--real-time", dest="lockstep", action="store_false",
+        help="tune on `sitl servos` and hold in `sitl world` in real time (the figures then "
+        "depend on the machine: starved runs are refused) instead of in lockstep",
+    )  # fmt: skip
     p.set_defaults(handler=_handler)

@@ -506,6 +506,14 @@ class SimulatedServoChain:
             self._line_free_t = t0 + len(pkt) * self.byte_s
             self._send_at(self._line_free_t, pkt)
 
+    def answer(self, pkt: p.Packet) -> bytes:
+        """The servos' replies to one instruction packet at once, no wire time (a chain
+        stepped by its caller on a simulated clock: ``sitl.servos.loopback``)."""
+        with self.lock:
+            self._last_rx_s = self.clock()
+            self.packets_served += 1
+            return b"".join(pkt for _, pkt in self._execute(pkt))
+
     def _status(self, s: ServoModel, err: int, params: bytes = b"") -> tuple[float, bytes]:
         pkt = p.encode_status(s.servo_id, (err & 0x7F) | s.error_byte, params)
         return s.return_delay_s, self._maybe_corrupt(s.servo_id, pkt)

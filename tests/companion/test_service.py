@@ -18,7 +18,7 @@ from companion.config import parse_config
 from companion.control.arm_api import ArmMode, GoalFrame, MavResult, TrajectoryKind
 from companion.logs.ticklog import TickLogWriter, read_ticks
 from companion.offline.analyze import tracking_series
-from companion.service import _servos_from_config, build_loop, make_estimator
+from companion.service import build_loop, make_estimator, servos_from_config
 from tests.companion._run_proc import refused_config, start_chain, stop_process
 
 dyn = pytest.importorskip("kinematics.dynamics")
@@ -67,7 +67,7 @@ def _service(chain, tmp_path, *, with_filter=False, source="autopilot", **contro
     tl = TickLogWriter(tmp_path / "ticks.jsonl", header={"test": True})
     estimator = make_estimator(cfg) if with_filter else None
     svc = build_loop(
-        cfg, _servos_from_config(cfg), tick_log=tl, pose_sync=False, estimator=estimator
+        cfg, servos_from_config(cfg), tick_log=tl, pose_sync=False, estimator=estimator
     )
     svc.start()
     return svc, tl
@@ -303,7 +303,7 @@ def test_exception_in_the_loop_torques_off_even_with_stop_policy_hold(chain, tmp
             "log": {"folder": str(tmp_path)},
         }
     )
-    svc = build_loop(cfg, _servos_from_config(cfg), pose_sync=False)
+    svc = build_loop(cfg, servos_from_config(cfg), pose_sync=False)
     svc.start()
     real_tick, n = svc.tick, [0]
 
@@ -409,7 +409,7 @@ def test_achieved_stream_rates_in_state_and_run_summary(chain, tmp_path):
                                "ok")]  # fmt: skip
 
     cfg = parse_config({"servos": {"port": chain.port}, "log": {"folder": str(tmp_path)}})
-    svc = build_loop(cfg, _servos_from_config(cfg), link=Link(), pose_sync=False)
+    svc = build_loop(cfg, servos_from_config(cfg), link=Link(), pose_sync=False)
     assert svc.commands.state().extra["rate_HIGHRES_IMU_hz"] == pytest.approx(123.4)
     rep = _stream_report(svc.link)
     assert rep == {"HIGHRES_IMU": {"message": "HIGHRES_IMU", "asked_hz": 200.0,

@@ -123,14 +123,14 @@ def test_servos_that_stop_answering_fault_within_three_transactions(tmp_path):
     """The adapter is there, the servos are silent (a cut bus cable): each transaction
     times out; the third missed one is a FAULT with its STATUSTEXT (the old code needed 20)."""
     from companion.config import parse_config
-    from companion.service import _servos_from_config, build_loop
+    from companion.service import build_loop, servos_from_config
     from sitl.servos.chain import SimulatedServoChain
 
     chain = SimulatedServoChain((1, 2, 3)).start()
     try:
         cfg = parse_config({"servos": {"port": chain.port}, "control": {"start_mode": "hold_body"}})
         comp = _Texts()
-        svc = build_loop(cfg, _servos_from_config(cfg), component=comp, pose_sync=False)
+        svc = build_loop(cfg, servos_from_config(cfg), component=comp, pose_sync=False)
         comp.svc = svc
         svc.start()
         for _ in range(20):

@@ -9,7 +9,7 @@ from companion.config import parse_config
 from companion.control.arm_api import ArmMode, GoalFrame
 from companion.control.tick_cost import STAGES, StageTimes, lap_cost_s
 from companion.logs.ticklog import TickLogWriter, read_ticks
-from companion.service import _servos_from_config, build_loop
+from companion.service import build_loop, servos_from_config
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def held_loop(servo_chain_module, tmp_path_factory):
         }
     )
     tl = TickLogWriter(folder / "ticks.jsonl", header={"test": True})
-    svc = build_loop(cfg, _servos_from_config(cfg), tick_log=tl, pose_sync=False)
+    svc = build_loop(cfg, servos_from_config(cfg), tick_log=tl, pose_sync=False)
     svc.start()
     svc.commands.set_goal(GoalFrame.BASE, (0.0, 0.0, -0.2))
     svc.modes.request_mode(ArmMode.HOLD_BODY)
@@ -71,7 +71,7 @@ def _run_and_read_events(chain, folder, *, baud, rate_hz):
         }
     )
     tl = TickLogWriter(folder / "ticks.jsonl", header={"test": True})
-    svc = build_loop(cfg, _servos_from_config(cfg), tick_log=tl, pose_sync=False)
+    svc = build_loop(cfg, servos_from_config(cfg), tick_log=tl, pose_sync=False)
     svc.cost_window_s = 0.6
     svc.start()
     svc.run(1.0)  # closes the tick log
