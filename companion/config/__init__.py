@@ -26,7 +26,7 @@ Sections (all optional; defaults are the thesis robot on the simulated world)::
                  accept_unsigned_telemetry, allowed_system_ids, state_rate_hz
     [control]    rate_hz, lead_s, controller = ours | thesis | off, workspace_margin_m,
                  max_speed_m_s, max_accel_m_s2, stow_position_m, working_pose_m,
-                 start_mode, goal_world_ned_m, feedforward, servo_lag_s
+                 start_mode, goal_world_ned_m, feedforward, servo_lag_s, servo_lag_track_s
     [safety]     pose_stale_s, stow_after_stale_s, auto_stow_on_landed,
                  auto_stow_on_disarmed, transition_speed_m_s
     [log]        folder, tick_log, tlog, format ("jsonl" | "mcap"), max_file_mb, max_files,

@@ -351,6 +351,9 @@ def _control(c: Checker, data: dict[str, Any]) -> ControlConfig:
         goal_world_ned_m=goal_world,
         feedforward=c.boolean(t, "control", "feedforward", d_c.feedforward),
         servo_lag_s=c.number(t, "control", "servo_lag_s", d_c.servo_lag_s, -1.0, 0.2),
+        servo_lag_track_s=c.number(
+            t, "control", "servo_lag_track_s", d_c.servo_lag_track_s, -1.0, 0.2
+        ),
         servo_accel_ff_s2=c.number(
             t, "control", "servo_accel_ff_s2", d_c.servo_accel_ff_s2, -1.0, 0.01
         ),

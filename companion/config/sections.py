@@ -185,6 +185,9 @@ class ControlConfig:
     goal_world_ned_m: Vec3 | None = None
     feedforward: bool = True
     servo_lag_s: float = -1.0  # τ₁ (s); < 0: from the servo model (back-EMF / stiffness)
+    # τ₁ while following a trajectory (TRACK, s); < 0: servo_lag_s. A fast path saturates the
+    # servos' PWM and lags more than a hold's small motions (``servos tune`` chooses it)
+    servo_lag_track_s: float = -1.0
     servo_accel_ff_s2: float = -1.0  # τ₂ (s²); < 0: from the servo model (rotor inertia / K)
     load_feedforward: bool = True  # gravity + arm dynamics through the servo stiffness
 

@@ -168,7 +168,7 @@ class ArmCommands:
             return None
         if st is None or meas is None or svc.stats.consecutive_servo_errors:
             return None
-        th = held_joint_angles(st.theta_rad, meas, RAD_PER_TICK)
+        th = held_joint_angles(st.theta_rad, meas, RAD_PER_TICK, svc.approach_sign)
         try:
             return kin.fk(svc.geometry, th)
         except kin.KinematicsError:

@@ -154,15 +154,28 @@ def smoothed_world_point(
 
 
 def held_joint_angles(
-    theta_ref_rad: Sequence[float], theta_meas_rad: Sequence[float], tick_rad: float
+    theta_ref_rad: Sequence[float],
+    theta_meas_rad: Sequence[float],
+    tick_rad: float,
+    approach_sign: Sequence[int] | None = None,
 ) -> Vec3:
     """The joint angles (rad) where servos told to stand at ``theta_ref_rad`` stand, given
     their encoders' reading ``theta_meas_rad`` (whole ticks of ``tick_rad``): the shaft is
-    within half a tick of the reading. Where the reference lies in that interval, the servo
-    stands where it was driven: the reference (finer than a tick). Where it does not, the
-    servo did not get there and the reading is all that is known: the tick's centre."""
+    within half a tick of the reading. Where the reference lies outside that interval, the
+    servo did not get there and the reading is all that is known: the tick's centre. Where
+    it lies inside: without ``approach_sign``, the reference (finer than a tick); with it
+    (per joint, the sign of the servo's last motion, 0 unknown), a servo that came to rest
+    against friction stopped short of its reference, on the side it came from (measured
+    against the truth: 12 of 15 joints over five seeds, up to 2 mrad short at the factory
+    P), anywhere between the tick's edge on that side and the reference: the middle."""
     half = 0.5 * tick_rad
-    out = [
-        r if abs(r - m) <= half else m for r, m in zip(theta_ref_rad, theta_meas_rad, strict=True)
-    ]
+    sign = approach_sign or (0, 0, 0)
+    out = []
+    for r, m, s in zip(theta_ref_rad, theta_meas_rad, sign, strict=True):
+        if abs(r - m) > half:
+            out.append(m)
+        elif s:
+            out.append(0.5 * (r + (m - half if s > 0 else m + half)))
+        else:
+            out.append(r)
     return (out[0], out[1], out[2])

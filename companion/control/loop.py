@@ -95,6 +95,9 @@ _isfinite = math.isfinite
 # capture → its refinements: 0, the fit through the estimates; 1, the smoothing of the samples
 
 
+_MOVING_RAD_S = 0.005  # a reference moving faster than this moves its servo
+
+
 class ServoPort(Protocol):
     """What the loop needs from the servos (``drivers.dynamixel.arm.ArmServos``)."""
 
@@ -191,6 +194,14 @@ class ControlLoop:
         self.period_s = 1.0 / cfg.control.rate_hz
         c = cfg.control
         self.controller_kind = c.controller
+        # ours' τ₁ while following a trajectory, when it is not the hold's (servo_lag_track_s)
+        self._track_lag_s = (
+            c.servo_lag_track_s if c.controller == "ours" and c.servo_lag_track_s >= 0.0 else None
+        )
+        self._ctl_track: tuple[ControllerSettings, ControllerSettings] | None = None
+        # per joint, the sign of the reference's last motion (the side a servo that stopped
+        # against friction stands short on: ``capture.held_joint_angles``); 0 before any
+        self.approach_sign: list[int] = [0, 0, 0]
         self.ctl = ctl
         self.modes = modes
         self.pose = pose
@@ -489,7 +500,7 @@ class ControlLoop:
             tgt = out.target
             gv = tgt.v if self.controller_kind == "ours" else None
             self.ctl_state, cmd = step(
-                self.ctl,
+                self._ctl_for_mode(),
                 self.ctl_state,
                 tgt.p,
                 dt,
@@ -498,6 +509,10 @@ class ControlLoop:
             )
             flags = cmd.flags
             goal = cmd.theta_goal_rad
+            sign = self.approach_sign
+            for k, w in enumerate(cmd.theta_dot_rad_s):
+                if w > _MOVING_RAD_S or w < -_MOVING_RAD_S:
+                    sign[k] = 1 if w > 0.0 else -1
         self._reach_tick(now, cmd)
         if out.pose_stale:
             flags |= Flags.POSE_STALE
@@ -599,6 +614,17 @@ class ControlLoop:
         if pose is not None:
             g = tf.rotate(tf.conjugate(pose.q_ned_from_frd), g)
         return tf.rotate(tf.conjugate(self.ctl.q_frd_from_base), g)
+
+    def _ctl_for_mode(self) -> ControllerSettings:
+        """The controller's settings for this tick: in TRACK with ``servo_lag_track_s`` set,
+        ours' τ₁ is that one (settings derived once per change of ``ctl``)."""
+        if self._track_lag_s is None or self.modes.mode != ArmMode.TRACK:
+            return self.ctl
+        cached = self._ctl_track
+        if cached is None or cached[0] is not self.ctl:
+            cached = (self.ctl, dataclasses.replace(self.ctl, servo_lag_s=self._track_lag_s))
+            self._ctl_track = cached
+        return cached[1]
 
     def _measured_lead_s(self) -> float:
         # loop latency: compute from tick start to the write, measured (median of recent)

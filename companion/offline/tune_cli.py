@@ -35,9 +35,10 @@ GAIN_KEYS = (
 
 
 def write_gains_to_config(path: str | Path, gains: list[dict[str, int]]) -> None:
-    """Set ``[servos]`` gains (lists in id order; ours' ``servo_lag_s`` as ``[control]
-    servo_lag_s``) in the TOML file at ``path`` (created if missing), checked by
-    ``parse_config`` before the file is replaced."""
+    """Set ``[servos]`` gains (lists in id order; ours' ``servo_lag_s``, chosen on the
+    verification sinusoid, as ``[control] servo_lag_track_s``, the hold's τ₁ left to the
+    service, b/K of these gains) in the TOML file at ``path`` (created if missing), checked
+    by ``parse_config`` before the file is replaced."""
     import tomli_w
 
     from companion.config import parse_config
@@ -48,10 +49,13 @@ def write_gains_to_config(path: str | Path, gains: list[dict[str, int]]) -> None
     for key in GAIN_KEYS:
         servos[key] = [int(g[key]) for g in gains]
     servos["profile_acceleration"] = 0  # the gains were verified with a rectangular profile
-    if "servo_lag_s" in gains[0]:  # ours' own lag term, chosen with its gains
-        data.setdefault("control", {})["servo_lag_s"] = float(gains[0]["servo_lag_s"])
-    else:  # a τ₁ chosen for other gains would not fit these: the service derives it again
-        data.get("control", {}).pop("servo_lag_s", None)
+    # a τ₁ chosen for other gains would not fit these: the service derives the hold's again
+    # from them (b/K); ours' lag on a trajectory, chosen with its gains, is its own key
+    data.get("control", {}).pop("servo_lag_s", None)
+    if "servo_lag_s" in gains[0]:
+        data.setdefault("control", {})["servo_lag_track_s"] = float(gains[0]["servo_lag_s"])
+    else:
+        data.get("control", {}).pop("servo_lag_track_s", None)
     parse_config(data)  # raises ConfigError: the file stays as it was
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:

@@ -50,6 +50,7 @@ def hold_lockstep(
     from companion.service import build_loop, servos_from_config
     from drivers.dynamixel.bus import DynamixelBus
     from drivers.mavlink.link import AutopilotLink, open_connection
+    from kinematics.fk import fk_or_none
     from sitl.autopilot.fc import FlightController
     from sitl.autopilot.flavors import FLAVORS
     from sitl.autopilot.transport import open_udp_link
@@ -124,6 +125,9 @@ def hold_lockstep(
         goal: tuple[float, float, float] | None = None
         rows: list[tuple[float, float, float, float]] = []
         base: list[tuple[float, float, float]] = []
+        joints: list[tuple[Any, Any, Any]] = []  # true θ, IK of the limited goal, θ sent
+        own_goal: Any = None
+        capture_base: list[float] | None = None
         next_tick = 0.0
         t = 0.0
         while t_hold is None or t < t_hold + BLEND_S + duration_s:
@@ -136,12 +140,21 @@ def hold_lockstep(
             loop.tick(clock.now())
             if t_hold is not None and t_cap is None and loop.modes.mode == ArmMode.HOLD_WORLD:
                 t_cap, goal = t, world.true_plate_ned_m()  # its first HOLD_WORLD tick
-            if t_hold is None and t >= settle_s and loop.commands.hold_current().ok:
-                t_hold = t
+            if t_hold is None and t >= settle_s:
+                held_b = loop.commands._held_plate_m()  # the base point ours holds
+                true_b = fk_or_none(cfg.geometry, world.theta_rad.tolist())
+                if loop.commands.hold_current().ok:
+                    t_hold = t
+                    if held_b is not None and true_b is not None:
+                        capture_base = [float(a - b) for a, b in zip(held_b, true_b, strict=True)]
             if t_hold is not None and t >= t_hold + BLEND_S:
                 if loop.modes.mode != ArmMode.HOLD_WORLD:
                     raise RuntimeError(f"hold left HOLD_WORLD for {loop.modes.mode.name} at {t}")
                 rows.append((t, *world.true_plate_ned_m()))
+                cmd = loop.last_cmd
+                if cmd is not None:
+                    joints.append((world.theta_rad.copy(), cmd.theta_ref_rad, cmd.theta_goal_rad))
+                own_goal = loop.modes.goal_world_ned_m
                 p = sim.body.state.position_ned_m
                 base.append((float(p[0]), float(p[1]), float(p[2])))
     finally:
@@ -149,6 +162,7 @@ def hold_lockstep(
         fc_link.sock.close()
     assert goal is not None
     err = np.array([r[1:] for r in rows]) - np.array(goal)
+    standing = _standing(cfg.geometry, joints)
     b = np.array(base)
     b -= b.mean(axis=0)
     return {
@@ -158,6 +172,42 @@ def hold_lockstep(
         "n": len(rows),
         "disturbance_rms_m": [float(v) for v in np.sqrt((b * b).mean(axis=0))],
         "t_capture_s": t_cap,
+        # the companion's own world goal against the truth at the capture (its capture's
+        # error: one pose sample and FK of the measured joints), NED
+        "capture_error_m": [float(a - b) for a, b in zip(own_goal, goal, strict=True)]
+        if own_goal is not None
+        else None,
+        # of which the base-frame point's (the held joint angles' FK − the true plate's, base
+        # frame; the rest is the pose's)
+        "capture_base_point_error_base_m": capture_base,
+        **standing,
         "lockstep": True,
         "servo_errors": int(getattr(loop, "servo_errors", 0) or 0),
+    }
+
+
+def _standing(geometry: Any, joints: list[tuple[Any, Any, Any]]) -> dict[str, Any]:
+    """Where the servos stood against what the controller solved for: per joint the mean of
+    true θ − IK of the limited goal (rad; the servos' standing error, feed-forward's job) and
+    of θ sent − that IK (rad: what the feed-forward added), and the plate's mean FK(true θ) −
+    FK(IK) in the base frame (m)."""
+    from kinematics.fk import fk_or_none
+
+    if not joints:
+        return {}
+    th = np.array([j[0] for j in joints], float)
+    ref = np.array([j[1] for j in joints], float)
+    sent = np.array([j[2] for j in joints], float)
+    d = []
+    for a, b in zip(th, ref, strict=True):
+        pa, pb = fk_or_none(geometry, a), fk_or_none(geometry, b)
+        if pa is not None and pb is not None:
+            d.append([x - y for x, y in zip(pa, pb, strict=True)])
+    plate = np.array(d) if d else np.full((1, 3), np.nan)
+    return {
+        "servo_standing_mean_rad": [float(v) for v in (th - ref).mean(axis=0)],
+        "servo_standing_rms_rad": [float(v) for v in np.sqrt(((th - ref) ** 2).mean(axis=0))],
+        "feedforward_mean_rad": [float(v) for v in (sent - ref).mean(axis=0)],
+        "servo_standing_plate_mean_base_m": [float(v) for v in plate.mean(axis=0)],
+        "servo_standing_plate_rms_base_m": [float(v) for v in np.sqrt((plate**2).mean(axis=0))],
     }

@@ -7,8 +7,9 @@ As a builder tunes on the bench before flying: ``delta-companion sitl servos --a
 --controller C`` for C = thesis (the goals streamed as they are: per servo, the gains with
 the least predicted error on the thesis sinusoid) and C = ours (one set for the three with
 ours' own lag term τ₁, scored on the goals ours sends: ``companion.offline.tune_ours``).
-The gains then go into the run's companion config (``[servos]`` per servo, ours' τ₁ as
-``[control] servo_lag_s``), and the servos get them at start-up as on the drone.
+The gains then go into the run's companion config (``[servos]`` per servo, ours' τ₁ chosen
+on the sinusoid as ``[control] servo_lag_track_s``: the hold's own τ₁ the service derives
+from the gains, b/K), and the servos get them at start-up as on the drone.
 """
 
 from __future__ import annotations
@@ -84,8 +85,8 @@ def config_extra(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
     servos["profile_acceleration"] = 0
     out: dict[str, dict[str, Any]] = {"servos": servos}
     lag = gains[0].get("servo_lag_s")
-    if lag is not None:
-        out["control"] = {"servo_lag_s": float(lag)}
+    if lag is not None:  # ours' τ₁ on a trajectory; the hold's the service derives (b/K)
+        out["control"] = {"servo_lag_track_s": float(lag)}
     return out
 
 

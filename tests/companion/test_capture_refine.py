@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from companion.control.capture import capture_world_point, refine_world_point
 from companion.control.controller import BodyPose, world_from_base
@@ -94,3 +95,11 @@ def test_held_joint_angles_keep_the_reference_where_the_encoder_agrees():
     assert got[2] == meas[2]  # ref above it
     near_edge = held_joint_angles(ref, (0.5 + 0.49 * tick, 0.5 - 0.49 * tick, 0.5), tick)
     assert near_edge == ref  # just inside the interval the reference still agrees
+    # a servo that came from below (+1) stopped short of its reference: between the tick's
+    # lower edge and the reference; from above (−1) between the reference and the upper edge
+    came = held_joint_angles(ref, meas, tick, (1, -1, -1))
+    assert came[0] == pytest.approx(0.5 - 0.1 * tick)  # edge 0.5 − 0.2 tick, ref 0.5
+    assert came[1:] == meas[1:]  # the reading's centre where the reference is outside it
+    down = held_joint_angles(ref, (0.5 - 0.2 * tick,) * 3, tick, (-1, 0, 1))
+    assert down[0] == pytest.approx(0.5 + 0.15 * tick) and down[1] == 0.5
+    assert down[2] == pytest.approx(0.5 - 0.35 * tick)
