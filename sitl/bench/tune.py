@@ -162,6 +162,11 @@ def tuner_part(seeds: list[int], folder: Path, lockstep: bool = True) -> dict[st
     return {"per_seed": rows, "summary": summary, "_reports": reports}
 
 
+# what a lockstep hold says of its mean error (``hold_lockstep``): the capture's (the hold
+# point's own error against the truth, NED; its base-frame point's, base frame) and the
+# servos' (where they stood against the IK of the goal, at the plate, base frame)
+_PARTS = ("capture_error_m", "capture_base_point_error_base_m",
+          "servo_standing_plate_mean_base_m", "servo_standing_plate_rms_base_m")  # fmt: skip
 MIN_SCORED_FRACTION = 0.9  # a real-time hold scored on less of its ticks was starved
 MAX_LATE_FRACTION = 0.05  # … or one whose world was late by over 5 ms this often
 
@@ -249,6 +254,9 @@ def hold_part(
                 continue
             row[sp.gains][sp.controller] = r["rmse_m"]
             row["mean_m"][f"{sp.controller}_{sp.gains}"] = r["mean_m"]
+            parts = {k: r[k] for k in _PARTS if r.get(k) is not None}
+            if parts:  # lockstep: the mean's parts against the truth
+                row.setdefault("parts", {})[f"{sp.controller}_{sp.gains}"] = parts
             if "health" in r:
                 row.setdefault("health", {})[sp.key] = r["health"]
             if sp.controller == "off":
