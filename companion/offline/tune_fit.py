@@ -55,6 +55,9 @@ _CYCLE_S = 1e-3  # the servo's control cycle (assumed; the e-manual does not giv
 _SUBSTEP_S = 1e-3  # integration step: the control cycle
 
 
+RETUNE_TOLERANCE = 0.25  # a tuned arm's gains are kept within this of the least error
+
+
 @dataclass(frozen=True, slots=True)
 class PidGains:
     """Position loop gains in the control table's units (0..16383 each)."""
@@ -563,8 +566,15 @@ def prefer_integral(
     ``current`` gains (those found on the arm: a re-run on a tuned arm keeps what it need
     not change; the objective is flat near its least, and a fit's noise would otherwise
     move the choice between candidates far apart), else the one with the largest I gain
-    (ties: the least error)."""
+    (ties: the least error). Gains found that are not the factory's (a tuned arm) are kept
+    within ``RETUNE_TOLERANCE`` of the least: a re-run replaces them only for a choice
+    predicted that much better (one joint of ten drawn chains moved P 78 % on a 10 % band)."""
     least = min(c[0] for c in scored)
+    if current is not None and current != PidGains():
+        keep = max(tolerance, RETUNE_TOLERANCE)
+        for c in scored:
+            if c[1] == current and c[0] <= least * (1.0 + keep):
+                return c
     near = [c for c in scored if c[0] <= least * (1.0 + tolerance)]
     for c in near:
         if current is not None and c[1] == current:
