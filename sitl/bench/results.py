@@ -324,6 +324,14 @@ ROWS: tuple[Row, ...] = (
                     _f("hold_ours_mean_z_m_tuned_max", ".3f", 1e3)), "mm"),
         None, None,
         "〃"),
+    Row("same, its parts, worst seed: the servos standing off their IK reference / the hold "
+        "point's capture (factory / tuned gains)", "—", "tune",
+        _unit(_join(_f("hold_ours_servos_z_m_factory_max", ".3f", 1e3),
+                    _f("hold_ours_servos_z_m_tuned_max", ".3f", 1e3),
+                    _f("hold_ours_capture_z_m_factory_max", ".3f", 1e3),
+                    _f("hold_ours_capture_z_m_tuned_max", ".3f", 1e3)), "mm"),
+        None, None,
+        "〃"),
     Row("one chain's tuned gains held on 5 others / their own tuned hold, worst axis: thesis's "
         "way / ours", "≤ 1.5 ×", "tune",
         _x(_join(_f("robust_thesis_to_own_tuned_max", ".2f"),

@@ -116,6 +116,10 @@ def tuner_part(seeds: list[int], folder: Path, lockstep: bool = True) -> dict[st
         row["rerun_same_gains"] = bool(row.get("thesis_rerun", {}).get("p_gains")) and (
             row["thesis"]["gains"] == row["thesis_rerun"]["gains"]
         )
+        from .tune_lockstep import sinusoid_pwm_needed
+
+        # what following the sinusoid exactly asks of this chain's servos (of 885)
+        row["sinusoid_pwm_needed"] = sinusoid_pwm_needed(seed)
         rows[str(seed)] = row
     ok = [r[c] for r in rows.values() for c in ("thesis", "ours")]
     # a starved tuning's sinusoid was streamed late: refused, not scored (counted)
@@ -369,6 +373,18 @@ def flat(result: dict[str, Any]) -> dict[str, Any]:
                 (abs(h["mean_m"][f"ours_{g}"][2]) for h in holds if f"ours_{g}" in h["mean_m"]),
                 default=None,
             )
+            # its parts (lockstep): the servos' standing against the IK of the goal, and the
+            # hold point's capture, each in z
+            for key, part in (("servos", "servo_standing_plate_mean_base_m"),
+                              ("capture", "capture_error_m")):  # fmt: skip
+                out[f"hold_ours_{key}_z_m_{g}_max"] = max(
+                    (
+                        abs(h["parts"][f"ours_{g}"][part][2])
+                        for h in holds
+                        if part in h.get("parts", {}).get(f"ours_{g}", {})
+                    ),
+                    default=None,
+                )
     rb = result.get("robust")
     if rb:
         for c in CONTROLLERS:

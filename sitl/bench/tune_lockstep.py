@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["drawn_chain", "tune_lockstep"]
+__all__ = ["drawn_chain", "sinusoid_pwm_needed", "tune_lockstep"]
 
 SETTLE_S = 1.0  # the chain stands this long before the tuner starts (as a started process)
 
@@ -71,3 +71,35 @@ def tune_lockstep(
         clock.sleep(0.5)
         report["rerun"] = once(False, False)
     return report
+
+
+def sinusoid_pwm_needed(draw: int | None) -> list[float]:
+    """Per joint, the largest PWM (of 885 at 12 V) the chain drawn from ``draw`` needs to
+    follow the thesis sinusoid exactly: 885·(ω/ω₀ + τ/τ_stall), τ the arm's load
+    (``kinematics.dynamics``) + the rotor's J·α + Coulomb and viscous friction, along the
+    path's IK sampled every 1 ms (the servo model's own figures: what no gain can beat)."""
+    import numpy as np
+
+    from companion.control.trajectories import THESIS_SINUSOID
+    from kinematics import dynamics
+    from kinematics.geometry import THESIS_GEOMETRY
+    from kinematics.ik import ik
+    from sitl.servos.model import draw_motor_params, motor_params_for
+
+    dt = 1e-3
+    ts = np.arange(0.0, 1.0 + dt, dt)
+    th = np.array([ik(THESIS_GEOMETRY, THESIS_SINUSOID.at(float(t)).p) for t in ts])
+    w = np.gradient(th, dt, axis=0)
+    a = np.gradient(w, dt, axis=0)
+    m_arm = dynamics.Masses()
+    tau = np.array(
+        [dynamics.joint_torques(THESIS_GEOMETRY, m_arm, th[k], w[k], a[k]) for k in range(len(ts))]
+    )
+    motors = draw_motor_params(draw, 3, 1030) if draw is not None else [motor_params_for(1030)] * 3
+    out = []
+    for j, m in enumerate(motors):
+        load = tau[:, j] + m.inertia_kg_m2 * a[:, j] + m.viscous_nm_s * w[:, j]
+        load = load + np.sign(w[:, j]) * m.friction_nm
+        pwm = 885.0 * (w[:, j] / m.no_load_speed_rad_s + load / m.stall_torque_nm)
+        out.append(float(np.max(np.abs(pwm))))
+    return out

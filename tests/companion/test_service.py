@@ -415,3 +415,32 @@ def test_achieved_stream_rates_in_state_and_run_summary(chain, tmp_path):
     assert rep == {"HIGHRES_IMU": {"message": "HIGHRES_IMU", "asked_hz": 200.0,
                                    "measured_hz": 123.4, "state": "ok"}}  # fmt: skip
     svc.close()
+
+
+def test_ours_tracks_with_the_tuned_track_lag_and_holds_with_b_over_k(chain, tmp_path):
+    """``[control] servo_lag_track_s`` (the τ₁ the tuner chose on the sinusoid) is ours' lead
+    while it follows a trajectory; a hold keeps b/K of the gains, and a goal moving in TRACK
+    is led by τ₁·θ̇ with that τ₁ (the other terms: τ₂θ̈ and the load through K)."""
+    svc, _ = _service(chain, tmp_path, controller="ours", servo_lag_track_s=0.05)
+    b_over_k = svc.ctl.servo_lag_s
+    assert 0.0 < b_over_k < 0.05  # P 800: about 27 ms
+    now = time.monotonic()
+    for k in range(5):
+        svc.tick(now + 0.005 * k)
+    assert svc.commands.set_goal(GoalFrame.BASE, (0.0, 0.0, -0.24)).ok
+    assert svc.commands.set_mode(ArmMode.HOLD_BODY).ok
+    assert svc._ctl_for_mode().servo_lag_s == b_over_k
+    assert svc.commands.start_trajectory(
+        TrajectoryKind.SINUSOID, duration_s=0, amplitude_scale=1
+    ).ok
+    lead = []
+    for k in range(5, 60):
+        svc.tick(now + 0.005 * k)
+        c = svc.last_cmd
+        if svc.modes.mode == ArmMode.TRACK and c is not None:
+            lead.append((c.theta_goal_rad[2] - c.theta_ref_rad[2], c.theta_dot_rad_s[2]))
+    assert svc._ctl_for_mode().servo_lag_s == 0.05
+    # the lead grows with θ̇ at about τ₁ (a fit over the ticks: the load terms change slowly)
+    d, w = np.array(lead).T
+    slope = np.polyfit(w, d, 1)[0]
+    assert slope == pytest.approx(0.05, abs=0.01), slope
