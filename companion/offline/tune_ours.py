@@ -6,7 +6,8 @@ taken against θ (the path ours is asked to follow). Ours' own lag term τ₁ is
 them: b/K (``servo_model_ff``) covers the loop's lag, not the command's delay (the bus,
 the servo's cycle, the 200 Hz hold), which stays while b/K shrinks with P, so each
 candidate is scored with τ₁ = b/K + each of ``LAG_EXTRA_S``. D = 0 is among ours'
-candidates: the D term acts on the error, which a lead keeps small."""
+candidates: the D term acts on the error, which a lead keeps small. No integral gain: the
+load feed-forward is ours' answer to the static load."""
 
 from __future__ import annotations
 
@@ -64,7 +65,11 @@ def choose_common_gains(
     predicted RMS joint error on the sinusoid as ours sends it; then FF1 with a
     rectangular profile on the best two, as ``tune_fit.choose_gains`` does. Returns the
     gains, ours' τ₁ (s) and each joint's predicted figures."""
-    target = replace(target or tf.Target(), d_gains=OURS_D_GAINS)
+    # no integral for ours: its load feed-forward moves the goal by τ_load/K for a P loop to
+    # stand on its reference, and an integral walks the servo onto that moved goal instead
+    # (lockstep, seed 3, I 2100: the servos stood 0.37 mm low in z through a whole hold)
+    target = replace(target or tf.Target(), d_gains=OURS_D_GAINS, integral_ratios=(0.0,),
+                     i_ratios=())  # fmt: skip
     gs = path.theta
 
     def lagged(g: tf.PidGains) -> list[dict[str, float]]:
@@ -130,8 +135,5 @@ def choose_common_gains(
         for frac in target.ff1_fractions
     ]
     ranked = scored + score(more)
-    top = min(ranked, key=lambda c: c[0])[1]
-    j = sum(f.total_inertia_pwm_s2 for f in fits) / len(fits)
-    ranked += score(tf.integral_variants(top, j, target))
     best = tf.prefer_integral(ranked, target.integral_tolerance, current)
     return best[1], best[2][0]["servo_lag_s"], best[2]
