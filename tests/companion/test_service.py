@@ -18,7 +18,7 @@ from companion.config import parse_config
 from companion.control.arm_api import ArmMode, GoalFrame, MavResult, TrajectoryKind
 from companion.logs.ticklog import TickLogWriter, read_ticks
 from companion.offline.analyze import tracking_series
-from companion.service import _servos_from_config, build_loop, make_estimator
+from companion.service import build_loop, make_estimator, servos_from_config
 from tests.companion._run_proc import refused_config, start_chain, stop_process
 
 dyn = pytest.importorskip("kinematics.dynamics")
@@ -67,7 +67,7 @@ def _service(chain, tmp_path, *, with_filter=False, source="autopilot", **contro
     tl = TickLogWriter(tmp_path / "ticks.jsonl", header={"test": True})
     estimator = make_estimator(cfg) if with_filter else None
     svc = build_loop(
-        cfg, _servos_from_config(cfg), tick_log=tl, pose_sync=False, estimator=estimator
+        cfg, servos_from_config(cfg), tick_log=tl, pose_sync=False, estimator=estimator
     )
     svc.start()
     return svc, tl
@@ -303,7 +303,7 @@ def test_exception_in_the_loop_torques_off_even_with_stop_policy_hold(chain, tmp
             "log": {"folder": str(tmp_path)},
         }
     )
-    svc = build_loop(cfg, _servos_from_config(cfg), pose_sync=False)
+    svc = build_loop(cfg, servos_from_config(cfg), pose_sync=False)
     svc.start()
     real_tick, n = svc.tick, [0]
 
@@ -409,9 +409,38 @@ def test_achieved_stream_rates_in_state_and_run_summary(chain, tmp_path):
                                "ok")]  # fmt: skip
 
     cfg = parse_config({"servos": {"port": chain.port}, "log": {"folder": str(tmp_path)}})
-    svc = build_loop(cfg, _servos_from_config(cfg), link=Link(), pose_sync=False)
+    svc = build_loop(cfg, servos_from_config(cfg), link=Link(), pose_sync=False)
     assert svc.commands.state().extra["rate_HIGHRES_IMU_hz"] == pytest.approx(123.4)
     rep = _stream_report(svc.link)
     assert rep == {"HIGHRES_IMU": {"message": "HIGHRES_IMU", "asked_hz": 200.0,
                                    "measured_hz": 123.4, "state": "ok"}}  # fmt: skip
     svc.close()
+
+
+def test_ours_tracks_with_the_tuned_track_lag_and_holds_with_b_over_k(chain, tmp_path):
+    """``[control] servo_lag_track_s`` (the τ₁ the tuner chose on the sinusoid) is ours' lead
+    while it follows a trajectory; a hold keeps b/K of the gains, and a goal moving in TRACK
+    is led by τ₁·θ̇ with that τ₁ (the other terms: τ₂θ̈ and the load through K)."""
+    svc, _ = _service(chain, tmp_path, controller="ours", servo_lag_track_s=0.05)
+    b_over_k = svc.ctl.servo_lag_s
+    assert 0.0 < b_over_k < 0.05  # P 800: about 27 ms
+    now = time.monotonic()
+    for k in range(5):
+        svc.tick(now + 0.005 * k)
+    assert svc.commands.set_goal(GoalFrame.BASE, (0.0, 0.0, -0.24)).ok
+    assert svc.commands.set_mode(ArmMode.HOLD_BODY).ok
+    assert svc._ctl_for_mode().servo_lag_s == b_over_k
+    assert svc.commands.start_trajectory(
+        TrajectoryKind.SINUSOID, duration_s=0, amplitude_scale=1
+    ).ok
+    lead = []
+    for k in range(5, 60):
+        svc.tick(now + 0.005 * k)
+        c = svc.last_cmd
+        if svc.modes.mode == ArmMode.TRACK and c is not None:
+            lead.append((c.theta_goal_rad[2] - c.theta_ref_rad[2], c.theta_dot_rad_s[2]))
+    assert svc._ctl_for_mode().servo_lag_s == 0.05
+    # the lead grows with θ̇ at about τ₁ (a fit over the ticks: the load terms change slowly)
+    d, w = np.array(lead).T
+    slope = np.polyfit(w, d, 1)[0]
+    assert slope == pytest.approx(0.05, abs=0.01), slope
