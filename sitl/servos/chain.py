@@ -24,6 +24,11 @@ Faults: ``inject_no_reply``, ``inject_corrupt_reply``, ``inject_hardware_alarm``
 ``unplug`` (closes the pty: the client sees the port vanish), ``replug`` (a new pty, new
 ``.port``), ``clear_faults``. ``link_path`` keeps a symlink to the current pty (removed while
 unplugged), like /dev/serial/by-id/…: a driver configured with it reconnects after a replug.
+
+Over 600 lines, one job: the bus as a client meets it (its pty, the wire's pacing, every
+Protocol 2.0 instruction executed against the control tables, the faults); the servos'
+physics and firmware loop (``model``), the register map (``drivers.dynamixel.control_table``)
+and the packets (``drivers.dynamixel.protocol``) live in their own files.
 """
 
 from __future__ import annotations
