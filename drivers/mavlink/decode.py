@@ -64,12 +64,14 @@ _G_M_S2e3 = _G_M_S2 * 1e-3
 class DecodeContext:
     """What the decoders use: the TIMESYNC estimator, per message id the arrivals deque of
     its rate tracker (ids not listed are not counted), a drop counter, and the autopilot's
-    flavour ("ardupilot", "px4", "other" or None) at decode time."""
+    flavour ("ardupilot", "px4", "other" or None) at decode time, and the wall clock (Unix
+    epoch s) read beside the rx stamps' clock, which maps a mocap's epoch stamps."""
 
     timesync: TimesyncEstimator
     arrivals: Mapping[int, Any]  # id → deque[float] of rx stamps
     on_drop: Callable[[], None]
     autopilot: Callable[[], str | None]
+    wall_clock: Callable[[], float] = time.time
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,11 +126,11 @@ def _finite(*v: float) -> bool:
     return all(math.isfinite(x) for x in v)
 
 
-def _epoch_to_local(stamp_us: float, rx: float) -> float:
+def _epoch_to_local(stamp_us: float, rx: float, wall_clock: Callable[[], float]) -> float:
     """Local time of a mocap stamp: a Unix-epoch µs stamp within 1 s of now is mapped through
     the wall clock; anything else (boot time of an unknown clock) counts as just received."""
     if stamp_us > 1e15:
-        lag = time.time() - stamp_us * 1e-6
+        lag = wall_clock() - stamp_us * 1e-6
         if 0.0 <= lag < 1.0:
             return rx - lag
     return rx
@@ -353,7 +355,7 @@ def _extended_sys_state(ctx: DecodeContext) -> tuple[Decode, None]:
 def _odometry(ctx: DecodeContext) -> tuple[Decode, Decode]:
     """ODOMETRY: the autopilot's (stamp mapped by TIMESYNC) or mocap's (epoch stamp)."""
     arrived, drop = _counter(ctx, ids.ODOMETRY), ctx.on_drop
-    local_s = _local_s(ctx.timesync)
+    local_s, wall = _local_s(ctx.timesync), ctx.wall_clock
     sqrt, inf, new = math.sqrt, math.inf, new_odometry()
     ned, frd, body_frd = ids.MAV_FRAME_LOCAL_NED, ids.MAV_FRAME_LOCAL_FRD, ids.MAV_FRAME_BODY_FRD
 
@@ -381,18 +383,18 @@ def _odometry(ctx: DecodeContext) -> tuple[Decode, Decode]:
         return sample(f, rx, "autopilot", local_s(f[0], rx))
 
     def from_mocap(f: tuple[Any, ...], rx: float) -> OdometrySample | None:
-        return sample(f, rx, "mocap", _epoch_to_local(f[0], rx))
+        return sample(f, rx, "mocap", _epoch_to_local(f[0], rx, wall))
 
     return from_autopilot, from_mocap
 
 
 def _att_pos_mocap(ctx: DecodeContext) -> tuple[Decode, Decode]:
     """ATT_POS_MOCAP: q (w,x,y,z) NED←FRD, position NED; mocap from whoever sends it."""
-    drop = ctx.on_drop
+    drop, wall = ctx.on_drop, ctx.wall_clock
 
     def decode(f: tuple[Any, ...], rx: float) -> OdometrySample | None:
         stamp_us, q_wxyz, x, y, z = f
-        t = _epoch_to_local(stamp_us, rx)
+        t = _epoch_to_local(stamp_us, rx, wall)
         q = _norm_q(q_wxyz)
         if q is None or not _finite(x, y, z):
             drop()
@@ -404,11 +406,11 @@ def _att_pos_mocap(ctx: DecodeContext) -> tuple[Decode, Decode]:
 
 def _vision_position_estimate(ctx: DecodeContext) -> tuple[Decode, Decode]:
     """VISION_POSITION_ESTIMATE: position NED, Euler; mocap from whoever sends it."""
-    drop = ctx.on_drop
+    drop, wall = ctx.on_drop, ctx.wall_clock
 
     def decode(f: tuple[Any, ...], rx: float) -> OdometrySample | None:
         stamp_us, x, y, z, roll, pitch, yaw = f
-        t = _epoch_to_local(stamp_us, rx)
+        t = _epoch_to_local(stamp_us, rx, wall)
         if not _finite(x, y, z, roll, pitch, yaw):
             drop()
             return None

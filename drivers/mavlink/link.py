@@ -122,6 +122,7 @@ class AutopilotLink:
         conn: Any,
         *,
         clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
         rates_hz: Mapping[str, float] | None = None,
         link_timeout_s: float = 2.0,
         autopilot_system_id: int | None = None,
@@ -136,6 +137,7 @@ class AutopilotLink:
             raise ValueError(f"link_timeout_s must be > 0, got {link_timeout_s}")
         self.conn = conn
         self.clock = clock
+        self.wall_clock = wall_clock
         self.rates_hz = dict(DEFAULT_RATES_HZ if rates_hz is None else rates_hz)
         self.state = AutopilotState(
             self.rates_hz,
@@ -174,8 +176,9 @@ class AutopilotLink:
         """The decode table made for this link; again when a stream changed its message
         (the decoders count arrivals per message id)."""
         ctx = DecodeContext(
-            self.timesync, self.state.arrivals_by_id(), self._drop, lambda: self.state.autopilot
-        )
+            self.timesync, self.state.arrivals_by_id(), self._drop,
+            lambda: self.state.autopilot, self.wall_clock,
+        )  # fmt: skip
         self._decoders = build_decoders(ctx)
         if self.reader.fast_decoding:  # fastcrc present
             self._direct = direct_table(mavlink_module().mavlink, self._decoders)

@@ -31,12 +31,15 @@ Time
     TIMESYNC answers a request (tc1 = 0) with tc1 = own boot time in ns and ts1 echoed; the FC
     also sends requests (the TIMESYNC stream: PX4 10 Hz on the onboard link, ArduPilot every
     10 s on each link) and keeps the round trips of the answers (``timesync_rtts_s``).
+    ``wall_clock()`` is the Unix-epoch time (s) read beside ``clock()``: SYSTEM_TIME and the
+    mocap's exposure stamps (a simulated clock passes one that follows it).
 """
 
 from __future__ import annotations
 
 import math
 import re
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -135,6 +138,7 @@ class FlightController:
         mocap_msg: int = 0,
         truth_fn: Callable[[], dict[str, Any]] | None = None,
         clock_rate: float = 1.0,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
         if not 0.5 <= clock_rate <= 2.0:
             raise AutopilotError(f"clock_rate must be in [0.5, 2], got {clock_rate}")
@@ -143,6 +147,7 @@ class FlightController:
         self.links = links
         self.flavor = flavor
         self.clock = clock
+        self.wall_clock = wall_clock
         self.boot_t_s = boot_t_s
         self.sysid = sysid
         self.compid = compid

@@ -10,7 +10,6 @@ give (HIGHRES_IMU, SCALED_IMU, RAW_IMU), the mocap relay's samples, and the trut
 from __future__ import annotations
 
 import math
-import time
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -230,7 +229,7 @@ class Telemetry:
         )
 
     def system_time(self) -> Any:
-        return mavlink.MAVLink_system_time_message(int(time.time() * 1e6), self.boot_ms())
+        return mavlink.MAVLink_system_time_message(int(self.fc.wall_clock() * 1e6), self.boot_ms())
 
     def autopilot_version(self) -> Any:
         fc = self.fc
@@ -340,7 +339,7 @@ class Telemetry:
         # sent in — the relay's clock, not the autopilot's boot clock, which a receiver
         # cannot map
         exposure_mono_s = fc.now_s - est.settings.mocap_latency_s
-        t_us = int(round((exposure_mono_s + time.time() - time.monotonic()) * 1e6))
+        t_us = int(round((exposure_mono_s + fc.wall_clock() - fc.clock()) * 1e6))
         out = []
         if kind in (0, 2):
             sigma = est.settings.mocap_pos_noise_m

@@ -2,7 +2,9 @@
 lockstep (no real time): what ``delta-companion bench tune`` holds with by default.
 
 One process steps the world (vehicle in wind, the flight controller holding position and
-sending its streams and the mocap pose over a real UDP socket, the servo chain drawn from
+sending its streams and the mocap pose over a real UDP socket (its epoch stamps on a wall
+clock that follows the simulated one, so that the link maps them onto the exposures as it
+does in real time), the servo chain drawn from
 the seed with each servo's torque law, as ``sitl world --servo-draw SEED``) every 2 ms, and
 on a 5 ms grid (the service's 200 Hz) the companion's
 :class:`~companion.control.loop.ControlLoop` as ``companion.service.build_loop`` builds it,
@@ -32,6 +34,7 @@ import numpy as np
 __all__ = ["hold_lockstep"]
 
 T0_S = 1000.0  # the world's clock at step 0
+WALL_AT_T0_S = 1.7e9  # the Unix-epoch time at step 0: the mocap's stamps, as the link maps them
 PERIOD_S = 0.005  # the service's 200 Hz
 BLEND_S = 1.0  # after HOLD_CURRENT, as the demo scores
 
@@ -68,11 +71,15 @@ def hold_lockstep(
     sim = VehicleSim(SimConfig(seed=seed, wind=WIND_PRESETS[wind]))
     sim.start_airborne(5.0)
     clock = SimClock(t0_s=T0_S)
+
+    def wall_clock() -> float:  # the wall clock, on the simulated clock: the mocap's
+        return clock.now() - T0_S + WALL_AT_T0_S  # epoch stamps map onto its exposures
+
     flavor = FLAVORS["ardupilot"]
     fc_link = open_udp_link("companion", 0, default_streams_hz=flavor.companion_streams_hz)
     fc = FlightController(
         sim, [fc_link], flavor, clock=clock.now, boot_t_s=T0_S,
-        mocap_hz=100.0 if pose_source == "mocap" else 0.0,
+        mocap_hz=100.0 if pose_source == "mocap" else 0.0, wall_clock=wall_clock,
     )  # fmt: skip
     fc.mode = flavor.after_takeoff_mode
     world = World(sim, fc, mount=Mount(MOUNT_FRD_M, Q_FRD_FROM_BASE))
@@ -98,7 +105,7 @@ def hold_lockstep(
     conn = open_connection(url, source_system=1, source_component=25)
     rates = {k: v for k, v in cfg.autopilot.rates.items() if v > 0}
     link = AutopilotLink(conn, rates_hz=rates, link_timeout_s=cfg.autopilot.link_timeout_s,
-                         clock=clock.now)  # fmt: skip
+                         clock=clock.now, wall_clock=wall_clock)  # fmt: skip
     bus = DynamixelBus(LoopbackTransport(chain), baudrate=cfg.servos.baud, clock=clock.now,
                        timeout_s=cfg.servos.timeout_s)  # fmt: skip
     servos = servos_from_config(cfg, bus=bus, clock=clock.now, sleep=lambda _s: None)
