@@ -31,7 +31,7 @@ from importlib.metadata import entry_points
 
 from companion import run_cli
 from companion.deploy import cli as config_cli
-from companion.offline import design_cli, gcs, kinematics_cli, log_cli, tune_cli
+from companion.offline import design_cli, force_cal_cli, gcs, kinematics_cli, log_cli, tune_cli
 from drivers.cli_args import add_group, float_in, int_in  # re-exported: the commands' pieces
 from drivers.dynamixel import cli as servos_cli
 from drivers.imu import cli as imu_cli
@@ -89,6 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     for register in RUNTIME_COMMANDS:
         register(top)
     tune_cli.register(_subcommands(top, "servos"))  # servos tune: the companion's tool
+    force_cal_cli.register(_subcommands(top, "servos"))  # servos calibrate-force
     for ep in entry_points(group=COMMANDS_ENTRY_POINT_GROUP):
         ep.load()(top)
     return parser

@@ -50,6 +50,7 @@ from companion.mavlink.params import ParamStore, TomlParamFile, default_param_de
 from companion.mavlink.params import param_apply as _param_apply
 from companion.mavlink.params import param_values as _param_values
 from kinematics import transforms as tf
+from kinematics.transforms import Vec3
 
 __all__ = [
     "ServoPort",
@@ -185,16 +186,20 @@ def build_loop(cfg: Config, servos: ServoPort, *, estimator: Any = None, **kw: A
         pose=pose,
         working_pose_m=working_pose_of(c, cfg.geometry),
         estimator=estimator,
-        touch=TouchSession(modes, cfg.geometry, TouchSettings(kt_nm_a=(_kt(cfg),) * 3)),
+        touch=TouchSession(modes, cfg.geometry, TouchSettings(kt_nm_a=_kt(cfg))),
         **kw,
     )
     loop.commands = ArmCommands(loop)
     return loop
 
 
-def _kt(cfg: Config) -> float:
-    """The servos' torque per ampere (N·m/A) from the datasheet's stall point."""
-    return cfg.servos.stall_torque_nm / DATASHEET_STALL_CURRENT_A
+def _kt(cfg: Config) -> Vec3:
+    """Each servo's torque per ampere (N·m/A): the calibrated (``servos.torque_constant_nm_a``,
+    ``servos calibrate-force``), else the datasheet's stall point for all three."""
+    if cfg.servos.torque_constant_nm_a is not None:
+        return cfg.servos.torque_constant_nm_a
+    kt = cfg.servos.stall_torque_nm / DATASHEET_STALL_CURRENT_A
+    return (kt, kt, kt)
 
 
 def build_service(cfg: Config, *, log_dir: str | None = None) -> ControlLoop:

@@ -135,6 +135,10 @@ MORE_CASES: dict[str, Case] = {
     "servos_tune_no_port": Case(
         "servos tune --port {tmp}/no-such-tty --json", "--port: cannot open"
     ),
+    "calibrate_force_no_port": Case(
+        "servos calibrate-force --port {tmp}/no-such-tty --json", "--port: cannot open"
+    ),
+    "calibrate_force_box": Case("servos calibrate-force --box-m 0.5", "--box-m must be in"),
     "imu_hold_seeds_bad": Case("bench imu-hold --seeds x", "--seeds must be"),
     "imu_rate": Case("imu configure --rate 5000 --port {tmp}/x", "--rate"),
     "export_suffix": Case("export {jsonl} {tmp}/out.txt", ".mcap or .jsonl", absent="out.txt"),

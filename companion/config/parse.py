@@ -174,6 +174,11 @@ def _servos(c: Checker, data: dict[str, Any]) -> ServoConfig:
             t, "servos", "rotor_inertia_kg_m2", d_s.rotor_inertia_kg_m2, 0.0, 1.0
         ),
         friction_nm=c.number(t, "servos", "friction_nm", d_s.friction_nm, 0.0, 5.0),
+        torque_constant_nm_a=(
+            c.vector(t, "servos", "torque_constant_nm_a", (1.0,) * 3, 3, 0.3, 5.0)  # type: ignore[arg-type]
+            if "torque_constant_nm_a" in t
+            else None
+        ),
     )
 
 

@@ -92,6 +92,10 @@ class ServoConfig:
     no_load_speed_rpm: float = 77.0
     rotor_inertia_kg_m2: float = 5.6e-3
     friction_nm: float = 0.02
+    # each servo's torque per ampere of Present Current (N·m/A, id order), as
+    # ``delta-companion servos calibrate-force`` measures it; None: the datasheet's stall
+    # point (stall_torque_nm / 2.3 A) for all three
+    torque_constant_nm_a: Vec3 | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -88,6 +88,16 @@ def _run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"sitl servos: {e}", file=sys.stderr)
         return 2
+    senses = {}
+    if args.draw is not None:  # Present Current with each servo's own torque law and noise
+        from .current import CurrentSense
+
+        for sid, servo in chain.servos.items():
+            m = servo.motor
+            senses[sid] = servo.current_sense = CurrentSense.draw(
+                args.draw, sid, kt_nm_a=m.stall_torque_nm / m.stall_current_a,
+                stall_torque_nm=m.stall_torque_nm,
+            )  # fmt: skip
     stop = threading.Event()
 
     def handler(signum, frame):  # type: ignore[no-untyped-def]
@@ -109,7 +119,10 @@ def _run(args: argparse.Namespace) -> int:
             if args.draw_truth:
                 from dataclasses import asdict
 
-                truth = {str(i): asdict(m) for i, m in zip(args.ids, motors or [], strict=True)}
+                truth = {
+                    str(i): asdict(m) | {"kt_nm_a": senses[i].kt_nm_a, "bend": senses[i].bend}
+                    for i, m in zip(args.ids, motors or [], strict=True)
+                }
                 print(json.dumps({"drawn": truth}), file=sys.stderr, flush=True)
         sys.stdout.write(json.dumps(ready) + "\n")
         sys.stdout.flush()
@@ -149,7 +162,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "--draw",
         type=int,
         metavar="SEED",
-        help="draw each servo's motor and friction figures from SEED (default: the datasheet's)",
+        help="draw each servo's motor, friction and current-torque figures from SEED "
+        "(default: the datasheet's)",
     )
     sp.add_argument(
         "--draw-truth",
