@@ -186,7 +186,11 @@ def build_loop(cfg: Config, servos: ServoPort, *, estimator: Any = None, **kw: A
         pose=pose,
         working_pose_m=working_pose_of(c, cfg.geometry),
         estimator=estimator,
-        touch=TouchSession(modes, cfg.geometry, TouchSettings(kt_nm_a=_kt(cfg))),
+        touch=TouchSession(
+            modes,
+            cfg.geometry,
+            TouchSettings(kt_nm_a=_kt(cfg), friction_nm=(cfg.servos.friction_nm,) * 3),
+        ),  # fmt: skip
         **kw,
     )
     loop.commands = ArmCommands(loop)

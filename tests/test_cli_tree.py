@@ -50,6 +50,7 @@ COMMAND_TREE: dict[str, tuple[str, ...]] = {
         "--fault",
         "--force",
         "--json",
+        "--kt",
         "--lockstep",
         "--logs",
         "--out",

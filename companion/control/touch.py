@@ -14,9 +14,9 @@ The session moves that world goal each tick (the hold-world compensation stays o
 
 The force: the servos' Present Current times their torque constant, minus the torques the
 arm's own dynamics needs (``kinematics.dynamics``: gravity in the base frame, the legs'
-velocities), mapped to the plate through the Jacobian (``kinematics.statics``), minus the
-tare; low-passed at ``force_filter_hz``. F is the surface's push on the plate; the pressing
-force is −F·d.
+velocities) and the gearboxes' Coulomb friction while a joint moves, mapped to the plate
+through the Jacobian (``kinematics.statics``), minus the tare; low-passed at
+``force_filter_hz``. F is the surface's push on the plate; the pressing force is −F·d.
 
 Let go at once (retract, never limp, never frozen): the force above ``max_force_n``, the goal
 deeper than ``max_penetration_m`` behind the contact point, the drone more than
@@ -76,7 +76,9 @@ class TouchSettings:
     approach_speed_m_s: float = 0.03
     max_approach_m: float = 0.08
     max_penetration_m: float = 0.02
-    contact_force_n: float = 0.6
+    # above the estimate's largest excursion untouched in moderate wind (0.19–0.37 N over the
+    # lockstep bench's five seeds, friction taken out) with a margin
+    contact_force_n: float = 0.45
     drift_limit_m: float = 0.15
     tare_s: float = 0.3
     admittance_m_n_s: float = 0.008
@@ -100,6 +102,12 @@ class TouchSettings:
     # go sooner). 6 samples of a 100 Hz mocap, 3 of a 50 Hz LOCAL_POSITION_NED
     pose_stale_s: float = 0.06
     kt_nm_a: Vec3 = (DATASHEET_KT_NM_A, DATASHEET_KT_NM_A, DATASHEET_KT_NM_A)
+    # the gearbox's Coulomb friction (N·m per servo): the current holds it whenever a joint
+    # moves (approaching, or compensating the drone's motion), and it reads as a push on the
+    # plate; taken out as friction·tanh(ω/friction_speed_rad_s) (~0 when standing: the static
+    # friction band is left in the estimate)
+    friction_nm: Vec3 = (0.0, 0.0, 0.0)
+    friction_speed_rad_s: float = 0.03
 
 
 @dataclass(frozen=True, slots=True)
@@ -351,12 +359,14 @@ class TouchSession:
             return None
         if not all(math.isfinite(c) for c in cur):
             return None
-        kt = self.settings.kt_nm_a
-        tau = [kt[i] * cur[i] for i in range(3)]
+        st = self.settings
+        kt, fr, w0 = st.kt_nm_a, st.friction_nm, st.friction_speed_rad_s
+        w = w or (0.0, 0.0, 0.0)
+        tau = [kt[i] * cur[i] - fr[i] * math.tanh(w[i] / w0) for i in range(3)]
         g = inp.gravity_base_m_s2
         try:
             model = kd.joint_torques_at_pose(
-                self.geometry, self.masses, p, th, w or (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), g
+                self.geometry, self.masses, p, th, w, (0.0, 0.0, 0.0), g
             )
             f = plate_force_from_joint_torques(
                 self.geometry, p, th, [tau[i] - float(model[i]) for i in range(3)]

@@ -19,11 +19,12 @@ Present PWM … Position per Goal Position sent; the same checks).
 4. **Fit**, per servo, least squares over the reads at constant speed with the joint moving
    (|ω| ≥ ``min_speed_rad_s``; static friction holds anything below it):
 
-       i = τ_model / K_t + c_F·sign(ω) + c_v·ω + i₀
+       i = τ_model / K_t + c_F·sign(ω) + i₀
 
    τ_model the arm's inverse dynamics at the measured θ, ω (``kinematics.dynamics``, the
-   config's masses, gravity in the base frame of a level vehicle from the mount); the
-   Coulomb (c_F) and viscous (c_v) terms are what the moves out and back cancel. K_t's
+   config's masses, gravity in the base frame of a level vehicle from the mount); c_F the
+   friction at the moves' speed (Coulomb and viscous together: every move runs at about one
+   speed, so the two cannot be told apart), what the moves out and back cancel. K_t's
    standard error from the residual, with the reads' correlation counted (N_eff from the
    residual's lag-1 autocorrelation).
 5. **Refuse** (exit 1, nothing written) when the fit is poorly conditioned: fewer than
@@ -96,7 +97,6 @@ class TorqueFit:
     kt_std_nm_a: float
     offset_a: float
     coulomb_a: float
-    viscous_a_s: float
     span_nm: float
     reads: int
     residual_a: float
@@ -107,7 +107,7 @@ class TorqueFit:
             "id": servo_id, "kt_nm_a": self.kt_nm_a, "kt_std_nm_a": self.kt_std_nm_a,
             "kt_rel_std": self.kt_std_nm_a / self.kt_nm_a if self.kt_nm_a > 0 else math.inf,
             "offset_a": self.offset_a, "coulomb_a": self.coulomb_a,
-            "viscous_a_s": self.viscous_a_s, "torque_span_nm": self.span_nm,
+            "coulomb_nm": self.coulomb_a * self.kt_nm_a, "torque_span_nm": self.span_nm,
             "reads": self.reads, "residual_rms_a": self.residual_a, "problem": self.problem,
         }  # fmt: skip
 
@@ -117,21 +117,21 @@ def fit_torque_constant(
     *, min_reads: int = 100, min_span_nm: float = 0.02, max_rel_std: float = 0.03,
     kt_range_nm_a: tuple[float, float] = (0.5 * DATASHEET_KT_NM_A, 2.0 * DATASHEET_KT_NM_A),
 ) -> TorqueFit:  # fmt: skip
-    """i = τ/K_t + c_F·sign(ω) + c_v·ω + i₀ by least squares over reads already chosen
+    """i = τ/K_t + c_F·sign(ω) + i₀ by least squares over reads already chosen
     (moving, at constant speed); refused (``problem``) when poorly conditioned."""
     tau = np.asarray(torque_nm, dtype=float)
     cur = np.asarray(current_a, dtype=float)
     om = np.asarray(omega_rad_s, dtype=float)
     n = len(tau)
-    nan = TorqueFit(math.nan, math.inf, math.nan, math.nan, math.nan, 0.0, n, math.nan)
+    nan = TorqueFit(math.nan, math.inf, math.nan, math.nan, 0.0, n, math.nan)
     if n < min_reads:
         return replace(nan, problem=f"{n} usable reads (needs {min_reads}): the joint hardly "
                        "moved; a larger --box-m")  # fmt: skip
     span = float(np.percentile(tau, 97.5) - np.percentile(tau, 2.5))
-    x = np.column_stack([tau, np.sign(om), om, np.ones(n)])
+    x = np.column_stack([tau, np.sign(om), np.ones(n)])
     coef, *_ = np.linalg.lstsq(x, cur, rcond=None)
     res = cur - x @ coef
-    dof = max(1, n - 4)
+    dof = max(1, n - 3)
     s2 = float(res @ res) / dof
     r0 = res[:-1] - res[:-1].mean()
     r1 = res[1:] - res[1:].mean()
@@ -141,11 +141,11 @@ def fit_torque_constant(
     try:
         cov = s2 * inflate * np.linalg.inv(x.T @ x)
     except np.linalg.LinAlgError:
-        cov = np.full((4, 4), np.inf)
+        cov = np.full((3, 3), np.inf)
     a, std_a = float(coef[0]), math.sqrt(max(0.0, float(cov[0, 0])))
     kt = 1.0 / a if a > 0 else math.nan
     kt_std = std_a / (a * a) if a > 0 else math.inf
-    fit = TorqueFit(kt, kt_std, float(coef[3]), float(coef[1]), float(coef[2]), span, n,
+    fit = TorqueFit(kt, kt_std, float(coef[2]), float(coef[1]), span, n,
                     math.sqrt(float(res @ res) / n))  # fmt: skip
     if span < min_span_nm:
         return replace(fit, problem=f"the poses' torques span only {span:.3f} N·m (needs "

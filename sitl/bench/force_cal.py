@@ -42,6 +42,7 @@ def calibrate_lockstep(
     from companion.config import Config, working_pose_of
     from companion.offline.force_cal import ForceCalibrator, ForceCalSettings
     from drivers.dynamixel.bus import DynamixelBus, open_transport
+    from drivers.dynamixel.control_table import XM430
     from kinematics.fk import fk_or_none
     from kinematics.statics import joint_torques_of_plate_force
     from sitl.servos.arm_load import make_arm_load
@@ -73,6 +74,7 @@ def calibrate_lockstep(
     senses = drawn_senses(seed, motors)
     for sid, s in chain.servos.items():
         s.current_sense = senses[sid]
+        s.table[XM430.RETURN_DELAY_TIME.address] = 0  # as the service sets it (no wait)
     chain.start(run_physics=False, serve=True)
 
     def sleep(dt_s: float) -> None:

@@ -2,7 +2,7 @@
 seed (run side by side), force held measured against the world's truth.
 
 Each seed: ``sitl world`` airborne in light wind with a wall ``--wall-m`` north of the plate
-held 4 cm ahead of the base's axis (its normal south), mocap pose, the truth log at 200 Hz
+held 2 cm ahead of the base's axis (its normal south), mocap pose, the truth log at 200 Hz
 with the contact's columns; ``run`` on it
 (controller ``ours``); a ground station holds the world point, then sends ARM_TOUCH north at
 ``--force`` N for ``--seconds``. With ``--fault``, a second touch follows; once it presses,
@@ -60,8 +60,10 @@ __all__ = ["draw_wall", "press_once", "press_seeds", "lockstep_seeds", "register
 
 SETTLE_S = 0.5  # the contact's first half second is the approach's transient
 # the plate is held this far ahead of the base's axis (base x = forward = north) before the
-# touch, the wall ``wall_m`` beyond it: the stowed plate, under the drone, stays clear of it
-WORK_BASE_M = (0.04, 0.0, -0.24)
+# touch, the wall ``wall_m`` beyond it: the stowed plate, under the drone, stays clear of it.
+# Not further: a press pushes the drone back and the arm reaches out after it (held 4 cm
+# ahead, a 2 N press ran out of the arm's reach ~9 s into it on two of five seeds)
+WORK_BASE_M = (0.02, 0.0, -0.24)
 FAULT_LIMIT_N = 1.0  # ARM_TCH_FMAX_N during the fault press (below any set force ≥ 1.5 N)
 
 
@@ -270,18 +272,32 @@ def _spread(vals: list[float]) -> dict[str, float]:
 
 def lockstep_seeds(
     seeds: list[int], *, force_n: float, seconds: float, wall_m: float, fault: bool = False,
-    wind: str = "light", pose_source: str = "mocap",
+    wind: str = "light", pose_source: str = "mocap", kt: str = "calibrated",
 ) -> dict[str, Any]:  # fmt: skip
     """Each seed's press the three ways in lockstep (``sitl.bench.touch_lockstep``), the
     spread of each figure, the ratios of ours to the thesis's way; with ``fault``, every
-    fault on every seed for ours and on the first seed for the baselines."""
+    fault on every seed for ours and on the first seed for the baselines. ``kt``
+    "calibrated": each seed's servos calibrated first (``servos calibrate-force`` with
+    ``CAL_MASS_KG`` at the plate, on the seed's chain in lockstep: ``sitl.bench.force_cal``),
+    ours configured with what it fitted, and ours once more with the datasheet's
+    (``ours_datasheet_kt``, no faults); "datasheet": the datasheet's only."""
     from sitl.bench.touch_lockstep import FAULTS, WAYS, press_lockstep
 
     out: dict[str, Any] = {"set_force_n": force_n, "seconds": seconds, "lockstep": True,
-                           "wind": wind, "pose_source": pose_source, "wall_m": wall_m}  # fmt: skip
+                           "wind": wind, "pose_source": pose_source, "wall_m": wall_m,
+                           "kt": kt}  # fmt: skip
     kw = {"force_n": force_n, "wall_m": wall_m, "wind": wind, "pose_source": pose_source}
-    for way in WAYS:
-        runs = [{"seed": s, **press_lockstep(s, way=way, seconds=seconds, **kw)} for s in seeds]
+    kts: dict[int, Any] = {s: None for s in seeds}
+    ways: list[str] = list(WAYS)
+    if kt == "calibrated":
+        out["calibration"] = _calibrate(seeds, kts)
+        ways.append("ours_datasheet_kt")
+    for way in ways:
+        w, k_of = (way, kts) if way != "ours_datasheet_kt" else ("ours", dict.fromkeys(seeds))
+        runs = [
+            {"seed": s, **press_lockstep(s, way=w, seconds=seconds, kt_nm_a=k_of[s], **kw)}
+            for s in seeds
+        ]
         sec: dict[str, Any] = {"runs": runs}
         for key in ("force_rmse_n", "force_err_mean_n", "force_err_p95_n", "force_peak_n",
                     "slip_rmse_m", "contact_s", "estimate_err_mean_n"):  # fmt: skip
@@ -291,10 +307,10 @@ def lockstep_seeds(
             k: _spread([(r.get("estimate_rmse_n") or {}).get(k) for r in runs])
             for k in ("in_contact", "free")
         }
-        if fault:
+        if fault and way != "ours_datasheet_kt":
             fseeds = seeds if way == "ours" else seeds[:1]
             sec["faults"] = [
-                {"seed": s, **press_lockstep(s, way=way, fault=kind, **kw)}
+                {"seed": s, **press_lockstep(s, way=way, fault=kind, kt_nm_a=kts[s], **kw)}
                 for kind in FAULTS for s in fseeds
             ]  # fmt: skip
         out[way] = sec
@@ -303,6 +319,30 @@ def lockstep_seeds(
         if a and b and b["median"]:
             out[f"ratio_ours_to_thesis_{key}"] = a["median"] / b["median"]
     out.update(worst_of_ours(out["ours"]))
+    return out
+
+
+CAL_MASS_KG = 0.2  # the known mass of the bench's calibration
+
+
+def _calibrate(seeds: list[int], kts: dict[int, Any]) -> dict[str, Any]:
+    """Each seed's servos calibrated (``sitl.bench.force_cal``); ``kts`` filled with what
+    was accepted (None where refused: the datasheet's); the fit beside the drawn truth."""
+    from sitl.bench.force_cal import calibrate_lockstep
+
+    out: dict[str, Any] = {"mass_kg": CAL_MASS_KG, "seeds": {}}
+    for s in seeds:
+        rep, truth = calibrate_lockstep(s, mass_kg=CAL_MASS_KG)
+        if rep["accepted"]:
+            kts[s] = rep["torque_constant_nm_a"]
+        out["seeds"][str(s)] = {
+            "accepted": rep["accepted"],
+            "fitted_kt_nm_a": rep["torque_constant_nm_a"],
+            "fitted_kt_std_nm_a": [f["kt_std_nm_a"] for f in rep["servos"]],
+            "drawn_kt_nm_a": [truth[i]["kt_nm_a"] for i in (1, 2, 3)],
+            "drawn_bend": [truth[i]["bend"] for i in (1, 2, 3)],
+            "datasheet_kt_nm_a": rep["datasheet_kt_nm_a"],
+        }
     return out
 
 
@@ -382,6 +422,12 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         choices=("calm", "light", "moderate", "gusty"),
         help="wind preset (--lockstep; the real-time worlds fly in light wind)",
     )
+    p.add_argument(
+        "--kt", default="calibrated", choices=("calibrated", "datasheet"),
+        help="--lockstep: the servos' torque constants ours uses: calibrated per seed first "
+        "(servos calibrate-force with 0.2 kg, beside ours on the datasheet's), or the "
+        "datasheet's",
+    )  # fmt: skip
     p.add_argument("--pose-source", default="mocap", choices=("mocap", "autopilot"),
                    help="the companion's pose source (--lockstep)")  # fmt: skip
     p.add_argument(
@@ -421,7 +467,7 @@ def _run(a: argparse.Namespace) -> int:
     if a.lockstep:
         res = lockstep_seeds(
             a.seeds, force_n=a.force, seconds=a.seconds, wall_m=a.wall_m, fault=a.fault,
-            wind=a.wind, pose_source=a.pose_source,
+            wind=a.wind, pose_source=a.pose_source, kt=a.kt,
         )  # fmt: skip
         write_out(a, res)
         print(json.dumps(res))

@@ -110,11 +110,12 @@ class InProcessServos:
 def press_lockstep(
     seed: int, *, way: str = "ours", force_n: float = 2.0, seconds: float = 2.0,
     wall_m: float = 0.025, wind: str = "light", fault: str | None = None,
-    pose_source: str = "mocap",
+    pose_source: str = "mocap", kt_nm_a: Sequence[float] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """One press on a fresh world of ``seed``; its figures (module docstring). ``fault``
     (one of ``FAULTS``), injected ``FAULT_AFTER_S`` into the contact: the figures of the
-    let-go instead."""
+    let-go instead. ``kt_nm_a``: the servos' torque constants the companion is configured
+    with (``servos.torque_constant_nm_a``; None: the datasheet's)."""
     from companion.config import parse_config
     from companion.control.pose_source import make_estimator
     from companion.service import build_loop
@@ -161,6 +162,8 @@ def press_lockstep(
         "safety": {"auto_stow_on_landed": False, "auto_stow_on_disarmed": False},
         "control": {"controller": controller},
     }
+    if kt_nm_a is not None:
+        extra["servos"] = {"torque_constant_nm_a": [float(k) for k in kt_nm_a]}
     if pose_source == "autopilot":
         extra["autopilot.rates_hz"] = dict(AUTOPILOT_RATES_HZ)
     with tempfile.TemporaryDirectory(prefix="touch-lockstep-") as tmp:
