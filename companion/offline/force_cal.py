@@ -50,13 +50,9 @@ from typing import Any
 
 import numpy as np
 
-from companion.control.trajectories import min_jerk
-from companion.offline.tune_bus import FAR_RAD, ServoIO, Trace, TuneFault
-from drivers.dynamixel.bus import DynamixelError
+from companion.offline.tune_bus import ArmOnBus, ServoIO, Trace, TuneFault
 from drivers.dynamixel.control_table import SUPPORTED_MODELS
 from kinematics import dynamics
-from kinematics.fk import fk_or_none
-from kinematics.geometry import Geometry
 from kinematics.ik import ik
 
 __all__ = ["ForceCalSettings", "ForceCalibrator", "TorqueFit", "fit_torque_constant"]
@@ -67,12 +63,7 @@ _SETTLE_S = 0.1  # after a ramp: the position loop's lag settles before reads co
 
 
 @dataclass(frozen=True, slots=True)
-class ForceCalSettings:
-    ids: tuple[int, int, int]
-    zero_offset_ticks: tuple[float, float, float]
-    direction: tuple[int, int, int]
-    geometry: Geometry
-    work_point_m: tuple[float, float, float]
+class ForceCalSettings(ArmOnBus):
     masses: dynamics.Masses = dynamics.THESIS_MASSES
     gravity_base_m_s2: tuple[float, float, float] = (0.0, 0.0, -dynamics.GRAVITY_M_S2)
     stall_torque_nm: float = 3.0
@@ -185,24 +176,6 @@ class ForceCalibrator(ServoIO):
                             "a smaller --box-m") from e  # fmt: skip
         return [float(th[0]), float(th[1]), float(th[2])]
 
-    def _in_box(self, theta: Sequence[float], margin_m: float) -> bool:
-        pt = fk_or_none(self.s.geometry, theta)
-        if pt is None:
-            return False
-        w, r = self.s.work_point_m, self.s.box_m + margin_m
-        return all(abs(a - b) <= r for a, b in zip(pt, w, strict=True))
-
-    def move_to(self, theta_goal: Sequence[float], speed_rad_s: float = 0.5) -> None:
-        start = self.present_theta()
-        dist = max(abs(a - b) for a, b in zip(start, theta_goal, strict=True))
-        dur = max(0.3, 1.875 * dist / speed_rad_s)
-
-        def goal_at(t: float) -> tuple[Sequence[float], None]:
-            s = min_jerk(t / dur)[0]
-            return [a + s * (b - a) for a, b in zip(start, theta_goal, strict=True)], None
-
-        self.stream(dur + 0.1, self.s.period_s, goal_at)
-
     def spoke_ends(self) -> list[tuple[float, float, float]]:
         s, w = self.s, self.s.work_point_m
         out = []
@@ -237,17 +210,11 @@ class ForceCalibrator(ServoIO):
             d = dist_at(t)
             p = (w[0] + u[0] * d, w[1] + u[1] * d, w[2] + u[2] * d)
             g = self._ik(p)
-            if not self._in_box(g, 1e-4):
+            if not self.in_box(g, 1e-4):
                 raise TuneFault("calibration goal outside the box: --box-m too small")
             return g, p
 
-        def check(_k: int, _t: float, g: Sequence[float], th: Sequence[float], _s: bool) -> None:
-            if any(abs(a - b) > FAR_RAD for a, b in zip(th, g, strict=True)):
-                raise TuneFault(f"θ = {[round(x, 3) for x in th]} far from its goal")
-            if not self._in_box(th, 0.005):
-                raise TuneFault(f"the plate left the box (θ = {[round(x, 3) for x in th]})")
-
-        tr = self.stream(2.0 * leg + _SETTLE_S, self.s.period_s, goal_at, check)
+        tr = self.stream(2.0 * leg + _SETTLE_S, self.s.period_s, goal_at, self.box_check)
         lo, hi = _RAMP_S + _SETTLE_S, _RAMP_S + cruise
         use = [
             (lo <= t <= hi or lo + leg <= t <= hi + leg) and not st
@@ -285,20 +252,7 @@ class ForceCalibrator(ServoIO):
     def run(self) -> dict[str, Any]:
         """The whole procedure; the report. Raises TuneFault (after ``hold``) on a fault."""
         t_start = self.clock()
-        self.check()
-        try:
-            report = self._run()
-        except TuneFault as e:
-            undone = self.hold()
-            raise TuneFault(str(e) + ("; " + "; ".join(undone) if undone else "")) from e
-        except DynamixelError as e:
-            undone = self.hold()
-            raise TuneFault(f"bus: {e}" + ("; " + "; ".join(undone) if undone else "")) from e
-        except Exception as e:  # a bug: the arm is held all the same
-            undone = self.hold()
-            raise TuneFault(
-                f"{type(e).__name__}: {e}" + ("; " + "; ".join(undone) if undone else "")
-            ) from e
+        report = self.run_held(self._run)
         undone = self.hold()
         if undone:
             report["not_restored"] = undone
@@ -309,7 +263,7 @@ class ForceCalibrator(ServoIO):
         s = self.s
         self.start_hold()
         self.log("approach: to the work point")
-        self.move_to(self._ik(s.work_point_m))
+        self.move_to(self._ik(s.work_point_m), 0.5, s.period_s, min_s=0.3, settle_s=0.1)
         cap = round(min(self.pwm_limit, 885.0 * s.torque_cap_nm / s.stall_torque_nm))
         self._goal_pwm(cap)
         rows: list[list[tuple[float, float, float]]] = [[], [], []]

@@ -50,9 +50,8 @@ import numpy as np
 
 from companion.control.trajectories import THESIS_SINUSOID, min_jerk
 from companion.offline import tune_fit as tf
-from companion.offline.tune_bus import FACTORY, FAR_RAD, ServoIO, Trace, TuneFault
+from companion.offline.tune_bus import FACTORY, FAR_RAD, ArmOnBus, ServoIO, Trace, TuneFault
 from companion.offline.tune_ours import FeedForwardPath, choose_common_gains
-from drivers.dynamixel.bus import DynamixelError
 from drivers.dynamixel.control_table import SUPPORTED_MODELS, XM430
 from kinematics import dynamics
 from kinematics.fk import fk_or_none
@@ -67,12 +66,7 @@ _EXCITE_SCALE = (1.0, 1.13, 1.25)  # per joint: distinct frequencies
 
 
 @dataclass(frozen=True, slots=True)
-class TuneSettings:
-    ids: tuple[int, int, int]
-    zero_offset_ticks: tuple[float, float, float]
-    direction: tuple[int, int, int]
-    geometry: Geometry
-    work_point_m: tuple[float, float, float]
+class TuneSettings(ArmOnBus):
     stall_torque_nm: float = 3.0
     no_load_speed_rpm: float = 77.0
     box_m: float = 0.02
@@ -110,24 +104,6 @@ class Tuner(ServoIO):
         w = ik(self.s.geometry, self.s.work_point_m)
         return float(w[0]), float(w[1]), float(w[2])
 
-    def move_to(self, theta_goal: Sequence[float], speed_rad_s: float = 0.8) -> None:
-        start = self.present_theta()
-        dist = max(abs(a - b) for a, b in zip(start, theta_goal, strict=True))
-        dur = max(0.25, 1.875 * dist / speed_rad_s)
-
-        def goal_at(t: float) -> tuple[Sequence[float], None]:
-            s = _smoothstep(t / dur)
-            return [a + s * (b - a) for a, b in zip(start, theta_goal, strict=True)], None
-
-        self.stream(dur + 0.05, self.s.verify_period_s, goal_at)
-
-    def _in_box(self, theta: Sequence[float], margin_m: float) -> bool:
-        pt = fk_or_none(self.s.geometry, theta)
-        if pt is None:
-            return False
-        w = self.s.work_point_m
-        return all(abs(a - b) <= self.s.box_m + margin_m for a, b in zip(pt, w, strict=True))
-
     def excite(self, work: Sequence[float]) -> Trace:
         dur, amp, fade = self.s.ident_s, self.s.ident_amplitude_rad / 3.0, 0.15
 
@@ -140,17 +116,11 @@ class Tuner(ServoIO):
                     for i, f in enumerate(_EXCITE_HZ)
                 )
                 g.append(work[j] + env * amp * x)
-            if not self._in_box(g, 0.0):
+            if not self.in_box(g, 0.0):
                 raise TuneFault("identification goal outside the box: --box-m too small")
             return g, None
 
-        def check(_k: int, _t: float, g: Sequence[float], th: Sequence[float], _s: bool) -> None:
-            if any(abs(a - b) > FAR_RAD for a, b in zip(th, g, strict=True)):
-                raise TuneFault(f"θ = {[round(v, 3) for v in th]} far from its goal")
-            if not self._in_box(th, 0.005):
-                raise TuneFault(f"the plate left the box (θ = {[round(v, 3) for v in th]})")
-
-        return self.stream(dur, self.s.ident_period_s, goal_at, check)
+        return self.stream(dur, self.s.ident_period_s, goal_at, self.box_check)
 
     def arm_torques(
         self, theta: Sequence[float], omega: Sequence[float], alpha: Sequence[float]
@@ -425,38 +395,25 @@ class Tuner(ServoIO):
     ) -> dict[str, Any]:
         out: dict[str, Any] = {"gains": [g.as_dict() for g in gains]}
         self.write_gains(gains)
-        self.move_to(work)
+        self.move_to(work, 0.8, self.s.verify_period_s)
         step = self.for_controller(self.step_plan(), gains, step=True, lag_s=lag_s)
         out["step"] = self.verify(fits, gains, step)
         sin = self.for_controller(self.sinusoid_plan(), gains, lag_s=lag_s)
-        self.move_to(sin[1](0.0)[0])
+        self.move_to(sin[1](0.0)[0], 0.8, self.s.verify_period_s)
         out["sinusoid"] = self.verify(fits, gains, sin)
         return out
 
     def run(self, *, write_ram: bool = False) -> dict[str, Any]:
         """The whole procedure; the report. Raises TuneFault (after ``hold``) on a fault."""
         t_start = self.clock()
-        self.check()
-        try:
-            return self._run(t_start, write_ram)
-        except TuneFault as e:
-            undone = self.hold()
-            raise TuneFault(str(e) + ("; " + "; ".join(undone) if undone else "")) from e
-        except DynamixelError as e:
-            undone = self.hold()
-            raise TuneFault(f"bus: {e}" + ("; " + "; ".join(undone) if undone else "")) from e
-        except Exception as e:  # a bug or a fit that failed: the arm is held all the same
-            undone = self.hold()
-            raise TuneFault(
-                f"{type(e).__name__}: {e}" + ("; " + "; ".join(undone) if undone else "")
-            ) from e
+        return self.run_held(lambda: self._run(t_start, write_ram))
 
     def _run(self, t_start: float, write_ram: bool) -> dict[str, Any]:
         s = self.s
         self.start_hold()
         work = self.work_theta()
         self.log("approach: to the work point")
-        self.move_to(work)
+        self.move_to(work, 0.8, s.verify_period_s)
         hold = self.stream(0.15, s.verify_period_s, lambda _t: (work, None))
         standing = [hold.theta[-1][j] - work[j] for j in range(3)]
         self.log("identification: three sines per joint")
@@ -529,7 +486,7 @@ class Tuner(ServoIO):
         self.log("verify: tuned gains")
         t_res = self.verify_set(fits, chosen, work, lag_s)
         verified["step"]["tuned"], verified["sinusoid"]["tuned"] = t_res["step"], t_res["sinusoid"]
-        self.move_to(work)
+        self.move_to(work, 0.8, s.verify_period_s)
         tuned_e = _norm(verified["sinusoid"]["tuned"]["rmse_m"])
         fac = verified["sinusoid"].get("factory")
         accepted = fac is None or tuned_e < _norm(fac["rmse_m"])

@@ -13,12 +13,15 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.control.trajectories import min_jerk
 from companion.offline import tune_fit as tf
 from drivers.dynamixel import protocol as p
 from drivers.dynamixel.bus import DynamixelBus, DynamixelError
 from drivers.dynamixel.control_table import CURRENT_UNIT_A, VELOCITY_UNIT_RAD_S, XM430
+from kinematics.fk import fk_or_none
+from kinematics.geometry import Geometry
 
-__all__ = ["FACTORY", "ServoIO", "Trace", "TuneFault"]
+__all__ = ["FACTORY", "ArmOnBus", "ServoIO", "Trace", "TuneFault"]
 
 FACTORY = tf.PidGains()  # the control table's initial values (e-manual)
 # Realtime Tick(120, the servo's ms clock: the time of its state), Moving, Moving Status,
@@ -32,6 +35,18 @@ _PROFILE_ADDR = XM430.PROFILE_ACCELERATION.address  # Profile Acceleration(108),
 _STALE_S = 0.008
 _MAX_STALE_FRACTION = 0.3  # more stale reads than this in a move: a fault
 FAR_RAD = 0.35  # a joint this far from its goal while approaching or exciting: a fault
+
+
+@dataclass(frozen=True, slots=True)
+class ArmOnBus:
+    """What a procedure on the bus knows of the arm: servo ids in leg order, the thesis-θ
+    calibration (ticks = zero + direction·θ/δ), the geometry, the work point (base frame, m)."""
+
+    ids: tuple[int, int, int]
+    zero_offset_ticks: tuple[float, float, float]
+    direction: tuple[int, int, int]
+    geometry: Geometry
+    work_point_m: tuple[float, float, float]
 
 
 class TuneFault(RuntimeError):
@@ -289,6 +304,58 @@ class ServoIO:
             )
         self._last_theta = tr.theta[-1]
         return tr
+
+    # ---- moves and checks shared by the procedures (settings: geometry, work_point_m,
+    # box_m) -------------------------------------------------------------------------
+
+    def in_box(self, theta: Sequence[float], margin_m: float) -> bool:
+        """Whether FK(θ) stands within ``box_m`` + margin of the work point (per axis)."""
+        pt = fk_or_none(self.s.geometry, theta)
+        if pt is None:
+            return False
+        w, r = self.s.work_point_m, self.s.box_m + margin_m
+        return all(abs(a - b) <= r for a, b in zip(pt, w, strict=True))
+
+    def box_check(self, _k: int, _t: float, g: Sequence[float], th: Sequence[float],
+                  _stale: bool) -> None:  # fmt: skip
+        """A ``stream`` check: a joint far from its goal or the plate out of the box."""
+        if any(abs(a - b) > FAR_RAD for a, b in zip(th, g, strict=True)):
+            raise TuneFault(f"θ = {[round(v, 3) for v in th]} far from its goal")
+        if not self.in_box(th, 0.005):
+            raise TuneFault(f"the plate left the box (θ = {[round(v, 3) for v in th]})")
+
+    def move_to(
+        self, theta_goal: Sequence[float], speed_rad_s: float, period_s: float,
+        *, min_s: float = 0.25, settle_s: float = 0.05,
+    ) -> None:  # fmt: skip
+        """A minimum-jerk joint move from where the arm stands to ``theta_goal``."""
+        start = self.present_theta()
+        dist = max(abs(a - b) for a, b in zip(start, theta_goal, strict=True))
+        dur = max(min_s, 1.875 * dist / speed_rad_s)
+
+        def goal_at(t: float) -> tuple[Sequence[float], None]:
+            s = min_jerk(min(max(t / dur, 0.0), 1.0))[0]
+            return [a + s * (b - a) for a, b in zip(start, theta_goal, strict=True)], None
+
+        self.stream(dur + settle_s, period_s, goal_at)
+
+    def run_held(self, body: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+        """``body()`` after ``check()``; any failure holds the arm (``hold``) and raises
+        TuneFault with what could not be undone."""
+        self.check()
+        try:
+            return body()
+        except TuneFault as e:
+            undone = self.hold()
+            raise TuneFault(str(e) + ("; " + "; ".join(undone) if undone else "")) from e
+        except DynamixelError as e:
+            undone = self.hold()
+            raise TuneFault(f"bus: {e}" + ("; " + "; ".join(undone) if undone else "")) from e
+        except Exception as e:  # a bug or a fit that failed: the arm is held all the same
+            undone = self.hold()
+            raise TuneFault(
+                f"{type(e).__name__}: {e}" + ("; " + "; ".join(undone) if undone else "")
+            ) from e
 
     # ---- the procedure ---------------------------------------------------------------
 

@@ -22,7 +22,16 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-__all__ = ["register", "write_gains_to_config"]
+__all__ = [
+    "add_bus_args",
+    "load_config_or_none",
+    "open_bus_or_none",
+    "ranges_ok",
+    "register",
+    "run_and_report",
+    "update_config_file",
+    "write_gains_to_config",
+]
 
 GAIN_KEYS = (
     "position_p_gain",
@@ -38,12 +47,14 @@ def write_gains_to_config(path: str | Path, gains: list[dict[str, int]]) -> None
     """Set ``[servos]`` gains (lists in id order; ours' ``servo_lag_s`` as ``[control]
     servo_lag_s``) in the TOML file at ``path`` (created if missing), checked by
     ``parse_config`` before the file is replaced."""
-    import tomli_w
 
-    from companion.config import parse_config
+    def put(data: dict[str, Any]) -> None:
+        _put_gains(data, gains)
 
-    path = Path(path)
-    data: dict[str, Any] = tomllib.loads(path.read_text()) if path.exists() else {}
+    update_config_file(path, put)
+
+
+def _put_gains(data: dict[str, Any], gains: list[dict[str, int]]) -> None:
     servos = data.setdefault("servos", {})
     for key in GAIN_KEYS:
         servos[key] = [int(g[key]) for g in gains]
@@ -52,11 +63,60 @@ def write_gains_to_config(path: str | Path, gains: list[dict[str, int]]) -> None
         data.setdefault("control", {})["servo_lag_s"] = float(gains[0]["servo_lag_s"])
     else:  # a τ₁ chosen for other gains would not fit these: the service derives it again
         data.get("control", {}).pop("servo_lag_s", None)
+
+
+def update_config_file(path: str | Path, change: Any) -> None:
+    """``change(data)`` on the TOML mapping of the file at ``path`` (created if missing),
+    checked by ``parse_config`` before the file is replaced (atomically): a ConfigError
+    leaves it as it was."""
+    import tomli_w
+
+    from companion.config import parse_config
+
+    path = Path(path)
+    data: dict[str, Any] = tomllib.loads(path.read_text()) if path.exists() else {}
+    change(data)
     parse_config(data)  # raises ConfigError: the file stays as it was
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
         tomli_w.dump(data, f)
     os.replace(tmp, path)
+
+
+def load_config_or_none(prog: str, path: str | None) -> Any:
+    """The config at ``path`` (the defaults without one), or None after printing each
+    problem as ``prog: …`` on stderr (the caller exits 2)."""
+    from companion.config import Config, ConfigError, load_config
+
+    try:
+        return load_config(path) if path else Config()
+    except (ConfigError, OSError) as e:
+        for line in getattr(e, "problems", None) or [str(e)]:
+            print(f"{prog}: {line}", file=sys.stderr)
+        return None
+
+
+def ranges_ok(prog: str, checks: tuple[tuple[str, float, float, float], ...]) -> bool:
+    """Each (option, value, lo, hi) finite and in [lo, hi]; else one line on stderr and
+    False (the caller exits 2)."""
+    for name, v, lo, hi in checks:
+        if not (math.isfinite(v) and lo <= v <= hi):
+            print(f"{prog}: {name} must be in [{lo}, {hi}], got {v}", file=sys.stderr)
+            return False
+    return True
+
+
+def open_bus_or_none(prog: str, port: str, baud: int, timeout_s: float) -> Any:
+    """The bus on ``port``, or None after one line on stderr: a port that is not there is a
+    usage mistake, as in the other servos commands (the caller exits 2)."""
+    from drivers.dynamixel.bus import DynamixelBus, DynamixelError, open_transport
+
+    try:
+        return DynamixelBus(open_transport(port, baud), baudrate=baud, timeout_s=timeout_s)
+    except (OSError, ValueError, DynamixelError) as e:
+        msg = str(e) if str(e).startswith("cannot open") else f"cannot open {port}: {e}"
+        print(f"{prog}: --port: {msg}", file=sys.stderr)
+        return None
 
 
 def _text(report: dict[str, Any]) -> str:
@@ -85,26 +145,19 @@ def _text(report: dict[str, Any]) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from companion.config import Config, ConfigError, load_config, working_pose_of
-    from drivers.dynamixel.bus import DynamixelBus, DynamixelError, open_transport
+    from companion.config import working_pose_of
 
-    from .tune import TuneFault, Tuner, TuneSettings
+    from .tune import Tuner, TuneSettings
 
-    try:
-        cfg = load_config(args.config) if args.config else Config()
-    except (ConfigError, OSError) as e:
-        problems = getattr(e, "problems", None) or [str(e)]
-        for line in problems:
-            print(f"servos tune: {line}", file=sys.stderr)
+    cfg = load_config_or_none("servos tune", args.config)
+    if cfg is None:
         return 2
-    for name, v, lo, hi in (
+    if not ranges_ok("servos tune", (
         ("--box-m", args.box_m, 0.002, 0.05),
         ("--ident-s", args.ident_s, 0.4, 10.0),
         ("--ident-torque-nm", args.ident_torque_nm, 0.1, 4.0),
-    ):
-        if not (math.isfinite(v) and lo <= v <= hi):
-            print(f"servos tune: {name} must be in [{lo}, {hi}], got {v}", file=sys.stderr)
-            return 2
+    )):  # fmt: skip
+        return 2
     s = cfg.servos
     feedforward = None
     if args.controller == "ours":
@@ -140,12 +193,8 @@ def _run(args: argparse.Namespace) -> int:
     )
     port = args.port or s.port
     baud = args.baud or s.baud
-    try:
-        bus = DynamixelBus(open_transport(port, baud), baudrate=baud, timeout_s=args.timeout)
-    except (OSError, ValueError, DynamixelError) as e:
-        # as the other servos commands: a port that is not there is a usage mistake
-        msg = str(e) if str(e).startswith("cannot open") else f"cannot open {port}: {e}"
-        print(f"delta-companion servos tune: --port: {msg}", file=sys.stderr)
+    bus = open_bus_or_none("delta-companion servos tune", port, baud, args.timeout)
+    if bus is None:
         return 2
     log = (
         (lambda m: print(f"servos tune: {m}", file=sys.stderr))
@@ -153,15 +202,32 @@ def _run(args: argparse.Namespace) -> int:
         else (lambda m: None)
     )
     tuner = Tuner(bus, settings, log=log)
+    return run_and_report(
+        bus, lambda: tuner.run(write_ram=args.write_ram), args.write_config,
+        lambda path, rep: write_gains_to_config(path, rep["gains"]), args.json, _text,
+    )  # fmt: skip
+
+
+def run_and_report(
+    bus: Any, run: Any, write_config: str | None, write: Any, as_json: bool, text: Any
+) -> int:
+    """``run()`` (a procedure's report, ``accepted`` in it); an accepted one written with
+    ``write(write_config, report)`` when asked; the report printed (JSON or ``text``); the
+    bus closed. 0 accepted (and written), 1 a refusal, a fault or a write that failed."""
+    from companion.config import ConfigError
+    from drivers.dynamixel.bus import DynamixelError
+
+    from .tune_bus import TuneFault
+
     rc = 0
     try:
-        report = tuner.run(write_ram=args.write_ram)
+        report = run()
         if not report["accepted"]:
             rc = 1
-        elif args.write_config:
+        elif write_config:
             try:
-                write_gains_to_config(args.write_config, report["gains"])
-                report["written_to_config"] = str(args.write_config)
+                write(write_config, report)
+                report["written_to_config"] = str(write_config)
             except (ConfigError, OSError, tomllib.TOMLDecodeError) as e:
                 report["config_error"] = str(e)
                 rc = 1
@@ -170,8 +236,17 @@ def _run(args: argparse.Namespace) -> int:
         rc = 1
     finally:
         bus.close()
-    print(json.dumps(report) if args.json else _text(report))
+    print(json.dumps(report) if as_json else text(report))
     return rc
+
+
+def add_bus_args(sp: argparse.ArgumentParser, what: str) -> None:
+    """--port, --baud, --timeout, --config, --write-config (``what`` is written)."""
+    sp.add_argument("--port", help="serial device or pyserial URL (default: the config's)")
+    sp.add_argument("--baud", type=int, help="bus baud rate (default: the config's)")
+    sp.add_argument("--timeout", type=float, default=0.05, help="reply slack in s (0.05)")
+    sp.add_argument("--config", help="the companion's config (geometry, calibration, ids)")
+    sp.add_argument("--write-config", metavar="FILE", help=f"write the accepted {what} to FILE")
 
 
 def register(servos: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -181,11 +256,7 @@ def register(servos: argparse._SubParsersAction) -> None:  # type: ignore[type-a
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    sp.add_argument("--port", help="serial device or pyserial URL (default: the config's)")
-    sp.add_argument("--baud", type=int, help="bus baud rate (default: the config's)")
-    sp.add_argument("--timeout", type=float, default=0.05, help="reply slack in s (0.05)")
-    sp.add_argument("--config", help="the companion's config (geometry, calibration, ids)")
-    sp.add_argument("--write-config", metavar="FILE", help="write the accepted gains to FILE")
+    add_bus_args(sp, "gains")
     sp.add_argument("--write-ram", action="store_true", help="leave the accepted gains in RAM")
     sp.add_argument("--box-m", type=float, default=0.02, help="half-size of the safe box (m)")
     sp.add_argument("--ident-s", type=float, default=1.0, help="identification length (s)")
