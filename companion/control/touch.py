@@ -71,8 +71,8 @@ class TouchSettings:
     """Limits and gains of a touch (SI units; forces at the plate, N)."""
 
     max_force_n: float = 5.0
-    # 3 cm/s: the force builds ~10–30 N/s against the compliant arm and drone, seen in
-    # 30–70 ms; the goal's lead at contact adds ~0.5 N to the first peak
+    # 3 cm/s: the first touch bounces, the estimate passes contact_force_n 10–50 ms after
+    # it; the goal's lead at contact adds ~0.5 N to the first peak
     approach_speed_m_s: float = 0.03
     max_approach_m: float = 0.08
     max_penetration_m: float = 0.02

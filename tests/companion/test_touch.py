@@ -39,6 +39,8 @@ class Rig:
         self.pose_age_s = 0.0
         self.out_of_reach = False
         self.alarm = False
+        self.omega = (0.0, 0.0, 0.0)  # joint rates (rad/s), the friction's sign
+        self.friction_nm = 0.0  # the gearboxes' Coulomb friction the currents hold
         goal = world_from_base(self.p_base, self.pose, MOUNT, Q_FB)
         self.modes.set_goal_world(goal)
         assert self.modes.request_mode(ArmMode.HOLD_WORLD).ok
@@ -47,12 +49,14 @@ class Rig:
 
     def inputs(self) -> TouchInputs:
         th = ik(G, self.p_base)
-        model = kd.joint_torques_at_pose(G, kd.THESIS_MASSES, self.p_base, th, (0,) * 3, (0,) * 3,
+        w = self.omega
+        model = kd.joint_torques_at_pose(G, kd.THESIS_MASSES, self.p_base, th, w, (0,) * 3,
                                          G_BASE)  # fmt: skip
         f_base = tf.rotate(tf.conjugate(Q_FB), self.force_ned)  # level drone: NED = FRD
         ext = joint_torques_of_plate_force(G, self.p_base, th, f_base)
-        cur = tuple((float(model[i]) + ext[i]) / KT for i in range(3))
-        return TouchInputs(self.t, self.pose, self.fresh, self.link_ok, th, (0.0,) * 3, cur,
+        fr = [math.copysign(self.friction_nm, x) if x else 0.0 for x in w]
+        cur = tuple((float(model[i]) + ext[i] + fr[i]) / KT for i in range(3))
+        return TouchInputs(self.t, self.pose, self.fresh, self.link_ok, th, w, cur,
                            self.p_base, G_BASE, Q_FB, MOUNT, self.pose_age_s,
                            self.out_of_reach)  # type: ignore[arg-type]  # fmt: skip
 
@@ -103,6 +107,25 @@ def test_reads_the_pushing_force_through_the_jacobian() -> None:
     assert rig.touch.press_force_n == pytest.approx(0.4, abs=1e-3)
     f = rig.touch.force_world_n
     assert f == pytest.approx((-0.4, 0.1, 0.0), abs=1e-3)
+
+
+@pytest.mark.parametrize("compensated", [True, False])
+def test_the_gearboxes_friction_while_the_joints_move_is_not_read_as_a_push(
+    compensated: bool,
+) -> None:
+    fr = 0.02
+    rig = Rig(TouchSettings(kt_nm_a=(KT,) * 3, friction_nm=(fr if compensated else 0.0,) * 3))
+    rig.friction_nm = fr
+    _start(rig)
+    rig.run(0.35)  # tare standing still
+    rig.omega = (0.3, -0.2, 0.25)  # compensating the drone's motion, nothing touching
+    rig.run(0.3)
+    assert rig.touch.phase == TouchPhase.APPROACH
+    f = math.sqrt(sum(x * x for x in rig.touch.force_world_n))
+    if compensated:
+        assert f < 0.01
+    else:  # what the friction reads as: a tenth of a newton and more at the plate
+        assert f > 0.1
 
 
 def test_approach_contact_press_then_back_to_the_start_point() -> None:
