@@ -47,6 +47,7 @@ COMMAND_TREE: dict[str, tuple[str, ...]] = {
     "bench table": ("--check", "--readme", "--results"),
     "bench timesync": ("--duration", "--json", "--out", "--warmup"),
     "bench touch": (
+        "--current-mode",
         "--fault",
         "--force",
         "--json",

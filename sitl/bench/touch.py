@@ -273,6 +273,7 @@ def _spread(vals: list[float]) -> dict[str, float]:
 def lockstep_seeds(
     seeds: list[int], *, force_n: float, seconds: float, wall_m: float, fault: bool = False,
     wind: str = "light", pose_source: str = "mocap", kt: str = "calibrated",
+    current_mode: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """Each seed's press the three ways in lockstep (``sitl.bench.touch_lockstep``), the
     spread of each figure, the ratios of ours to the thesis's way; with ``fault``, every
@@ -280,7 +281,9 @@ def lockstep_seeds(
     "calibrated": each seed's servos calibrated first (``servos calibrate-force`` with
     ``CAL_MASS_KG`` at the plate, on the seed's chain in lockstep: ``sitl.bench.force_cal``),
     ours configured with what it fitted, and ours once more with the datasheet's
-    (``ours_datasheet_kt``, no faults); "datasheet": the datasheet's only."""
+    (``ours_datasheet_kt``, no faults); "datasheet": the datasheet's only. ``current_mode``:
+    ours once more pressing in Operating Mode 5 (``ours_current_mode``, no faults:
+    ``sitl.bench.touch_current_mode``)."""
     from sitl.bench.touch_lockstep import FAULTS, WAYS, press_lockstep
 
     out: dict[str, Any] = {"set_force_n": force_n, "seconds": seconds, "lockstep": True,
@@ -292,12 +295,16 @@ def lockstep_seeds(
     if kt == "calibrated":
         out["calibration"] = _calibrate(seeds, kts)
         ways.append("ours_datasheet_kt")
+    if current_mode:
+        ways.append("ours_current_mode")
     for way in ways:
         w, k_of = (way, kts) if way != "ours_datasheet_kt" else ("ours", dict.fromkeys(seeds))
+        cm = way == "ours_current_mode"
         runs = [
-            {"seed": s, **press_lockstep(s, way=w, seconds=seconds, kt_nm_a=k_of[s], **kw)}
+            {"seed": s, **press_lockstep(s, way="ours" if cm else w, seconds=seconds,
+                                         kt_nm_a=k_of[s], current_mode=cm, **kw)}
             for s in seeds
-        ]
+        ]  # fmt: skip
         sec: dict[str, Any] = {"runs": runs}
         for key in ("force_rmse_n", "force_err_mean_n", "force_err_p95_n", "force_peak_n",
                     "slip_rmse_m", "contact_s", "estimate_err_mean_n"):  # fmt: skip
@@ -307,7 +314,7 @@ def lockstep_seeds(
             k: _spread([(r.get("estimate_rmse_n") or {}).get(k) for r in runs])
             for k in ("in_contact", "free")
         }
-        if fault and way != "ours_datasheet_kt":
+        if fault and way in WAYS:
             fseeds = seeds if way == "ours" else seeds[:1]
             sec["faults"] = [
                 {"seed": s, **press_lockstep(s, way=way, fault=kind, kt_nm_a=kts[s], **kw)}
@@ -428,6 +435,11 @@ def _add_args(p: argparse.ArgumentParser) -> None:
         "(servos calibrate-force with 0.2 kg, beside ours on the datasheet's), or the "
         "datasheet's",
     )  # fmt: skip
+    p.add_argument(
+        "--current-mode", action="store_true",
+        help="--lockstep: ours once more, pressing in Current-based Position mode (Operating "
+        "Mode 5, the set force's current as the cap) instead of the admittance law",
+    )  # fmt: skip
     p.add_argument("--pose-source", default="mocap", choices=("mocap", "autopilot"),
                    help="the companion's pose source (--lockstep)")  # fmt: skip
     p.add_argument(
@@ -467,7 +479,7 @@ def _run(a: argparse.Namespace) -> int:
     if a.lockstep:
         res = lockstep_seeds(
             a.seeds, force_n=a.force, seconds=a.seconds, wall_m=a.wall_m, fault=a.fault,
-            wind=a.wind, pose_source=a.pose_source, kt=a.kt,
+            wind=a.wind, pose_source=a.pose_source, kt=a.kt, current_mode=a.current_mode,
         )  # fmt: skip
         write_out(a, res)
         print(json.dumps(res))

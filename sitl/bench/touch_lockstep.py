@@ -111,11 +111,14 @@ def press_lockstep(
     seed: int, *, way: str = "ours", force_n: float = 2.0, seconds: float = 2.0,
     wall_m: float = 0.025, wind: str = "light", fault: str | None = None,
     pose_source: str = "mocap", kt_nm_a: Sequence[float] | None = None,
+    current_mode: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """One press on a fresh world of ``seed``; its figures (module docstring). ``fault``
     (one of ``FAULTS``), injected ``FAULT_AFTER_S`` into the contact: the figures of the
     let-go instead. ``kt_nm_a``: the servos' torque constants the companion is configured
-    with (``servos.torque_constant_nm_a``; None: the datasheet's)."""
+    with (``servos.torque_constant_nm_a``; None: the datasheet's). ``current_mode`` (ours):
+    the press in Operating Mode 5 instead of the admittance law
+    (``sitl.bench.touch_current_mode``)."""
     from companion.config import parse_config
     from companion.control.pose_source import make_estimator
     from companion.service import build_loop
@@ -180,6 +183,10 @@ def press_lockstep(
         cfg, InProcessServos(chain, clock), poll_samples=lambda _t: link.poll(0.0), link=link,
         estimator=make_estimator(cfg), clock=clock, pose_sync=False,
     )  # fmt: skip
+    if current_mode and way == "ours":
+        from sitl.bench.touch_current_mode import CurrentModePress
+
+        CurrentModePress(chain, loop.touch, force_n)
     try:
         run = _Run(world, fc, fc_link, conn, loop, way, force_n, wall, wall_m, now, pose_source)
         return run.press(seconds, fault)
