@@ -41,7 +41,12 @@ from companion.control.loop import ControlLoop, LoopStats, ServoPort
 from companion.control.modes import ModeMachine, ModeSettings
 from companion.control.pose_source import PoseKeeper, make_estimator
 from companion.control.servo_ff import servo_model_ff
-from companion.control.touch import DATASHEET_STALL_CURRENT_A, TouchSession, TouchSettings
+from companion.control.touch import (
+    CONTACT_FORCE_N,
+    DATASHEET_STALL_CURRENT_A,
+    TouchSession,
+    TouchSettings,
+)
 from companion.logs.ticklog import TickLogWriter, TlogWriter
 from companion.logs.writer import WriterThread
 from companion.mavlink.component import WANTED_IDS, ArmComponent
@@ -189,7 +194,11 @@ def build_loop(cfg: Config, servos: ServoPort, *, estimator: Any = None, **kw: A
         touch=TouchSession(
             modes,
             cfg.geometry,
-            TouchSettings(kt_nm_a=_kt(cfg), friction_nm=(cfg.servos.friction_nm,) * 3),
+            TouchSettings(
+                kt_nm_a=_kt(cfg),
+                friction_nm=(cfg.servos.friction_nm,) * 3,
+                **({} if cfg.pose.source == "mocap" else {"contact_force_n": CONTACT_FORCE_N}),
+            ),
         ),  # fmt: skip
         **kw,
     )

@@ -47,6 +47,7 @@ from kinematics.statics import plate_force_from_joint_torques
 from kinematics.transforms import Quat, Vec3
 
 __all__ = [
+    "CONTACT_FORCE_N",
     "DATASHEET_STALL_CURRENT_A",
     "TouchPhase",
     "TouchSettings",
@@ -57,6 +58,7 @@ __all__ = [
 # XM430-W210 at 12 V: 3.0 N·m stall at 2.3 A; the torque per ampere of that point (N·m/A)
 DATASHEET_STALL_CURRENT_A = 2.3
 DATASHEET_KT_NM_A = 3.0 / DATASHEET_STALL_CURRENT_A
+CONTACT_FORCE_N = 0.6  # contact: the estimate above this on a pose less exact than mocap's
 
 
 class TouchPhase(IntEnum):
@@ -76,8 +78,10 @@ class TouchSettings:
     approach_speed_m_s: float = 0.03
     max_approach_m: float = 0.08
     max_penetration_m: float = 0.02
-    # above the estimate's largest excursion untouched in moderate wind (0.19–0.37 N over the
-    # lockstep bench's five seeds, friction taken out) with a margin
+    # above the estimate's largest excursion untouched in moderate wind with a margin: with
+    # the mocap pose 0.19–0.37 N over the lockstep bench's five seeds (friction taken out);
+    # the autopilot's estimate moves the model's gravity and accelerations more (0.45 N once
+    # read 0.52 N 2 cm before the wall): CONTACT_FORCE_N for every pose source but mocap
     contact_force_n: float = 0.45
     drift_limit_m: float = 0.15
     tare_s: float = 0.3

@@ -70,8 +70,8 @@ def test_the_press_holds_the_set_force(touch) -> None:  # type: ignore[no-untype
     assert not touch["notes"], touch["notes"]
     assert touch["contact_s"] >= 0.8 * PRESS_S, touch  # pressed for (about) the time asked
     # contact seen soon after the truth's first touch, on every approach: the lockstep bench
-    # sees it 0-68 ms after (docs/touch.md: the force builds at 10-30 N/s and the detection
-    # needs ~0.6 N above the estimate's noise); real time adds a few ticks' scheduling
+    # sees it 40-56 ms after (docs/touch.md: the estimate must pass 0.45 N, above its own
+    # excursions untouched); real time adds a few ticks' scheduling
     assert all(x is not None and 0.0 <= x <= 90.0 for x in touch["detect_latency_ms"]), touch
     assert touch["force_rmse_n"] <= 1.0, touch
     assert touch["force_peak_n"] < FORCE_LIMIT_N + 1.0, touch
