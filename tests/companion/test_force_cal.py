@@ -26,7 +26,12 @@ SEED = 4  # its drawn K_t: −10 %, −8 %, +8 % of the datasheet's
 @pytest.fixture(scope="module")
 def with_mass() -> tuple[dict, dict]:
     return calibrate_lockstep(
-        SEED, motors=draw_motor_params(SEED, 3), mass_kg=0.2, spokes=4, period_s=0.01
+        SEED,
+        motors=draw_motor_params(SEED, 3),
+        mass_kg=0.2,
+        spokes=4,
+        period_s=0.02,
+        speed_m_s=0.04,
     )
 
 
