@@ -162,6 +162,12 @@ class DynamixelBus:
             self._fd: int | None = int(transport.fileno())
         except (AttributeError, OSError, ValueError, TypeError):
             self._fd = None
+        # a non-blocking descriptor (pyserial's, open_transport's) is read before select is
+        # asked: after the hold-off the replies are usually there, one system call not two
+        try:
+            self._read_first = self._fd is not None and not os.get_blocking(self._fd)
+        except OSError:
+            self._read_first = False
         self.closed = False
 
     # ---- raw I/O ---------------------------------------------------------------------
@@ -204,13 +210,20 @@ class DynamixelBus:
             return False
         try:
             if self._fd is not None:
-                r, _, _ = select.select((self._fd,), (), (), left)
-                if not r:
-                    return False
-                try:
-                    data = os.read(self._fd, 4096)
-                except BlockingIOError:
-                    return True
+                data = b""
+                if self._read_first:  # a tty at VMIN 0 answers b"" when it has nothing
+                    try:
+                        data = os.read(self._fd, 4096)
+                    except BlockingIOError:
+                        pass
+                if not data:
+                    r, _, _ = select.select((self._fd,), (), (), left)
+                    if not r:
+                        return False
+                    try:
+                        data = os.read(self._fd, 4096)
+                    except BlockingIOError:
+                        return True
                 if not data:
                     raise self._gone(OSError(errno.EIO, "device returned no data (unplugged?)"))
             else:
@@ -394,6 +407,20 @@ class DynamixelBus:
                 read_address, read_length, ids
             )
         out = p.sync_write(write_address, write_length, data) + read_packet
+        return self.send_and_sync_read(out, read_address, read_length, ids, fast=fast)
+
+    def send_and_sync_read(
+        self,
+        out: bytes,
+        read_address: int,
+        read_length: int,
+        ids: Sequence[int],
+        *,
+        fast: bool = False,
+    ) -> dict[int, tuple[int, bytes]]:
+        """Send ``out`` (packets ending with a SYNC_READ or FAST_SYNC_READ of ``ids``, built
+        by the caller) in one write call and receive the read's replies, as
+        ``sync_write_read`` does."""
         self._flush_input()
         self._write(out)
         return self.receive_sync_read(read_address, read_length, ids, fast=fast, n_tx=len(out))
