@@ -29,6 +29,7 @@ __all__ = [
     "ranges_ok",
     "register",
     "run_and_report",
+    "tune_settings",
     "update_config_file",
     "write_gains_to_config",
 ]
@@ -44,9 +45,10 @@ GAIN_KEYS = (
 
 
 def write_gains_to_config(path: str | Path, gains: list[dict[str, int]]) -> None:
-    """Set ``[servos]`` gains (lists in id order; ours' ``servo_lag_s`` as ``[control]
-    servo_lag_s``) in the TOML file at ``path`` (created if missing), checked by
-    ``parse_config`` before the file is replaced."""
+    """Set ``[servos]`` gains (lists in id order; ours' ``servo_lag_s``, chosen on the
+    verification sinusoid, as ``[control] servo_lag_track_s``, the hold's τ₁ left to the
+    service, b/K of these gains) in the TOML file at ``path`` (created if missing), checked
+    by ``parse_config`` before the file is replaced."""
 
     def put(data: dict[str, Any]) -> None:
         _put_gains(data, gains)
@@ -59,10 +61,13 @@ def _put_gains(data: dict[str, Any], gains: list[dict[str, int]]) -> None:
     for key in GAIN_KEYS:
         servos[key] = [int(g[key]) for g in gains]
     servos["profile_acceleration"] = 0  # the gains were verified with a rectangular profile
-    if "servo_lag_s" in gains[0]:  # ours' own lag term, chosen with its gains
-        data.setdefault("control", {})["servo_lag_s"] = float(gains[0]["servo_lag_s"])
-    else:  # a τ₁ chosen for other gains would not fit these: the service derives it again
-        data.get("control", {}).pop("servo_lag_s", None)
+    # a τ₁ chosen for other gains would not fit these: the service derives the hold's again
+    # from them (b/K); ours' lag on a trajectory, chosen with its gains, is its own key
+    data.get("control", {}).pop("servo_lag_s", None)
+    if "servo_lag_s" in gains[0]:
+        data.setdefault("control", {})["servo_lag_track_s"] = float(gains[0]["servo_lag_s"])
+    else:
+        data.get("control", {}).pop("servo_lag_track_s", None)
 
 
 def update_config_file(path: str | Path, change: Any) -> None:
@@ -144,23 +149,26 @@ def _text(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _run(args: argparse.Namespace) -> int:
+def tune_settings(
+    cfg: Any,
+    controller: str = "thesis",
+    *,
+    box_m: float = 0.02,
+    ident_s: float = 1.0,
+    ident_torque_nm: float = 1.2,
+    verify_factory: bool = True,
+    max_deviation_rad: float = 0.2,
+) -> Any:
+    """The tuner's ``TuneSettings`` for the arm of config ``cfg`` (ids, calibration,
+    geometry, work point, servo figures), the gains chosen for ``controller`` (ours: its
+    feed-forward at each candidate's gains, ``servo_model_ff``)."""
     from companion.config import working_pose_of
 
-    from .tune import Tuner, TuneSettings
+    from .tune import TuneSettings
 
-    cfg = load_config_or_none("servos tune", args.config)
-    if cfg is None:
-        return 2
-    if not ranges_ok("servos tune", (
-        ("--box-m", args.box_m, 0.002, 0.05),
-        ("--ident-s", args.ident_s, 0.4, 10.0),
-        ("--ident-torque-nm", args.ident_torque_nm, 0.1, 4.0),
-    )):  # fmt: skip
-        return 2
     s = cfg.servos
     feedforward = None
-    if args.controller == "ours":
+    if controller == "ours":
         from dataclasses import replace
 
         from companion.control.servo_ff import servo_model_ff
@@ -174,7 +182,7 @@ def _run(args: argparse.Namespace) -> int:
             )
             return servo_model_ff(replace(cfg, servos=sv))
 
-    settings = TuneSettings(
+    return TuneSettings(
         ids=s.ids,
         zero_offset_ticks=s.zero_offset_ticks,
         direction=s.direction,
@@ -182,14 +190,38 @@ def _run(args: argparse.Namespace) -> int:
         work_point_m=working_pose_of(cfg.control, cfg.geometry),
         stall_torque_nm=s.stall_torque_nm,
         no_load_speed_rpm=s.no_load_speed_rpm,
+        box_m=box_m,
+        ident_s=ident_s,
+        ident_torque_nm=ident_torque_nm,
+        verify_factory=verify_factory,
+        max_deviation_rad=max_deviation_rad,
+        models=s.model_numbers,
+        controller=controller,
+        feedforward=feedforward,
+    )
+
+
+def _run(args: argparse.Namespace) -> int:
+    from .tune import Tuner
+
+    cfg = load_config_or_none("servos tune", args.config)
+    if cfg is None:
+        return 2
+    if not ranges_ok("servos tune", (
+        ("--box-m", args.box_m, 0.002, 0.05),
+        ("--ident-s", args.ident_s, 0.4, 10.0),
+        ("--ident-torque-nm", args.ident_torque_nm, 0.1, 4.0),
+    )):  # fmt: skip
+        return 2
+    s = cfg.servos
+    settings = tune_settings(
+        cfg,
+        args.controller,
         box_m=args.box_m,
         ident_s=args.ident_s,
         ident_torque_nm=args.ident_torque_nm,
         verify_factory=not args.no_factory,
         max_deviation_rad=args.max_deviation_rad,
-        models=s.model_numbers,
-        controller=args.controller,
-        feedforward=feedforward,
     )
     port = args.port or s.port
     baud = args.baud or s.baud

@@ -24,6 +24,11 @@ Faults: ``inject_no_reply``, ``inject_corrupt_reply``, ``inject_hardware_alarm``
 ``unplug`` (closes the pty: the client sees the port vanish), ``replug`` (a new pty, new
 ``.port``), ``clear_faults``. ``link_path`` keeps a symlink to the current pty (removed while
 unplugged), like /dev/serial/by-id/…: a driver configured with it reconnects after a replug.
+
+Over 600 lines, one job: the bus as a client meets it (its pty, the wire's pacing, every
+Protocol 2.0 instruction executed against the control tables, the faults); the servos'
+physics and firmware loop (``model``), the register map (``drivers.dynamixel.control_table``)
+and the packets (``drivers.dynamixel.protocol``) live in their own files.
 """
 
 from __future__ import annotations
@@ -505,6 +510,14 @@ class SimulatedServoChain:
             t0 = self._line_free_t + rdt
             self._line_free_t = t0 + len(pkt) * self.byte_s
             self._send_at(self._line_free_t, pkt)
+
+    def answer(self, pkt: p.Packet) -> bytes:
+        """The servos' replies to one instruction packet at once, no wire time (a chain
+        stepped by its caller on a simulated clock: ``sitl.servos.loopback``)."""
+        with self.lock:
+            self._last_rx_s = self.clock()
+            self.packets_served += 1
+            return b"".join(pkt for _, pkt in self._execute(pkt))
 
     def _status(self, s: ServoModel, err: int, params: bytes = b"") -> tuple[float, bytes]:
         pkt = p.encode_status(s.servo_id, (err & 0x7F) | s.error_byte, params)
