@@ -337,10 +337,11 @@ def test_the_hold_point_is_where_the_plate_is_on_the_first_tick_that_holds_it(ch
 
 
 def test_hold_current_takes_the_servos_encoders_into_account(chain, tmp_path):  # noqa: F811
-    """Issue 14: with the load feed-forward (ours), the held base point is where the servos
-    stand: the reference angles where the encoders agree with them (within half a tick), else
-    the encoder's reading (its tick's centre). Without it (the thesis's way), the commanded
-    target."""
+    """With the load feed-forward (ours), the held base point is where the servos stand: where
+    the encoders agree with the reference angles (within half a tick), midway between the
+    reference and the tick's edge on the side each servo last came from (servos stop short of
+    their reference against friction); else the encoder's reading (its tick's centre).
+    Without it (the thesis's way), the commanded target."""
     from companion import kin
 
     tick = 2 * math.pi / 4096
@@ -359,6 +360,7 @@ def test_hold_current_takes_the_servos_encoders_into_account(chain, tmp_path):  
             t += dt
         ref = svc.ctl_state.theta_rad
         target = svc.modes.last_target_m()
+        came_from = list(svc.approach_sign)  # each joint's last motion, as the loop saw it
         got = {}
         for name, off in (("agrees", (0.3, -0.4, 0.0)), ("disagrees", (2.0, 0.0, -1.2))):
             svc.theta_meas = tuple(r + o * tick for r, o in zip(ref, off, strict=True))
@@ -375,8 +377,17 @@ def test_hold_current_takes_the_servos_encoders_into_account(chain, tmp_path):  
             for name in got:
                 assert math.dist(got[name], target) < 1e-9, (name, got[name], target)
             continue
-        assert math.dist(got["agrees"], kin.fk(svc.geometry, ref)) < 1e-6
-        moved = (ref[0] + 2.0 * tick, ref[1], ref[2] - 1.2 * tick)
+        assert any(came_from), came_from  # the approach moved the joints
+
+        def short_of(r: float, o: float, c: int) -> float:  # reading r + o ticks agrees
+            return 0.5 * (r + r + o * tick - math.copysign(0.5 * tick, c)) if c else r
+
+        stands = tuple(
+            short_of(r, o, c) for r, o, c in zip(ref, (0.3, -0.4, 0.0), came_from, strict=True)
+        )
+        assert math.dist(got["agrees"], kin.fk(svc.geometry, stands)) < 1e-6
+        assert math.dist(got["agrees"], kin.fk(svc.geometry, ref)) > 1e-6
+        moved = (ref[0] + 2.0 * tick, short_of(ref[1], 0.0, came_from[1]), ref[2] - 1.2 * tick)
         assert math.dist(got["disagrees"], kin.fk(svc.geometry, moved)) < 1e-6
         assert math.dist(got["disagrees"], got["agrees"]) > 1e-4
 
