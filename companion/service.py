@@ -41,7 +41,12 @@ from companion.control.loop import ControlLoop, LoopStats, ServoPort
 from companion.control.modes import ModeMachine, ModeSettings
 from companion.control.pose_source import PoseKeeper, make_estimator
 from companion.control.servo_ff import servo_model_ff
-from companion.control.touch import DATASHEET_STALL_CURRENT_A, TouchSession, TouchSettings
+from companion.control.touch import (
+    CONTACT_FORCE_N,
+    DATASHEET_STALL_CURRENT_A,
+    TouchSession,
+    TouchSettings,
+)
 from companion.logs.ticklog import TickLogWriter, TlogWriter
 from companion.logs.writer import WriterThread
 from companion.mavlink.component import WANTED_IDS, ArmComponent
@@ -50,6 +55,7 @@ from companion.mavlink.params import ParamStore, TomlParamFile, default_param_de
 from companion.mavlink.params import param_apply as _param_apply
 from companion.mavlink.params import param_values as _param_values
 from kinematics import transforms as tf
+from kinematics.transforms import Vec3
 
 __all__ = [
     "ServoPort",
@@ -190,16 +196,28 @@ def build_loop(cfg: Config, servos: ServoPort, *, estimator: Any = None, **kw: A
         pose=pose,
         working_pose_m=working_pose_of(c, cfg.geometry),
         estimator=estimator,
-        touch=TouchSession(modes, cfg.geometry, TouchSettings(kt_nm_a=(_kt(cfg),) * 3)),
+        touch=TouchSession(
+            modes,
+            cfg.geometry,
+            TouchSettings(
+                kt_nm_a=_kt(cfg),
+                friction_nm=(cfg.servos.friction_nm,) * 3,
+                **({} if cfg.pose.source == "mocap" else {"contact_force_n": CONTACT_FORCE_N}),
+            ),
+        ),  # fmt: skip
         **kw,
     )
     loop.commands = ArmCommands(loop)
     return loop
 
 
-def _kt(cfg: Config) -> float:
-    """The servos' torque per ampere (N·m/A) from the datasheet's stall point."""
-    return cfg.servos.stall_torque_nm / DATASHEET_STALL_CURRENT_A
+def _kt(cfg: Config) -> Vec3:
+    """Each servo's torque per ampere (N·m/A): the calibrated (``servos.torque_constant_nm_a``,
+    ``servos calibrate-force``), else the datasheet's stall point for all three."""
+    if cfg.servos.torque_constant_nm_a is not None:
+        return cfg.servos.torque_constant_nm_a
+    kt = cfg.servos.stall_torque_nm / DATASHEET_STALL_CURRENT_A
+    return (kt, kt, kt)
 
 
 def build_service(cfg: Config, *, log_dir: str | None = None) -> ControlLoop:
