@@ -18,7 +18,8 @@ velocities) and the gearboxes' Coulomb friction while a joint moves, mapped to t
 through the Jacobian (``kinematics.statics``), minus the tare; low-passed at
 ``force_filter_hz``. F is the surface's push on the plate; the pressing force is −F·d.
 
-Let go at once (retract, never limp, never frozen): the force above ``max_force_n``, the goal
+Let go at once (retract, never limp, never frozen): the force (its magnitude, the
+surface's friction included) above ``max_force_n``, the goal
 deeper than ``max_penetration_m`` behind the contact point, the drone more than
 ``drift_limit_m`` from where the touch began, the goal out of the arm's reach (for
 ``out_of_reach_s``), contact lost
@@ -279,8 +280,13 @@ class TouchSession:
         d = self._dir
         self.press_force_n = f = -(lp[0] * d[0] + lp[1] * d[1] + lp[2] * d[2])
         drift = math.dist(pose.position_ned_m, self._start_pos)
-        if f > s.max_force_n:
-            self._release(f"touch let go: force {f:.2f} N above the limit {s.max_force_n:g} N", ev)
+        # the whole push, not its part along the direction: a plate held sideways on a sticky
+        # surface (a pose off by millimetres) adds friction up to μ·F_n, and its moment on the
+        # vehicle (yaw most: the least authority) is what the limit bounds
+        f_all = self._norm(lp)
+        if f_all > s.max_force_n:
+            self._release(f"touch let go: force {f_all:.2f} N above the limit "
+                          f"{s.max_force_n:g} N (pressing {f:.2f} N)", ev)  # fmt: skip
             return ev
         if drift > s.drift_limit_m:
             self._release(f"touch let go: the drone drifted {drift:.3f} m "

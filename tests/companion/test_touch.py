@@ -214,6 +214,22 @@ def test_lets_go_on_a_fault(fault: str) -> None:
     assert math.isfinite(rig.touch.press_force_n)
 
 
+def test_the_limit_bounds_the_whole_push_not_only_its_part_along_the_direction() -> None:
+    """A plate stuck sideways on a sticky wall: 3 N pressing (below the 5 N limit) and 4.5 N
+    of friction across the direction, 5.4 N on the plate and on the vehicle: let go."""
+    rig = Rig()
+    _start(rig, seconds=30.0)
+    rig.run(0.4)
+    rig.force_ned = (-1.5, 0.0, 0.0)
+    rig.run(0.1)
+    assert rig.touch.phase == TouchPhase.PRESS
+    rig.force_ned = (-3.0, 4.5, 0.0)
+    ev = rig.run(0.05)
+    assert not rig.touch.active, ev
+    assert any("above the limit" in e for e in ev), ev
+    assert rig.modes.mode == ArmMode.HOLD_WORLD
+
+
 def test_arm_touch_over_mavlink_reaches_the_handler_checked() -> None:
     """ARM_TOUCH over real UDP (COMMAND_LONG and COMMAND_INT): the handler gets the frame,
     direction, force and time; nonsense is refused before it with the reason."""
