@@ -83,6 +83,17 @@ def _start(rig: Rig, force: float = 2.0, seconds: float = 1.0) -> None:
     assert r.ok, r.reason
 
 
+def _pressing() -> Rig:
+    """A rig pressing (1.5 N) along north, its touch 30 s long."""
+    rig = Rig()
+    _start(rig, seconds=30.0)
+    rig.run(0.4)
+    rig.force_ned = (-1.5, 0.0, 0.0)
+    rig.run(0.1)
+    assert rig.touch.phase == TouchPhase.PRESS
+    return rig
+
+
 def test_refusals_say_why() -> None:
     rig = Rig()
     go = rig.touch.start
@@ -162,12 +173,7 @@ def test_no_contact_within_the_approach_distance_stops_and_retracts() -> None:
     "fault", ["force", "drift", "stale", "link", "flicker", "age", "lost", "reach", "alarm"]
 )
 def test_lets_go_on_a_fault(fault: str) -> None:
-    rig = Rig()
-    _start(rig, seconds=30.0)
-    rig.run(0.4)
-    rig.force_ned = (-1.5, 0.0, 0.0)
-    rig.run(0.1)
-    assert rig.touch.phase == TouchPhase.PRESS
+    rig = _pressing()
     if fault == "force":
         rig.force_ned = (-8.0, 0.0, 0.0)
     elif fault == "drift":
@@ -217,12 +223,7 @@ def test_lets_go_on_a_fault(fault: str) -> None:
 def test_the_limit_bounds_the_whole_push_not_only_its_part_along_the_direction() -> None:
     """A plate stuck sideways on a sticky wall: 3 N pressing (below the 5 N limit) and 4.5 N
     of friction across the direction, 5.4 N on the plate and on the vehicle: let go."""
-    rig = Rig()
-    _start(rig, seconds=30.0)
-    rig.run(0.4)
-    rig.force_ned = (-1.5, 0.0, 0.0)
-    rig.run(0.1)
-    assert rig.touch.phase == TouchPhase.PRESS
+    rig = _pressing()
     rig.force_ned = (-3.0, 4.5, 0.0)
     ev = rig.run(0.05)
     assert not rig.touch.active, ev
