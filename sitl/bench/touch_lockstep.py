@@ -2,7 +2,8 @@
 real time): what ``delta-companion bench touch --lockstep`` measures.
 
 One process steps the world (vehicle in wind, the flight controller holding position and
-sending its streams and the mocap pose over a real UDP socket, the servo chain with each
+sending its streams and the mocap pose over a real UDP socket, its epoch stamps on a wall
+clock that follows the simulated one as ``hold_lockstep``'s do, the servo chain with each
 servo's drawn torque law and Present Current noise, a wall drawn per seed:
 ``sitl.bench.touch.draw_wall``) and, every other physics step (250 Hz), the companion's
 :class:`~companion.control.loop.ControlLoop` as ``companion.service.build_loop`` builds it
@@ -126,6 +127,7 @@ def press_lockstep(
     from sitl.autopilot.fc import FlightController
     from sitl.autopilot.flavors import FLAVORS
     from sitl.autopilot.transport import open_udp_link
+    from sitl.bench.hold_lockstep import WALL_AT_T0_S
     from sitl.bench.touch import draw_wall
     from sitl.contact import parse_surface
     from sitl.harness import companion_config
@@ -143,10 +145,16 @@ def press_lockstep(
     def clock() -> float:
         return now[0]
 
+    def wall_clock() -> float:  # the wall clock, on the simulated clock: the mocap's
+        return now[0] - T0_S + WALL_AT_T0_S  # epoch stamps map onto its exposures
+
     flavor = FLAVORS["ardupilot"]
     fc_link = open_udp_link("companion", 0, default_streams_hz=flavor.companion_streams_hz)
     mocap_hz = 100.0 if pose_source == "mocap" else 0.0
-    fc = FlightController(sim, [fc_link], flavor, clock=clock, boot_t_s=T0_S, mocap_hz=mocap_hz)
+    fc = FlightController(
+        sim, [fc_link], flavor, clock=clock, boot_t_s=T0_S, mocap_hz=mocap_hz,
+        wall_clock=wall_clock,
+    )  # fmt: skip
     fc.mode = flavor.after_takeoff_mode
     wall = parse_surface(draw_wall(seed, wall_m))
     world = World(sim, fc, surfaces=(wall,))
@@ -178,7 +186,7 @@ def press_lockstep(
     conn = open_connection(url, source_system=1, source_component=25)
     rates = {k: v for k, v in cfg.autopilot.rates.items() if v > 0}
     link = AutopilotLink(conn, rates_hz=rates, link_timeout_s=cfg.autopilot.link_timeout_s,
-                         clock=clock)  # fmt: skip
+                         clock=clock, wall_clock=wall_clock)  # fmt: skip
     loop = build_loop(
         cfg, InProcessServos(chain, clock), poll_samples=lambda _t: link.poll(0.0), link=link,
         estimator=make_estimator(cfg), clock=clock, pose_sync=False,
