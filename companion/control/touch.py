@@ -21,7 +21,9 @@ through the Jacobian (``kinematics.statics``), minus the tare; low-passed at
 Let go at once (retract, never limp, never frozen): the force (its magnitude, the
 surface's friction included) above ``max_force_n``, the goal
 deeper than ``max_penetration_m`` behind the contact point, the drone more than
-``drift_limit_m`` from where the touch began, the goal out of the arm's reach (for
+``drift_limit_m`` from where the touch began, the drone moving away from the surface faster
+than ``max_away_speed_m_s`` while pressing (blown or pushed away: the arm would run after the
+wall at its speed), the goal out of the arm's reach (for
 ``out_of_reach_s``), contact lost
 while pressing, the pose stale (its newest sample older than ``pose_stale_s``: a base-frame
 retract along the direction, HOLD_BODY), the autopilot link lost (the mode machine stows), a
@@ -85,6 +87,12 @@ class TouchSettings:
     # read 0.52 N 2 cm before the wall): CONTACT_FORCE_N for every pose source but mocap
     contact_force_n: float = 0.45
     drift_limit_m: float = 0.15
+    # pressing, the drone moving away from the surface faster than this (its estimated
+    # velocity along −direction): let go at once. The arm reaches out after the wall at the
+    # drone's speed until the goal leaves its workspace: pushed away by 8 N, 280–330 ms after
+    # the push began; this sees it 80–90 ms after. Presses in moderate wind moved away at
+    # ≤ 0.06 m/s (seeds 1–9)
+    max_away_speed_m_s: float = 0.12
     tare_s: float = 0.3
     admittance_m_n_s: float = 0.008
     admittance_p_m_n: float = 0.001  # the depth's proportional part, m per N of force error
@@ -287,6 +295,12 @@ class TouchSession:
         if f_all > s.max_force_n:
             self._release(f"touch let go: force {f_all:.2f} N above the limit "
                           f"{s.max_force_n:g} N (pressing {f:.2f} N)", ev)  # fmt: skip
+            return ev
+        v = pose.velocity_ned_m_s
+        away = -(v[0] * d[0] + v[1] * d[1] + v[2] * d[2]) if v is not None else 0.0
+        if self.phase == TouchPhase.PRESS and away > s.max_away_speed_m_s:
+            self._release(f"touch let go: the drone moves away from the surface at "
+                          f"{away:.2f} m/s (limit {s.max_away_speed_m_s:g} m/s)", ev)  # fmt: skip
             return ev
         if drift > s.drift_limit_m:
             self._release(f"touch let go: the drone drifted {drift:.3f} m "

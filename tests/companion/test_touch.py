@@ -16,6 +16,7 @@ from kinematics import transforms as tf
 from kinematics.geometry import THESIS_GEOMETRY as G
 from kinematics.ik import ik
 from kinematics.statics import joint_torques_of_plate_force
+from kinematics.transforms import Vec3
 
 Q_FB = (0.0, 1.0, 0.0, 0.0)  # base z up, FRD z down
 MOUNT = (0.0, 0.0, 0.12)
@@ -39,6 +40,7 @@ class Rig:
         self.pose_age_s = 0.0
         self.out_of_reach = False
         self.alarm = False
+        self.velocity: tuple[float, float, float] | None = None  # the pose's, NED (m/s)
         self.omega = (0.0, 0.0, 0.0)  # joint rates (rad/s), the friction's sign
         self.friction_nm = 0.0  # the gearboxes' Coulomb friction the currents hold
         goal = world_from_base(self.p_base, self.pose, MOUNT, Q_FB)
@@ -64,7 +66,8 @@ class Rig:
         ev: list[str] = []
         for _ in range(round(seconds / dt)):
             self.t += dt
-            self.pose = BodyPose(self.t, self.pose.position_ned_m, self.pose.q_ned_from_frd)
+            self.pose = BodyPose(self.t, self.pose.position_ned_m, self.pose.q_ned_from_frd,
+                                 self.velocity)  # fmt: skip
             ev += self.touch.update(self.inputs())
             self.modes.update(_mode_inputs(self.t, self.fresh, self.link_ok, self.alarm))
         return ev
@@ -170,7 +173,8 @@ def test_no_contact_within_the_approach_distance_stops_and_retracts() -> None:
 
 
 @pytest.mark.parametrize(
-    "fault", ["force", "drift", "stale", "link", "flicker", "age", "lost", "reach", "alarm"]
+    "fault",
+    ["force", "drift", "stale", "link", "flicker", "age", "lost", "reach", "alarm", "away"],
 )
 def test_lets_go_on_a_fault(fault: str) -> None:
     rig = _pressing()
@@ -188,6 +192,8 @@ def test_lets_go_on_a_fault(fault: str) -> None:
         rig.out_of_reach = True
     elif fault == "alarm":
         rig.alarm = True
+    elif fault == "away":  # pushed south, away from the wall north of it
+        rig.velocity = (-0.2, 0.0, 0.0)
     else:
         rig.link_ok = False
     before = rig.modes.last_target_m()
@@ -201,9 +207,9 @@ def test_lets_go_on_a_fault(fault: str) -> None:
     want = {"force": "above the limit", "drift": "drifted", "stale": "pose stale",
             "link": "link lost", "flicker": "pose stale", "age": "pose stale",
             "lost": "contact lost", "reach": "out of the arm's reach",
-            "alarm": "backing off"}[fault]  # fmt: skip
+            "alarm": "backing off", "away": "moves away from the surface"}[fault]  # fmt: skip
     assert any(want in e for e in ev), ev
-    if fault in ("force", "drift", "lost", "reach"):
+    if fault in ("force", "drift", "lost", "reach", "away"):
         assert rig.modes.goal_world_ned_m == rig.start_goal  # back to the held point
         assert rig.modes.mode == ArmMode.HOLD_WORLD
     elif fault == "alarm":  # FAULT holding 3 cm back along the direction (base −x)
@@ -218,6 +224,16 @@ def test_lets_go_on_a_fault(fault: str) -> None:
     else:
         assert rig.modes.mode == ArmMode.STOWED  # the mode machine's own reaction
     assert math.isfinite(rig.touch.press_force_n)
+
+
+@pytest.mark.parametrize("v_ned", [(0.2, 0.0, 0.0), (0.0, 0.3, 0.0), (-0.1, 0.0, 0.0)])
+def test_moving_toward_the_surface_along_it_or_slowly_away_is_no_fault(v_ned: Vec3) -> None:
+    """Only a drone moving away from the surface faster than ``max_away_speed_m_s`` (0.12
+    m/s) lets go: toward it, along it, or at 0.1 m/s away, the press goes on."""
+    rig = _pressing()
+    rig.velocity = v_ned
+    ev = rig.run(0.2)
+    assert rig.touch.phase == TouchPhase.PRESS, ev
 
 
 def test_the_limit_bounds_the_whole_push_not_only_its_part_along_the_direction() -> None:
