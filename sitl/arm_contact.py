@@ -5,14 +5,17 @@ servo sub-step the true plate is
 
     p_ned = p_body + R_nf · (o_frd + R_fb · FK(θ)),   v_ned ≈ v_body + R_nf · R_fb · J(θ) θ̇
 
-(the drone's pose held over the world step's sub-steps; the ω × r terms of its rotation are
-neglected, small rates in hover). Each ``ContactModel`` gives the surface's force F on the
-plate (NED); the servos feel it as the torques their motors must add to hold it, τ = −Jᵀ F_B
-(``kinematics.statics``; virtual work: τ·δθ + F·δP = 0 with δP = J δθ; positive τ turns a
-link down, as ``kinematics.dynamics``; added to the arm's own demand, the servo model's
-τ_load), and the drone as the
-force F at the plate, averaged over the step's sub-steps: F_frd = R_nfᵀ F and the torque
-r × F_frd about the body origin, r = o_frd + R_fb·P (the arm is rigid in that direction).
+(the drone's pose given at the world step's end and carried back to each sub-step's time by
+its velocity and body rates ω: held over the step, the plate jumped at every step by the
+drone's turn over it, ~0.05 mm at 0.1 rad/s, and a stiff, damped wall chattered at the step's
+rate, in contact for half of each step; ``v_ned`` adds R_nf · (ω × r), r = o_frd + R_fb·FK).
+Each ``ContactModel`` gives the surface's force F on the plate (NED); the servos feel it as
+the torques their motors must add to hold it, τ = −Jᵀ F_B (``kinematics.statics``; virtual
+work: τ·δθ + F·δP = 0 with δP = J δθ; positive τ turns a link down, as
+``kinematics.dynamics``; added to the arm's own demand, the servo model's τ_load), and the
+drone as the force F at the plate, averaged over the step's sub-steps: F_frd = R_nfᵀ F and the
+torque r × F_frd about the body origin, r = o_frd + R_fb·P (the arm is rigid in that
+direction).
 """
 
 from __future__ import annotations
@@ -75,9 +78,12 @@ class ArmContact:
         self._r_nf: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
         self._p_body = (0.0, 0.0, 0.0)
         self._v_body = (0.0, 0.0, 0.0)
+        self._w_frd = (0.0, 0.0, 0.0)
         self._sum_f_frd = [0.0, 0.0, 0.0]
         self._sum_t_frd = [0.0, 0.0, 0.0]
         self._n = 0
+        self._step_s = 0.0  # the pose's time is the step's end; sub-step j at −(step − j·h)
+        self._h_s = 0.0
         self._far = False
         self.force_ned_n: tuple[float, float, float] = (0.0, 0.0, 0.0)  # last sub-step's
         self.depth_m = 0.0
@@ -89,15 +95,28 @@ class ArmContact:
         v_body_ned_m_s: Sequence[float],
         r_ned_from_frd: Mat3,
         theta_rad: Sequence[float] | None = None,
+        *,
+        step_s: float = 0.0,
+        substeps: int = 1,
+        rates_frd_rad_s: Sequence[float] = (0.0, 0.0, 0.0),
     ) -> None:
         """The drone's pose for this step's sub-steps. With ``theta_rad`` (the joints at the
         step's start): the plate clear of every patch by more than ``FAR_M`` skips the
-        sub-steps' contact computation (the plate cannot cover that within one step)."""
+        sub-steps' contact computation (the plate cannot cover that within one step).
+        ``step_s`` (s) and ``substeps``: the pose is the step's end, the joints' sub-step j
+        (0, 1, … in the order of ``joint_torques_nm``'s calls) starts ``step_s`` − j·``step_s``
+        / ``substeps`` before it; the position is carried back by the velocity, the attitude
+        by ``rates_frd_rad_s``, that long (0: held, as a caller with no steps of its own has
+        it)."""
         self._p_body = (float(p_body_ned_m[0]), float(p_body_ned_m[1]), float(p_body_ned_m[2]))
         self._v_body = (
             float(v_body_ned_m_s[0]), float(v_body_ned_m_s[1]), float(v_body_ned_m_s[2])
         )  # fmt: skip
         self._r_nf = r_ned_from_frd
+        self._w_frd = (float(rates_frd_rad_s[0]), float(rates_frd_rad_s[1]),
+                       float(rates_frd_rad_s[2]))  # fmt: skip
+        self._step_s = float(step_s)
+        self._h_s = float(step_s) / max(1, int(substeps))
         self._sum_f_frd = [0.0, 0.0, 0.0]
         self._sum_t_frd = [0.0, 0.0, 0.0]
         self._n = 0
@@ -120,9 +139,12 @@ class ArmContact:
         return (pb[0] + rel[0], pb[1] + rel[1], pb[2] + rel[2])
 
     def joint_torques_nm(
-        self, theta_rad: Sequence[float], omega_rad_s: Sequence[float]
-    ) -> tuple[float, float, float]:
-        """The contact's load on the joints (N·m, as ``joint_torques``) at this sub-step."""
+        self, theta_rad: Sequence[float], omega_rad_s: Sequence[float],
+        since_pose_s: float | None = None,
+    ) -> tuple[float, float, float]:  # fmt: skip
+        """The contact's load on the joints (N·m, as ``joint_torques``) at this sub-step;
+        ``since_pose_s``: its time after the pose's (s), else the counted sub-step's."""
+        dt = self._n * self._h_s - self._step_s if since_pose_s is None else since_pose_s
         self._n += 1
         if self._far:
             return (0.0, 0.0, 0.0)
@@ -133,15 +155,22 @@ class ArmContact:
             return (0.0, 0.0, 0.0)
         r_frd = _mv(self._r_fb, p)
         r_frd = (r_frd[0] + self._o[0], r_frd[1] + self._o[1], r_frd[2] + self._o[2])
-        rel = _mv(self._r_nf, r_frd)
-        pb = self._p_body
-        plate = (pb[0] + rel[0], pb[1] + rel[1], pb[2] + rel[2])
+        w = self._w_frd
+        wxr = (w[1] * r_frd[2] - w[2] * r_frd[1], w[2] * r_frd[0] - w[0] * r_frd[2],
+               w[0] * r_frd[1] - w[1] * r_frd[0])  # fmt: skip
+        # the attitude dt from the pose's: R_nf (I + [ω×] dt), to first order
+        rel = _mv(self._r_nf, (r_frd[0] + wxr[0] * dt, r_frd[1] + wxr[1] * dt,
+                               r_frd[2] + wxr[2] * dt))  # fmt: skip
+        pb, vb = self._p_body, self._v_body
+        plate = (pb[0] + vb[0] * dt + rel[0], pb[1] + vb[1] * dt + rel[1],
+                 pb[2] + vb[2] * dt + rel[2])  # fmt: skip
         legs = LegVectors(self.geometry, p, theta_rad)
         try:
             pdot_b = solve3(legs.d, [legs.v[i] * omega_rad_s[i] for i in range(3)])
         except (ValueError, ArithmeticError):
             pdot_b = (0.0, 0.0, 0.0)
-        vr = _mv(self._r_nf, _mv(self._r_fb, pdot_b))
+        rb = _mv(self._r_fb, pdot_b)
+        vr = _mv(self._r_nf, (rb[0] + wxr[0], rb[1] + wxr[1], rb[2] + wxr[2]))
         vb = self._v_body
         vel = (vb[0] + vr[0], vb[1] + vr[1], vb[2] + vr[2])
         f = [0.0, 0.0, 0.0]

@@ -49,6 +49,7 @@ from sitl.arm_contact import CONTACT_TRUTH_COLUMNS, ArmContact
 from sitl.autopilot.fc import FlightController, UdpLink
 from sitl.contact import Surface
 from sitl.servos.arm_load import THETA_STOP_RAD, joint_stop_torque_nm
+from sitl.servos.chain import substep_count
 from sitl.vehicle.arm import ArmMassModel, arm_mass_model
 from sitl.vehicle.multirotor import GRAVITY_M_S2, _floats, quat_to_matrix, rotation_floats
 from sitl.vehicle.sim import VehicleSim
@@ -348,7 +349,8 @@ class World:
                 self.contact.begin_step(
                     _floats(st.position_ned_m), _floats(st.velocity_ned_m_s),
                     ((r[0], r[1], r[2]), (r[3], r[4], r[5]), (r[6], r[7], r[8])),
-                    self.theta_rad.tolist(),
+                    self.theta_rad.tolist(), step_s=dt, substeps=substep_count(dt),
+                    rates_frd_rad_s=_floats(st.rates_frd_rad_s),
                 )  # fmt: skip
             self.servos.step(dt)
             try:

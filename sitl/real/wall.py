@@ -225,7 +225,7 @@ class Wall:
                 return tau
             self._t_pose = now
             c.begin_step(pose[0], pose[1], pose[2], th)
-        ct = c.joint_torques_nm(th, vel)
+        ct = c.joint_torques_nm(th, vel, now - self._t_pose)  # the drone moved on since
         from sitl.servos.arm_load import MAX_LOAD_NM
 
         return [min(MAX_LOAD_NM, max(-MAX_LOAD_NM, t + x)) for t, x in zip(tau, ct, strict=True)]

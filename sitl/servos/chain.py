@@ -48,7 +48,7 @@ from drivers.dynamixel.control_table import MODEL_XM430_W210, XM430
 
 from .model import MotorParams, ServoModel
 
-__all__ = ["SimulatedServoChain", "LoadTorqueFn"]
+__all__ = ["SimulatedServoChain", "LoadTorqueFn", "substep_count"]
 
 # a catch-up lets the packet server in at least this often (s of its own run time): a reply
 # then waits about this long per GIL hand-over, as a real servo's never waits at all
@@ -59,6 +59,13 @@ _OMEGA = operator.attrgetter("omega_rad_s")
 _ALPHA = operator.attrgetter("alpha_rad_s2")
 LoadTorqueFn = Callable[[Sequence[float], Sequence[float], Sequence[float]], Sequence[float]]
 _MAX_SUBSTEP_S = 0.5e-3
+
+
+def substep_count(dt_s: float) -> int:
+    """How many equal sub-steps (each ≤ 0.5 ms) ``SimulatedServoChain.step(dt_s)`` takes."""
+    return max(1, math.ceil(dt_s / _MAX_SUBSTEP_S - 1e-9))
+
+
 # Up to this many substeps (a 2 ms world step is 4) run under one lock without yielding; a
 # longer catch-up yields between substeps so the packet server is not held up.
 _SUBSTEPS_UNDER_ONE_LOCK = 4
@@ -281,7 +288,7 @@ class SimulatedServoChain:
         """Advance every servo by dt_s (subdivided into ≤ 0.5 ms steps)."""
         if dt_s <= 0:
             return
-        n = max(1, math.ceil(dt_s / _MAX_SUBSTEP_S - 1e-9))
+        n = substep_count(dt_s)
         h = dt_s / n
         servos = self._ordered
         if n <= _SUBSTEPS_UNDER_ONE_LOCK:

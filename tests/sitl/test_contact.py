@@ -167,3 +167,47 @@ def test_truth_log_records_the_contact(tmp_path) -> None:  # type: ignore[no-unt
     assert t["contact_f_n"][-1] < -1.0 and t["contact_depth_m"][-1] > 0.0
     # the plate in the log sits inside the wall by the logged depth
     assert t["ee_n"][-1] - 0.03 == pytest.approx(t["contact_depth_m"][-1], abs=2e-3)
+
+
+def test_the_plate_follows_the_drones_turn_and_motion_between_world_steps() -> None:
+    """A drone yawing at 0.5 rad/s and moving east at 0.2 m/s, the joints still: at every
+    servo sub-step the plate's depth behind an east wall is the exact one at that instant
+    (the pose is the step's end, carried back by the velocity and the rates), so the plate
+    does not jump at the steps' boundaries (held over the step, it jumped ~0.1 mm each)."""
+    from sitl.arm_contact import ArmContact
+    from sitl.servos.chain import substep_count
+
+    g = THESIS_GEOMETRY
+    p_base = (0.06, 0.0, -0.24)
+    th = ik(g, p_base)
+    r_fb = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))  # base z up, FRD z down
+    off = (0.0, 0.0, 0.12)
+    r_frd = (p_base[0] + off[0], -p_base[1] + off[1], -p_base[2] + off[2])
+    w_z, v_e, dt = 0.5, 0.2, 0.002
+    n = substep_count(dt)
+    assert n == 4
+
+    def exact_east(t: float) -> float:  # yaw ψ = w_z t about FRD z (down) from north
+        psi = w_z * t
+        return v_e * t + math.sin(psi) * r_frd[0] + math.cos(psi) * r_frd[1]
+
+    # the plate 1 mm behind an east-facing wall at t = 0, sweeping east as the drone turns
+    wall = Surface(point_ned_m=(0.0, exact_east(0.0) - 0.001, 0.0), normal_ned=(0.0, -1.0, 0.0),
+                   stiffness_n_m=3000.0, damping_n_s_m=0.0, friction=0.0, radius_m=1.0)  # fmt: skip
+    contact = ArmContact([wall], g, off, r_fb)
+    depths: list[tuple[float, float]] = []
+    for k in range(1, 4):  # steps ending at k·dt
+        psi = w_z * k * dt
+        c, s = math.cos(psi), math.sin(psi)
+        r_nf = ((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0))
+        contact.begin_step((0.0, v_e * k * dt, 0.0), (0.0, v_e, 0.0), r_nf, list(th),
+                           step_s=dt, substeps=n, rates_frd_rad_s=(0.0, 0.0, w_z))  # fmt: skip
+        for j in range(n):
+            contact.joint_torques_nm(th, (0.0, 0.0, 0.0))
+            assert contact.in_contact
+            depths.append(((k - 1) * dt + j * dt / n, contact.depth_m))
+    for t, depth in depths:
+        want = exact_east(t) - wall.point_ned_m[1]
+        assert depth == pytest.approx(want, abs=2e-7), t  # first order in ω·dt: ~1e-8 m
+    steps = [b[1] - a[1] for a, b in zip(depths, depths[1:], strict=False)]
+    assert max(steps) - min(steps) < 1e-7  # as even across the steps' boundaries as within
