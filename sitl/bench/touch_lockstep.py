@@ -4,8 +4,9 @@ real time): what ``delta-companion bench touch --lockstep`` measures.
 One process steps the world (vehicle in wind, the flight controller holding position and
 sending its streams and the mocap pose over a real UDP socket, its epoch stamps on a wall
 clock that follows the simulated one as ``hold_lockstep``'s do, the servo chain with each
-servo's drawn torque law and Present Current noise, a wall drawn per seed:
-``sitl.bench.touch.draw_wall``) and, every other physics step (250 Hz), the companion's
+servo's drawn torque law and Present Current noise, a wall drawn per seed
+(``sitl.bench.touch.draw_wall``: stiffness, damping, friction) and placed ``wall_m`` north of
+the plate where the hold is taken) and, every other physics step (250 Hz), the companion's
 :class:`~companion.control.loop.ControlLoop` as ``companion.service.build_loop`` builds it
 (the pose source's samples through its estimator, the autopilot link on the same clock), its
 servos read and written in-process (:class:`InProcessServos`: the registers a sync read
@@ -35,6 +36,7 @@ into the contact as the world process takes it: ``sitl.world.World.apply_fault_p
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import statistics
 import tempfile
@@ -259,6 +261,10 @@ class _Run:
             if placed and held is None and t >= HOLD_AT_S and loop.commands.hold_current().ok:
                 held = t
                 hold_ned = loop.modes.goal_world_ned_m
+                # the wall wall_m north of the plate where it is held (the drone's drift in
+                # the wind before the hold moved it by up to 4 cm from the drawn place)
+                self._place_wall(world.true_plate_ned_m()[0] + self.wall_m)
+                behind = self.wall.point_ned_m[0] + self.force_n / NOMINAL_K_N_M
             if held is not None and started is None and t >= held + 1.5:
                 if self.way == "ours":
                     r = loop.commands.touch(GoalFrame.WORLD_NED, (1.0, 0.0, 0.0),
@@ -308,6 +314,12 @@ class _Run:
         if fault is not None:
             return _score_fault(rows, modes, fault, t_fault, t_reach)
         return _score(rows, self.way, self.force_n, seconds, started)
+
+    def _place_wall(self, north_m: float) -> None:
+        for cm in self.world.contact.contacts:
+            p = cm.surface.point_ned_m
+            cm.surface = dataclasses.replace(cm.surface, point_ned_m=(north_m, p[1], p[2]))
+            self.wall = cm.surface
 
     def _inject(self, fault: str) -> None:
         fc, loop = self.fc, self.loop
@@ -367,6 +379,8 @@ def _score_fault(
 def _score(
     rows: list[Row], way: str, force_n: float, seconds: float, started: float | None
 ) -> dict[str, Any]:
+    if started is not None:  # a touch before the press began (the drone blown onto the
+        rows = [r for r in rows if r[0] >= started]  # wall while holding) is not its contact
     on = [r for r in rows if r[3]]
     res: dict[str, Any] = {"contact_s": (on[-1][0] - on[0][0]) if on else 0.0}
     if not on:
