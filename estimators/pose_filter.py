@@ -48,6 +48,7 @@ from estimators.common import (
     integrate_quat,
     positive_setting,
 )
+from estimators.imu_lag import ImuLagFit
 from kinematics.transforms import Q_IDENTITY, Quat, Vec3, conjugate, multiply, normalize, rotate
 
 __all__ = ["PoseFilter", "PvCore", "Snapshot"]  # the core interface ``core=`` takes
@@ -143,6 +144,13 @@ class PoseFilter:
                            position and 2.4 mm/s into the velocity of the mocap filter (σ 0.5
                            mm, 100 Hz); there g = 1 converges with τ ≈ 7 s (the bias is held
                            in NED: a hover's slow yaw turns a body-frame bias slowly).
+    imu_lag_fit            fit the gyro's lag behind the attitude samples and its bias online
+                           (``estimators.imu_lag.ImuLagFit``), and take them off the IMU's
+                           stamps and rates once fitted: a gyro whose data is older than its
+                           stamps otherwise turns every carried attitude by ≈ lag × the rate's
+                           change over the carry (the simulated autopilot's HIGHRES_IMU:
+                           10 ms), and its bias pulls a long ``attitude_smoothing_s`` off by
+                           bias × τ. Off: the stamps and rates as they come.
     core                   the position/velocity Kalman core (``estimators._pv_core.PvCore``),
                            a fresh one per filter; None: ``FastPvCore()``. The tests and
                            ``bench estimators`` pass filterpy's (the reference it is checked
@@ -166,6 +174,7 @@ class PoseFilter:
         attitude_smoothing_s: float = 0.0,
         rate_fit_s: float = 0.0,
         accel_bias_gain: float = 0.0,
+        imu_lag_fit: bool = False,
         core: PvCore | None = None,
     ) -> None:
         self._rp = positive_setting("position_sigma_m", position_sigma_m) ** 2
@@ -194,6 +203,8 @@ class PoseFilter:
                 f"accel_bias_gain must be in [0, 10] 1/s², got {accel_bias_gain!r}"
             )
         self._bias_gain = float(accel_bias_gain)
+        self.lag_fit: ImuLagFit | None = ImuLagFit() if imu_lag_fit else None
+        self._t_imu_raw = -math.inf  # the newest IMU sample's own stamp
         self._rate_dot: Vec3 = (0.0, 0.0, 0.0)  # ω̇ (rad/s², FRD) of the fit; 0 without one
         self.counters = UpdateCounters.new()
         self._core: PvCore = FastPvCore() if core is None else core
@@ -351,6 +362,8 @@ class PoseFilter:
             return UpdateStatus.REJECTED_TIME
         if t == self._q_anchor_t:
             return UpdateStatus.DUPLICATE
+        if self.lag_fit is not None:
+            self.lag_fit.attitude(float(t), q)
         rr: Vec3 = (0.0, 0.0, 0.0)
         if rates is not None and finite_vec(rates):
             rr = (float(rates[0]), float(rates[1]), float(rates[2]))
@@ -424,8 +437,18 @@ class PoseFilter:
             w = rotate(self._q_frd_from_imu, s.gyro_rad_s)
         else:
             return UpdateStatus.UNSUPPORTED
-        if t <= self._t_imu:
-            return UpdateStatus.DUPLICATE if t == self._t_imu else UpdateStatus.REJECTED_TIME
+        if t <= self._t_imu_raw:
+            return UpdateStatus.DUPLICATE if t == self._t_imu_raw else UpdateStatus.REJECTED_TIME
+        self._t_imu_raw = float(t)
+        fit = self.lag_fit
+        if fit is not None:
+            fit.gyro(float(t), w)  # the raw rate: the fit measures its bias
+            if fit.lag_s is not None:
+                # the data's own time; a lag fitted longer since cannot put it before the last
+                t = max(t - fit.lag_s, self._t_imu + 1e-6)
+            b = fit.gyro_bias_rad_s
+            if b is not None:
+                w = (w[0] - b[0], w[1] - b[1], w[2] - b[2])
         # attitude to the IMU's time with the gyro (a gyro sample older than the attitude
         # it would carry — the pose arrived first — leaves it where it is)
         if self.has_attitude:
