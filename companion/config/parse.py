@@ -237,6 +237,9 @@ def _pose(c: Checker, data: dict[str, Any]) -> PoseConfig:
             "imu_gain_vertical",
             "imu_accel_noise_m_s2_sqrt_hz",
             "imu_settle_s",
+            "mocap_accel_sigma_m_s2",
+            "mocap_attitude_smoothing_s",
+            "mocap_imu_lag_fit",
         },
     )
     return PoseConfig(
@@ -254,6 +257,13 @@ def _pose(c: Checker, data: dict[str, Any]) -> PoseConfig:
             t, "pose", "imu_accel_noise_m_s2_sqrt_hz", d_p.imu_accel_noise_m_s2_sqrt_hz, 0.0, 1.0
         ),
         imu_settle_s=c.number(t, "pose", "imu_settle_s", d_p.imu_settle_s, 0.0, 120.0),
+        mocap_accel_sigma_m_s2=c.number(
+            t, "pose", "mocap_accel_sigma_m_s2", d_p.mocap_accel_sigma_m_s2, 0.01, 10.0
+        ),
+        mocap_attitude_smoothing_s=c.number(
+            t, "pose", "mocap_attitude_smoothing_s", d_p.mocap_attitude_smoothing_s, 0.0, 1.0
+        ),
+        mocap_imu_lag_fit=c.boolean(t, "pose", "mocap_imu_lag_fit", d_p.mocap_imu_lag_fit),
     )
 
 

@@ -137,6 +137,19 @@ class PoseConfig:
     imu_gain_vertical: float = 0.0
     imu_accel_noise_m_s2_sqrt_hz: float = 0.002
     imu_settle_s: float = 10.0  # IMU only: no compensation before the filter has settled
+    # mocap only (estimators.pose_filter, companion.control.pose_source.make_estimator): the
+    # acceleration noise the IMU-driven position model assumes (the accelerometer's white
+    # noise, 0.03 m/s² a sample for a consumer MEMS part at 200 Hz, plus the motion between
+    # its samples and its bias until learnt: below 0.1 the position wanders), the τ of the
+    # blend of each mocap attitude into the gyro-carried one, and whether the gyro's lag
+    # behind the mocap stamps and its bias are fitted online and taken off
+    # (estimators.imu_lag; without it a τ over 0.05 s is pulled off by both). The former
+    # defaults were 0.5 m/s², 0.04 s, no fit: over eight lockstep holds (docs/estimators.md,
+    # "Mocap") the pose estimate's part of the plate error fell from 0.21/0.21/0.17 to
+    # 0.14/0.15/0.13 mm RMS (x/y/z)
+    mocap_accel_sigma_m_s2: float = 0.15
+    mocap_attitude_smoothing_s: float = 0.2
+    mocap_imu_lag_fit: bool = True
 
 
 @dataclass(frozen=True, slots=True)

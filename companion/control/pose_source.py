@@ -277,9 +277,11 @@ def make_estimator(cfg: Config) -> Any:
     # wander 2.5–3 mm from it; tests/companion/test_pose_source_autopilot.py)
     sigma = 0.0005 if cfg.pose.source == "mocap" else 0.001
     # mocap: its quaternion's white noise (0.05°: 0.3 mm at the plate, most of ours' > 5 Hz
-    # error) blended out over 40 ms, the sample's rates carrying the motion
-    # (tests/estimators/test_pose_filter.py); the autopilot's attitude is an EKF's, smooth
-    smoothing = 0.04 if cfg.pose.source == "mocap" else 0.0
+    # error) blended out over pose.mocap_attitude_smoothing_s, the gyro carrying the motion
+    # with its lag and bias fitted (pose.mocap_imu_lag_fit, estimators.imu_lag); the
+    # autopilot's attitude is an EKF's, smooth
+    mocap = cfg.pose.source == "mocap"
+    smoothing = cfg.pose.mocap_attitude_smoothing_s if mocap else 0.0
     # mocap: the autopilot's IMU's acceleration bias learnt from the mocap (τ ≈ 7 s): the
     # turn-on bias (0.02 m/s² class) otherwise puts 0.05–0.08 mm into the position and 2 mm/s
     # into the velocity. Not on the autopilot's estimate: an EKF output wanders on
@@ -287,8 +289,10 @@ def make_estimator(cfg: Config) -> Any:
     bias_gain = 1.0 if cfg.pose.source == "mocap" else 0.0
     return PoseFilter(
         position_sigma_m=sigma,
+        imu_accel_sigma_m_s2=cfg.pose.mocap_accel_sigma_m_s2 if mocap else 0.5,
         stale_after_s=cfg.safety.pose_stale_s,
         attitude_smoothing_s=smoothing,
         rate_fit_s=0.03,
         accel_bias_gain=bias_gain,
+        imu_lag_fit=cfg.pose.mocap_imu_lag_fit and mocap,
     )

@@ -173,3 +173,39 @@ def test_rates_table_replaces_the_defaults():
     assert mocap == {"HIGHRES_IMU": 200.0, "EXTENDED_SYS_STATE": 2.0}
     mocap_t = {"pose": {"source": "mocap"}, "autopilot": {"rates_hz": {"ODOMETRY": 30}}}
     assert parse_config(mocap_t).autopilot.rates == {"ODOMETRY": 30.0}
+
+
+def test_mocap_filter_settings():
+    cfg = parse_config({"pose": {"source": "mocap"}})
+    assert cfg.pose.mocap_imu_lag_fit is True
+    assert cfg.pose.mocap_accel_sigma_m_s2 == 0.15
+    assert cfg.pose.mocap_attitude_smoothing_s == 0.2
+    old = parse_config(
+        {
+            "pose": {
+                "mocap_accel_sigma_m_s2": 0.5,
+                "mocap_attitude_smoothing_s": 0.04,
+                "mocap_imu_lag_fit": False,
+            }
+        }
+    )
+    assert (old.pose.mocap_accel_sigma_m_s2, old.pose.mocap_attitude_smoothing_s) == (0.5, 0.04)
+    assert old.pose.mocap_imu_lag_fit is False
+    bad = {
+        "pose": {
+            "mocap_accel_sigma_m_s2": 0.0,
+            "mocap_attitude_smoothing_s": 2.0,
+            "mocap_imu_lag_fit": "yes",
+        }
+    }
+    with pytest.raises(ConfigError) as ei:
+        parse_config(bad)
+    text = "\n".join(ei.value.problems)
+    for needle in (
+        "pose.mocap_accel_sigma_m_s2",
+        "[0.01, 10]",
+        "pose.mocap_attitude_smoothing_s",
+        "[0, 1]",
+        "pose.mocap_imu_lag_fit",
+    ):
+        assert needle in text, needle

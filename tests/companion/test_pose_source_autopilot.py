@@ -58,3 +58,12 @@ def test_the_configured_filter_follows_the_autopilots_estimate_within_1_mm():
             n += 1
     rms_mm = [1e3 * math.sqrt(s / n) for s in err2]
     assert all(r < 1.0 for r in rms_mm), rms_mm
+
+
+def test_only_the_mocap_filter_fits_the_gyro_lag():
+    ap = make_estimator(parse_config({"pose": {"source": "autopilot"}}))
+    assert ap.lag_fit is None  # an EKF's attitude: its own lag, nothing to fit against
+    mocap = make_estimator(parse_config({"pose": {"source": "mocap"}}))
+    assert mocap.lag_fit is not None
+    off = make_estimator(parse_config({"pose": {"source": "mocap", "mocap_imu_lag_fit": False}}))
+    assert off.lag_fit is None
