@@ -44,11 +44,20 @@ __all__ = [
     "fit_at_zero",
     "Smoothed",
     "SMOOTH_HALF_WINDOW_S",
+    "VERTICAL_HALF_WINDOW_S",
     "MAX_IMU_GAP_S",
     "MIN_EACH_SIDE",
 ]
 
 SMOOTH_HALF_WINDOW_S = 0.5  # samples this far on each side of the instant
+# the vertical position's fit, this far: the IMU's vertical acceleration carries an error
+# that is not white (the simulated autopilot's: its 0.5 s velocity drift 2–3 × what its white
+# noise gives), so the double-integrated vertical wanders over ±0.5 s more than the
+# mocap's noise averages down. Over eight lockstep holds (docs/estimators.md, "Mocap") the
+# held point's vertical pose part was 0.10 mm RMS (0.17 worst) at ±0.5 s, 0.07 (0.11) at
+# ±0.3 s; the horizontal, attitude-limited, is best at ±0.4–0.5 s (0.04/0.07 at 0.5,
+# 0.07/0.08 at 0.3)
+VERTICAL_HALF_WINDOW_S = 0.3
 MAX_IMU_GAP_S = 0.05  # an IMU silent longer than this inside the window: no smoothing
 MIN_EACH_SIDE = 5  # pose samples needed on each side of the instant (attitude and position)
 MAX_IMU_LAG_S = 0.05  # the IMU stamps' lag behind the pose's that is fitted, at most
@@ -243,6 +252,16 @@ def _position(
     a_pos = fit_at_zero(tp[keep], rest[keep], 2, w_s)
     if a_pos is None:
         return None
+    # the vertical over a shorter span (VERTICAL_HALF_WINDOW_S), where there are enough
+    # samples on each side of the instant
+    w_v = min(w_s, VERTICAL_HALF_WINDOW_S)
+    near = keep & (np.abs(tp) <= w_v + 1e-9)
+    if w_v < w_s and min(np.count_nonzero(near & (tp < 0)), np.count_nonzero(near & (tp > 0))) >= (
+        MIN_EACH_SIDE
+    ):
+        a_v = fit_at_zero(tp[near], rest[near], 2, w_v)
+        if a_v is not None:
+            a_pos = (a_pos[0], a_pos[1], a_v[2])
     return (a_pos[0] + s_0[0], a_pos[1] + s_0[1], a_pos[2] + s_0[2])
 
 
