@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -42,11 +43,13 @@ BLEND_S = 1.0  # after HOLD_CURRENT, as the demo scores
 def hold_lockstep(
     seed: int, controller: str, *, tuned_config: dict[str, Any] | None = None,
     duration_s: float = 20.0, settle_s: float = 8.0, wind: str = "moderate",
-    servo_draw: int | None = None,
+    servo_draw: int | None = None, probe: Callable[[str, Any, Any], None] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """One hold of ``controller`` (off | thesis | ours) on a fresh world of ``seed``, its
     servos drawn from ``servo_draw`` (default: ``seed``), at the factory gains or at
-    ``tuned_config`` (``sitl.demo.tuning.config_extra`` of a tuner report)."""
+    ``tuned_config`` (``sitl.demo.tuning.config_extra`` of a tuner report). ``probe``
+    (diagnostics: ``sitl.bench.hold_parts``) is called as ``probe(what, world, loop)`` after
+    every physics step ("step") and after every tick of the loop ("tick")."""
     from companion.config import parse_config
     from companion.control.arm_api import ArmMode, GoalFrame
     from companion.control.pose_source import make_estimator
@@ -118,6 +121,8 @@ def hold_lockstep(
         world.step()
         clock.advance_to(world.t_of_step(world.k))
         fc.handle_readable(fc_link)
+        if probe is not None:
+            probe("step", world, loop)
         return clock.now() - T0_S
 
     try:
@@ -145,6 +150,8 @@ def hold_lockstep(
                 continue
             next_tick += PERIOD_S
             loop.tick(clock.now())
+            if probe is not None:
+                probe("tick", world, loop)
             if t_hold is not None and t_cap is None and loop.modes.mode == ArmMode.HOLD_WORLD:
                 t_cap, goal = t, world.true_plate_ned_m()  # its first HOLD_WORLD tick
             if t_hold is None and t >= settle_s:
