@@ -134,10 +134,11 @@ class ImuLagFit:
         a = np.asarray(rows)
         tau = a[:, 0]
         x = np.column_stack((np.ones_like(tau), tau, tau * tau))
-        # take the quadratic in τ out of r and ω, axis by axis (roll, pitch)
-        proj = x @ np.linalg.pinv(x)
-        rr = a[:, 1:3] - proj @ a[:, 1:3]
-        ww = a[:, 4:6] - proj @ a[:, 4:6]
+        # take the quadratic in τ out of r and ω of roll and pitch (3 × 3 normal equations:
+        # a window's work stays a few hundred µs, once per window)
+        y = a[:, (1, 2, 4, 5)]
+        res = y - x @ np.linalg.solve(x.T @ x, x.T @ y)
+        rr, ww = res[:, 0:2], res[:, 2:4]
         sxy = float((rr * ww).sum())
         sxx = float((ww * ww).sum())
         f = FORGET
@@ -158,9 +159,8 @@ class ImuLagFit:
         # lag term, whichever way the rate trends over the window)
         bw = np.zeros(3)
         for j in range(3):
-            xj = np.column_stack((np.ones_like(tau), tau, a[:, 4 + j]))
-            beta = np.linalg.lstsq(xj, a[:, 1 + j], rcond=None)[0]
-            bw[j] = beta[1]
+            xj = np.column_stack((x[:, 0], tau, a[:, 4 + j]))
+            bw[j] = np.linalg.solve(xj.T @ xj, xj.T @ a[:, 1 + j])[1]
         tc = tau - tau.mean()
         wgt = float(tc @ tc)
         self._bxy = f * self._bxy + wgt * bw
