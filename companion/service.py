@@ -54,6 +54,7 @@ from companion.mavlink.link_policy import log_link_policy
 from companion.mavlink.params import ParamStore, TomlParamFile, default_param_defs
 from companion.mavlink.params import param_apply as _param_apply
 from companion.mavlink.params import param_values as _param_values
+from estimators.pose_smoother import SMOOTH_HALF_WINDOW_S
 from kinematics import transforms as tf
 from kinematics.transforms import Vec3
 
@@ -187,6 +188,11 @@ def build_loop(cfg: Config, servos: ServoPort, *, estimator: Any = None, **kw: A
         stale_s=cfg.safety.pose_stale_s,
         imu_frame="imu" if cfg.imu.port else "frd",
         q_frd_from_imu=tf.multiply(cfg.mount.q_frd_from_base, cfg.imu.q_base_from_imu),
+        # the autopilot's pose (an EKF output, smooth, its noise correlated over 0.3 s) keeps
+        # the whole window for its vertical
+        smooth_vertical_half_window_s=cfg.pose.mocap_capture_vertical_half_window_s
+        if cfg.pose.source == "mocap"
+        else SMOOTH_HALF_WINDOW_S,
     )
     loop = ControlLoop(
         cfg,

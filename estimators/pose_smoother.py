@@ -74,14 +74,16 @@ def smoothed_pose_at(
     position: NDArray[np.float64],
     imu: NDArray[np.float64],
     half_window_s: float = SMOOTH_HALF_WINDOW_S,
+    vertical_half_window_s: float = VERTICAL_HALF_WINDOW_S,
 ) -> Smoothed | None:
     """(position NED m, q_ned_from_frd) at ``t_s`` from the samples within ``half_window_s``
     of it, one row each, time first (one clock, any order): ``attitude`` (N, 5) t, q_ned_from_frd
     (w, x, y, z); ``position`` (N, 4) t, p NED (m); ``imu`` (N, 7) t, specific force FRD
     (m/s²), rates FRD (rad/s). None if either pose stream has fewer than ``MIN_EACH_SIDE``
     finite samples on a side, or the IMU does not cover them without a gap over
-    ``MAX_IMU_GAP_S``. All at once: ``smoothing_steps`` is the same in a few slices."""
-    steps = smoothing_steps(t_s, attitude, position, imu, half_window_s)
+    ``MAX_IMU_GAP_S``. The vertical position is fitted over ``vertical_half_window_s`` (at
+    most ``half_window_s``). All at once: ``smoothing_steps`` is the same in a few slices."""
+    steps = smoothing_steps(t_s, attitude, position, imu, half_window_s, vertical_half_window_s)
     while True:
         try:
             next(steps)
@@ -96,6 +98,7 @@ def smoothing_steps(
     position: NDArray[np.float64],
     imu: NDArray[np.float64],
     half_window_s: float = SMOOTH_HALF_WINDOW_S,
+    vertical_half_window_s: float = VERTICAL_HALF_WINDOW_S,
 ) -> Generator[None, None, Smoothed | None]:
     """``smoothed_pose_at`` as a generator of five slices of the work (each well under a
     millisecond here), whose return value is the pose: a caller on a real-time loop takes one
@@ -130,7 +133,7 @@ def smoothing_steps(
             return None
         q0 = got[0]
     yield
-    p0 = _position(pos, rot, f_imu, q0, w_s)
+    p0 = _position(pos, rot, f_imu, q0, w_s, float(vertical_half_window_s))
     if p0 is None or not _finite(*p0, *q0):
         return None
     return p0, q0
@@ -230,6 +233,7 @@ def _position(
     f_imu: NDArray[np.float64],
     q0: Quat,
     w_s: float,
+    w_vertical_s: float,
 ) -> Vec3 | None:
     """p(0): the IMU's acceleration in NED (q(0) ⊗ D(τ) rotating the specific force, gravity
     added back) integrated twice (trapezoid), a quadratic through what is left of the samples."""
@@ -252,9 +256,9 @@ def _position(
     a_pos = fit_at_zero(tp[keep], rest[keep], 2, w_s)
     if a_pos is None:
         return None
-    # the vertical over a shorter span (VERTICAL_HALF_WINDOW_S), where there are enough
+    # the vertical over a shorter span (``vertical_half_window_s``), where there are enough
     # samples on each side of the instant
-    w_v = min(w_s, VERTICAL_HALF_WINDOW_S)
+    w_v = min(w_s, w_vertical_s)
     near = keep & (np.abs(tp) <= w_v + 1e-9)
     if w_v < w_s and min(np.count_nonzero(near & (tp < 0)), np.count_nonzero(near & (tp > 0))) >= (
         MIN_EACH_SIDE

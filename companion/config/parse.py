@@ -240,6 +240,7 @@ def _pose(c: Checker, data: dict[str, Any]) -> PoseConfig:
             "mocap_accel_sigma_m_s2",
             "mocap_attitude_smoothing_s",
             "mocap_imu_lag_fit",
+            "mocap_capture_vertical_half_window_s",
         },
     )
     return PoseConfig(
@@ -264,6 +265,14 @@ def _pose(c: Checker, data: dict[str, Any]) -> PoseConfig:
             t, "pose", "mocap_attitude_smoothing_s", d_p.mocap_attitude_smoothing_s, 0.0, 1.0
         ),
         mocap_imu_lag_fit=c.boolean(t, "pose", "mocap_imu_lag_fit", d_p.mocap_imu_lag_fit),
+        mocap_capture_vertical_half_window_s=c.number(
+            t,
+            "pose",
+            "mocap_capture_vertical_half_window_s",
+            d_p.mocap_capture_vertical_half_window_s,
+            0.1,
+            0.5,
+        ),  # fmt: skip
     )
 
 

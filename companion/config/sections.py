@@ -150,6 +150,11 @@ class PoseConfig:
     mocap_accel_sigma_m_s2: float = 0.15
     mocap_attitude_smoothing_s: float = 0.2
     mocap_imu_lag_fit: bool = True
+    # a hold point's smoothing (estimators.pose_smoother; the mocap source only): the
+    # vertical position fitted over ± this (the horizontal and the attitude over ±0.5 s);
+    # the former 0.5 s left the held point's vertical 0.10 mm RMS off over eight lockstep
+    # holds, 0.3 s 0.07 (docs/estimators.md, "Mocap")
+    mocap_capture_vertical_half_window_s: float = 0.3
 
 
 @dataclass(frozen=True, slots=True)

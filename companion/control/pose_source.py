@@ -30,7 +30,7 @@ from drivers.samples import (
     OdometrySample,
     PositionSample,
 )
-from estimators.pose_smoother import Smoothed, smoothing_steps
+from estimators.pose_smoother import VERTICAL_HALF_WINDOW_S, Smoothed, smoothing_steps
 from kinematics import transforms as tf
 from kinematics.transforms import Vec3
 
@@ -85,6 +85,7 @@ class PoseKeeper:
         stale_s: float,
         imu_frame: str = "frd",
         q_frd_from_imu: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
+        smooth_vertical_half_window_s: float = VERTICAL_HALF_WINDOW_S,
     ) -> None:
         self.source = source
         # an external IMU's own orientation is q_ned_from_sensor: ⊗ q_imu_from_frd gives the
@@ -93,6 +94,7 @@ class PoseKeeper:
         self.imu_frame = imu_frame  # which IMU stream is the pose source (one only)
         self.estimator = estimator
         self.stale_s = stale_s
+        self.smooth_vertical_half_window_s = smooth_vertical_half_window_s
         self.raw_q: tuple[float, float, float, float] | None = None
         self.raw_q_t = -math.inf
         self.raw_q_rx = -math.inf
@@ -206,8 +208,9 @@ class PoseKeeper:
         if self.source == "imu":
             return None
         return smoothing_steps(
-            t_s, self.attitude_rows.rows(), self.position_rows.rows(), self.imu_rows.rows()
-        )
+            t_s, self.attitude_rows.rows(), self.position_rows.rows(), self.imu_rows.rows(),
+            vertical_half_window_s=self.smooth_vertical_half_window_s,
+        )  # fmt: skip
 
     def raw_pose(self, now_s: float) -> tuple[BodyPose | None, bool]:
         """The latest pose as received (thesis): (pose, fresh)."""

@@ -180,6 +180,7 @@ def test_mocap_filter_settings():
     assert cfg.pose.mocap_imu_lag_fit is True
     assert cfg.pose.mocap_accel_sigma_m_s2 == 0.15
     assert cfg.pose.mocap_attitude_smoothing_s == 0.2
+    assert cfg.pose.mocap_capture_vertical_half_window_s == 0.3
     old = parse_config(
         {
             "pose": {
@@ -196,6 +197,7 @@ def test_mocap_filter_settings():
             "mocap_accel_sigma_m_s2": 0.0,
             "mocap_attitude_smoothing_s": 2.0,
             "mocap_imu_lag_fit": "yes",
+            "mocap_capture_vertical_half_window_s": 0.05,
         }
     }
     with pytest.raises(ConfigError) as ei:
@@ -207,5 +209,7 @@ def test_mocap_filter_settings():
         "pose.mocap_attitude_smoothing_s",
         "[0, 1]",
         "pose.mocap_imu_lag_fit",
+        "pose.mocap_capture_vertical_half_window_s",
+        "[0.1, 0.5]",
     ):
         assert needle in text, needle

@@ -388,3 +388,13 @@ def test_no_dead_params():
     live = set(_param_apply(svc))
     for d in default_param_defs():
         assert (d.name in live) != bool(d.read_only), d.name
+
+
+def test_the_capture_fits_the_mocap_vertical_over_its_own_span():
+    from estimators.pose_smoother import SMOOTH_HALF_WINDOW_S
+
+    mocap, _ = _svc(pose={"source": "mocap", "mocap_capture_vertical_half_window_s": 0.25})
+    assert mocap.pose.smooth_vertical_half_window_s == 0.25
+    # the autopilot's EKF output keeps the whole window, whatever the mocap's says
+    ap, _ = _svc(pose={"source": "autopilot", "mocap_capture_vertical_half_window_s": 0.25})
+    assert ap.pose.smooth_vertical_half_window_s == SMOOTH_HALF_WINDOW_S
