@@ -17,8 +17,10 @@ them would put the held point 0.1–0.15 mm off where the hold began.
 
 Half a second after the hold began, the point is smoothed once more
 (``smoothed_world_point``): from the pose source's samples and the IMU over 2 × 0.5 s
-(``estimators.pose_smoother``), the gyro and the accelerometer carrying the drone's motion
-so that 100 mocap samples average down rather than 20: over eight demo seeds the pose's part
+(``estimators.pose_smoother``; with the mocap source its vertical over 2 × 0.3 s,
+``[pose] mocap_capture_vertical_half_window_s``), the gyro and the accelerometer carrying
+the drone's motion so that 100 mocap samples average down rather than 20: over eight demo
+seeds the pose's part
 of the held point's error is 0.07/0.08/0.05 mm RMS (x/y/z) with it, 0.23/0.21/0.08 with the
 2 × 0.1 s fit alone (most of it the mocap attitude's noise times the 0.26 m lever arm).
 
