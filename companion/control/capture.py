@@ -20,9 +20,9 @@ Half a second after the hold began, the point is smoothed once more
 (``estimators.pose_smoother``; with the mocap source its vertical over 2 × 0.3 s,
 ``[pose] mocap_capture_vertical_half_window_s``), the gyro and the accelerometer carrying
 the drone's motion so that 100 mocap samples average down rather than 20: over eight demo
-seeds the pose's part
-of the held point's error is 0.07/0.08/0.05 mm RMS (x/y/z) with it, 0.23/0.21/0.08 with the
-2 × 0.1 s fit alone (most of it the mocap attitude's noise times the 0.26 m lever arm).
+seeds the pose's part of the held point's error is 0.07/0.08/0.05 mm RMS (x/y/z) with it,
+0.23/0.21/0.08 with the 2 × 0.1 s fit alone (most of it the mocap attitude's noise times the
+0.26 m lever arm).
 
 Which base-frame point: with the load feed-forward on, the servos are driven to stand at their
 reference angles, but a servo standing still stops wherever static friction and its
