@@ -20,6 +20,9 @@ with a perfect pose path — what the servos and the held base point (encoder, f
 
 ``--mocap-noise K_POS:K_ATT`` scales the simulated mocap's white noise (0.3 mm, 0.05°) for
 the run (the filter's settings unchanged): how the floor follows the mocap's noise.
+``--config JSON`` merges config tables into every run's (the former mocap filter:
+``{"pose": {"mocap_accel_sigma_m_s2": 0.5, "mocap_attitude_smoothing_s": 0.04,
+"mocap_imu_lag_fit": false, "mocap_capture_vertical_half_window_s": 0.5}}``).
 """
 
 from __future__ import annotations
@@ -204,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gains", default="both", choices=("factory", "tuned", "both"))
     p.add_argument("--oracle", action="store_true", help="also with the truth's pose path")
     p.add_argument("--mocap-noise", default="", help="K_POS:K_ATT, the mocap's noise scaled")
+    p.add_argument("--config", default="", help="JSON config tables merged into each run's")
     p.add_argument("--out", help="write the JSON here")
     a = p.parse_args(argv)
     noise = tuple(float(v) for v in a.mocap_noise.split(":")) if a.mocap_noise else None
@@ -216,9 +220,12 @@ def main(argv: list[str] | None = None) -> int:
     for seed in (int(s) for s in a.seeds.split(",")):
         gains = ("factory", "tuned") if a.gains == "both" else (a.gains,)
         for g in gains:
-            cfg = _tuned(seed) if g == "tuned" else None
+            cfg = _tuned(seed) if g == "tuned" else {}
+            for table, keys in (json.loads(a.config) if a.config else {}).items():
+                cfg[table] = {**cfg.get(table, {}), **keys}
             for name, (oe, oc) in variants.items():
-                r = hold_parts(seed, cfg, oracle_estimate=oe, oracle_capture=oc, mocap_noise=noise)
+                r = hold_parts(seed, cfg or None, oracle_estimate=oe, oracle_capture=oc,
+                               mocap_noise=noise)  # fmt: skip
                 out[f"{seed}/{g}/{name}"] = r
                 f = lambda x: "/".join(f"{1e3 * v:.3f}" for v in x)  # noqa: E731
                 print(f"seed {seed} {g} {name}: hold {f(r['rmse_m'])} mm; capture "
