@@ -44,11 +44,20 @@ __all__ = [
     "fit_at_zero",
     "Smoothed",
     "SMOOTH_HALF_WINDOW_S",
+    "VERTICAL_HALF_WINDOW_S",
     "MAX_IMU_GAP_S",
     "MIN_EACH_SIDE",
 ]
 
 SMOOTH_HALF_WINDOW_S = 0.5  # samples this far on each side of the instant
+# the vertical position's fit, this far: the IMU's vertical acceleration carries an error
+# that is not white (the simulated autopilot's: its 0.5 s velocity drift 2–3 × what its white
+# noise gives), so the double-integrated vertical wanders over ±0.5 s more than the
+# mocap's noise averages down. Over eight lockstep holds (docs/estimators.md, "Mocap") the
+# held point's vertical pose part was 0.10 mm RMS (0.17 worst) at ±0.5 s, 0.07 (0.11) at
+# ±0.3 s; the horizontal, attitude-limited, is best at ±0.4–0.5 s (0.04/0.07 at 0.5,
+# 0.07/0.08 at 0.3)
+VERTICAL_HALF_WINDOW_S = 0.3
 MAX_IMU_GAP_S = 0.05  # an IMU silent longer than this inside the window: no smoothing
 MIN_EACH_SIDE = 5  # pose samples needed on each side of the instant (attitude and position)
 MAX_IMU_LAG_S = 0.05  # the IMU stamps' lag behind the pose's that is fitted, at most
@@ -65,14 +74,16 @@ def smoothed_pose_at(
     position: NDArray[np.float64],
     imu: NDArray[np.float64],
     half_window_s: float = SMOOTH_HALF_WINDOW_S,
+    vertical_half_window_s: float = VERTICAL_HALF_WINDOW_S,
 ) -> Smoothed | None:
     """(position NED m, q_ned_from_frd) at ``t_s`` from the samples within ``half_window_s``
     of it, one row each, time first (one clock, any order): ``attitude`` (N, 5) t, q_ned_from_frd
     (w, x, y, z); ``position`` (N, 4) t, p NED (m); ``imu`` (N, 7) t, specific force FRD
     (m/s²), rates FRD (rad/s). None if either pose stream has fewer than ``MIN_EACH_SIDE``
     finite samples on a side, or the IMU does not cover them without a gap over
-    ``MAX_IMU_GAP_S``. All at once: ``smoothing_steps`` is the same in a few slices."""
-    steps = smoothing_steps(t_s, attitude, position, imu, half_window_s)
+    ``MAX_IMU_GAP_S``. The vertical position is fitted over ``vertical_half_window_s`` (at
+    most ``half_window_s``). All at once: ``smoothing_steps`` is the same in a few slices."""
+    steps = smoothing_steps(t_s, attitude, position, imu, half_window_s, vertical_half_window_s)
     while True:
         try:
             next(steps)
@@ -87,6 +98,7 @@ def smoothing_steps(
     position: NDArray[np.float64],
     imu: NDArray[np.float64],
     half_window_s: float = SMOOTH_HALF_WINDOW_S,
+    vertical_half_window_s: float = VERTICAL_HALF_WINDOW_S,
 ) -> Generator[None, None, Smoothed | None]:
     """``smoothed_pose_at`` as a generator of five slices of the work (each well under a
     millisecond here), whose return value is the pose: a caller on a real-time loop takes one
@@ -121,7 +133,7 @@ def smoothing_steps(
             return None
         q0 = got[0]
     yield
-    p0 = _position(pos, rot, f_imu, q0, w_s)
+    p0 = _position(pos, rot, f_imu, q0, w_s, float(vertical_half_window_s))
     if p0 is None or not _finite(*p0, *q0):
         return None
     return p0, q0
@@ -221,6 +233,7 @@ def _position(
     f_imu: NDArray[np.float64],
     q0: Quat,
     w_s: float,
+    w_vertical_s: float,
 ) -> Vec3 | None:
     """p(0): the IMU's acceleration in NED (q(0) ⊗ D(τ) rotating the specific force, gravity
     added back) integrated twice (trapezoid), a quadratic through what is left of the samples."""
@@ -243,6 +256,16 @@ def _position(
     a_pos = fit_at_zero(tp[keep], rest[keep], 2, w_s)
     if a_pos is None:
         return None
+    # the vertical over a shorter span (``vertical_half_window_s``), where there are enough
+    # samples on each side of the instant
+    w_v = min(w_s, w_vertical_s)
+    near = keep & (np.abs(tp) <= w_v + 1e-9)
+    if w_v < w_s and min(np.count_nonzero(near & (tp < 0)), np.count_nonzero(near & (tp > 0))) >= (
+        MIN_EACH_SIDE
+    ):
+        a_v = fit_at_zero(tp[near], rest[near], 2, w_v)
+        if a_v is not None:
+            a_pos = (a_pos[0], a_pos[1], a_v[2])
     return (a_pos[0] + s_0[0], a_pos[1] + s_0[1], a_pos[2] + s_0[2])
 
 
