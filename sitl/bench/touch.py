@@ -320,6 +320,8 @@ def lockstep_seeds(
                 {"seed": s, **press_lockstep(s, way=way, fault=kind, kt_nm_a=kts[s], **kw)}
                 for kind in FAULTS for s in fseeds
             ]  # fmt: skip
+            if way == "ours":  # every approach: the press's and each fault run's
+                sec["detect_latency_ms"] += [f.get("detect_latency_ms") for f in sec["faults"]]
         out[way] = sec
     for key in ("force_rmse_n", "slip_rmse_m"):
         a, b = out["ours"][key], out["thesis"][key]

@@ -339,9 +339,13 @@ def _score_fault(
     ``FAULT_SCORED_S`` from it, and ``retracted``: untouched for the last half second of
     that and the arm not limp (a mode with a target: not DISABLED); ``out_of_reach_after_ms``:
     when the arm's goal first left its workspace (the push's effect), and the force below
-    0.5 N after that instant."""
+    0.5 N after that instant. ``detect_latency_ms``: the approach's contact after the truth's
+    first touch, as in ``_score``."""
+    t0 = next((r[0] for r in rows if r[3]), None)  # the approach's, as in _score
+    det = next((r[0] for r in rows if r[4] == TouchPhase.PRESS), None)
+    lat = None if t0 is None or det is None else 1e3 * (det - t0)
     if t_fault is None:
-        return {"kind": kind, "injected": False}
+        return {"kind": kind, "injected": False, "detect_latency_ms": lat}
     after = [r for r in rows if t_fault <= r[0] <= t_fault + FAULT_SCORED_S]
     below = next((r[0] for r in after if r[1] < 0.5), None)
     tail = [r for r in after if r[0] >= t_fault + FAULT_SCORED_S - 0.5]
@@ -357,6 +361,7 @@ def _score_fault(
     return {
         **reach,
         "kind": kind,
+        "detect_latency_ms": lat,
         "force_below_0p5_n_after_ms": None if below is None else 1000.0 * (below - t_fault),
         "peak_n": max(r[1] for r in after),
         "retracted": not any(r[3] for r in tail) and mode != "DISABLED",
