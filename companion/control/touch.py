@@ -7,8 +7,9 @@ The session moves that world goal each tick (the hold-world compensation stays o
 1. TARE (``tare_s``): the force estimate's offset while nothing touches, averaged;
 2. APPROACH: the goal advances along the direction at ``approach_speed_m_s``; contact is
    the push below less what the joints' inertia asks (the rotors' J·θ̈ and the links', θ̈
-   from successive velocity reads), low-passed at ``contact_filter_hz``, its excess over
-   ``contact_force_n`` summed over time (a CUSUM) reaching ``contact_impulse_n_s``; none
+   from successive velocity reads), low-passed at ``contact_filter_hz``, its excess over a
+   ``contact_baseline_hz`` baseline and ``contact_force_n`` summed over time (a CUSUM)
+   reaching ``contact_impulse_n_s``; none
    within ``max_approach_m``: stop, report, retract;
 3. PRESS: an admittance law on top of the servos' position mode, the goal's depth along the
    direction s ← s + k·(F_set − F)·dt (rate-limited), for ``seconds``;
@@ -63,7 +64,7 @@ __all__ = [
 # XM430-W210 at 12 V: 3.0 N·m stall at 2.3 A; the torque per ampere of that point (N·m/A)
 DATASHEET_STALL_CURRENT_A = 2.3
 DATASHEET_KT_NM_A = 3.0 / DATASHEET_STALL_CURRENT_A
-CONTACT_FORCE_N = 0.25  # contact_force_n on a pose less exact than mocap's
+CONTACT_FORCE_N = 0.3  # contact_force_n on a pose less exact than mocap's
 
 
 class TouchPhase(IntEnum):
@@ -85,14 +86,23 @@ class TouchSettings:
     max_penetration_m: float = 0.02
     # contact: the push with the joints' inertia taken out (the rotors', rotor_inertia_kg_m2,
     # and the links'; θ̈ from successive velocity reads), low-passed at contact_filter_hz, its
-    # excess over contact_force_n summed over time reaching contact_impulse_n_s (a CUSUM).
-    # The current alone shows a first touch late — the wall's push first decelerates the
-    # rotors (5.6e-3 kg·m² at each hip, a link ~1e-4) — and reads the rotors' accelerations in
-    # the wind as a push. Untouched, the sum reached at most 0.31 mN·s over 18 seeds (lockstep,
-    # moderate wind, mocap); CONTACT_FORCE_N for every pose source but mocap
-    contact_force_n: float = 0.2
+    # excess over a contact_baseline_hz baseline and contact_force_n summed over time reaching
+    # contact_impulse_n_s (a CUSUM). The current alone shows a first touch late — the wall's
+    # push first decelerates the rotors (5.6e-3 kg·m² at each hip, a link ~1e-4) — and reads
+    # the rotors' accelerations in the wind as a push. On drawn servos (inertia ±30 %,
+    # friction 0.01–0.045 N·m, stiction, viscous: sitl.servos.model.draw_motor_params) the
+    # untouched sum reached 0.65 mN·s over 20 seeds (lockstep, moderate wind, mocap), contact
+    # seen 4–60 ms after the first touch (17 of 20 within 20 ms). Without the baseline, at any
+    # threshold that saw every first touch within 20 ms, two to seven seeds read contact early
+    contact_force_n: float = 0.25
     contact_filter_hz: float = 35.0
-    contact_impulse_n_s: float = 0.8e-3
+    contact_baseline_hz: float = 3.0
+    contact_impulse_n_s: float = 1.2e-3
+    # and contact when that push (before the baseline) stands above contact_level_n for
+    # contact_level_s: a compliant surface's force rises slower than the baseline follows
+    # (≤ 0.25 N/(2π·3 Hz)… below ~5 N/s); untouched it reached 0.49 N (the same 20 seeds)
+    contact_level_n: float = 0.7
+    contact_level_s: float = 0.02
     # the servos' reflected rotor inertia at the hip (kg·m², ``servos.rotor_inertia_kg_m2``)
     rotor_inertia_kg_m2: Vec3 = (5.6e-3, 5.6e-3, 5.6e-3)
     drift_limit_m: float = 0.15
@@ -189,6 +199,8 @@ class TouchSession:
         self._bias_acc: list[float] = [0.0, 0.0, 0.0]  # f_acc's mean over the tare
         self._impulse_n_s = 0.0  # the contact CUSUM: Σ (F_detect − contact_force_n)·dt ≥ 0
         self._detect_lp: float | None = None  # the detection's low-passed pushing force (N)
+        self._detect_base: float | None = None  # its slow baseline (N)
+        self._level_since: float | None = None  # since when it stands above contact_level_n
         self.detect_force_n = 0.0
         # the last new servo read (θ, θ̇, current), its tick's time and its _accel_force_base
         self._w_prev: tuple[tuple[Vec3, Vec3, Vec3 | None], float, Vec3] | None = None
@@ -238,6 +250,8 @@ class TouchSession:
         self._bias_acc = [0.0, 0.0, 0.0]
         self._impulse_n_s = 0.0
         self._detect_lp = None
+        self._detect_base = None
+        self._level_since = None
         self.detect_force_n = 0.0
         self._w_prev = None
         self._below_since = None
@@ -342,8 +356,22 @@ class TouchSession:
             y0 = self._detect_lp
             y = self._detect_lp = y if y0 is None else y0 + b * (y - y0)
             self.detect_force_n = y
-            self._impulse_n_s = max(0.0, self._impulse_n_s + (y - s.contact_force_n) * dt)
-            if self._impulse_n_s >= s.contact_impulse_n_s:
+            # its excess over a slow baseline (contact_baseline_hz): the friction the config
+            # does not know (a servo's own, its stiction, the viscous part) reads as a push
+            # that drifts with the joints' motion, not one that rises within milliseconds
+            base = y if self._detect_base is None else self._detect_base
+            self._impulse_n_s = max(0.0, self._impulse_n_s + (y - base - s.contact_force_n) * dt)
+            c = 1.0 - math.exp(-2.0 * math.pi * s.contact_baseline_hz * dt) if dt > 0 else 0.0
+            self._detect_base = base + c * (y - base)
+            # a push rising slower than the baseline follows (a compliant surface): its level
+            if y < s.contact_level_n:
+                self._level_since = None
+            elif self._level_since is None:
+                self._level_since = inp.now_s
+            level = self._level_since is not None and (
+                inp.now_s - self._level_since >= s.contact_level_s
+            )
+            if self._impulse_n_s >= s.contact_impulse_n_s or level:
                 self.phase = TouchPhase.PRESS
                 # the goal leads the plate by the servos' lag: press on from where it is
                 self._s = min(self._s, self._plate_depth_m(inp) or self._s)

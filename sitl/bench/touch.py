@@ -338,10 +338,11 @@ def _calibrate(seeds: list[int], kts: dict[int, Any]) -> dict[str, Any]:
     """Each seed's servos calibrated (``sitl.bench.force_cal``); ``kts`` filled with what
     was accepted (None where refused: the datasheet's); the fit beside the drawn truth."""
     from sitl.bench.force_cal import calibrate_lockstep
+    from sitl.servos.model import draw_motor_params
 
     out: dict[str, Any] = {"mass_kg": CAL_MASS_KG, "seeds": {}}
     for s in seeds:
-        rep, truth = calibrate_lockstep(s, mass_kg=CAL_MASS_KG)
+        rep, truth = calibrate_lockstep(s, mass_kg=CAL_MASS_KG, motors=draw_motor_params(s, 3))
         if rep["accepted"]:
             kts[s] = rep["torque_constant_nm_a"]
         out["seeds"][str(s)] = {

@@ -4,7 +4,8 @@ real time): what ``delta-companion bench touch --lockstep`` measures.
 One process steps the world (vehicle in wind, the flight controller holding position and
 sending its streams and the mocap pose over a real UDP socket, its epoch stamps on a wall
 clock that follows the simulated one as ``hold_lockstep``'s do, the servo chain with each
-servo's drawn torque law and Present Current noise, a wall drawn per seed
+servo's motor, inertia and friction drawn (``sitl.servos.model.draw_motor_params``) and its
+torque law and Present Current noise, a wall drawn per seed
 (``sitl.bench.touch.draw_wall``: stiffness, damping, friction) and placed ``wall_m`` north of
 the plate where the hold is taken) and, every other physics step (250 Hz), the companion's
 :class:`~companion.control.loop.ControlLoop` as ``companion.service.build_loop`` builds it
@@ -135,6 +136,7 @@ def press_lockstep(
     from sitl.harness import companion_config
     from sitl.servos import SimulatedServoChain
     from sitl.servos.current import CurrentSense
+    from sitl.servos.model import draw_motor_params
     from sitl.vehicle import WIND_PRESETS, SimConfig, VehicleSim
     from sitl.world import World
 
@@ -161,7 +163,9 @@ def press_lockstep(
     wall = parse_surface(draw_wall(seed, wall_m))
     world = World(sim, fc, surfaces=(wall,))
     world.t0_s = T0_S
-    chain = SimulatedServoChain((1, 2, 3), load_torque_fn=world.servo_load_torques_nm)
+    chain = SimulatedServoChain(  # each servo's motor and friction drawn from the seed
+        (1, 2, 3), load_torque_fn=world.servo_load_torques_nm, motors=draw_motor_params(seed, 3)
+    )
     for sid, s in chain.servos.items():
         m = s.motor
         s.current_sense = CurrentSense.draw(

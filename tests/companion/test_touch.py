@@ -235,6 +235,34 @@ def test_contact_is_a_push_held_not_a_one_tick_spike() -> None:
     assert rig.touch.phase == TouchPhase.PRESS
 
 
+def _ramp(rig: Rig, rate_n_s: float, seconds: float, dt: float = 0.005) -> float | None:
+    """The push along north rising at ``rate_n_s`` from 0 for ``seconds``; when contact came
+    (s from the ramp's start) or None."""
+    for k in range(1, round(seconds / dt) + 1):
+        rig.force_ned = (-rate_n_s * k * dt, 0.0, 0.0)
+        rig.run(dt, dt)
+        if rig.touch.phase == TouchPhase.PRESS:
+            return k * dt
+    return None
+
+
+def test_a_push_drifting_up_slowly_below_the_level_is_no_contact() -> None:
+    """What unknown friction reads as while the joints move: 0 → 0.5 N over 1 s (the
+    drawn servos' untouched excursions reached 0.49 N). Above contact_force_n for most of a
+    second, but no faster than the baseline follows and below contact_level_n: no contact."""
+    rig = _approaching()
+    assert _ramp(rig, 0.5, 1.0) is None
+    assert rig.touch.detect_force_n > 0.45
+
+
+def test_a_compliant_surface_rising_slowly_is_contact_by_its_level() -> None:
+    """A soft surface: the push rises at 2 N/s, slower than the baseline lets the sum see;
+    contact once it stands above contact_level_n (0.7 N) for contact_level_s (20 ms)."""
+    rig = _approaching()
+    t = _ramp(rig, 2.0, 1.0)
+    assert t is not None and 0.35 + 0.02 <= t <= 0.35 + 0.02 + 0.05
+
+
 def test_approach_contact_press_then_back_to_the_start_point() -> None:
     rig = Rig()
     _start(rig, force=2.0, seconds=0.5)
