@@ -109,8 +109,8 @@ class TouchSettings:
     # pressing, the drone moving away from the surface faster than this (its estimated
     # velocity along −direction): let go at once. The arm reaches out after the wall at the
     # drone's speed until the goal leaves its workspace: pushed away by 8 N, 280–330 ms after
-    # the push began; this sees it 80–90 ms after. Presses in moderate wind moved away at
-    # ≤ 0.06 m/s (seeds 1–9)
+    # the push began; this sees it 82–94 ms after. Presses in moderate wind moved away at
+    # ≤ 0.067 m/s (seeds 1–20)
     max_away_speed_m_s: float = 0.12
     tare_s: float = 0.3
     admittance_m_n_s: float = 0.008
