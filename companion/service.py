@@ -208,7 +208,6 @@ def build_loop(cfg: Config, servos: ServoPort, *, estimator: Any = None, **kw: A
             TouchSettings(
                 kt_nm_a=_kt(cfg),
                 friction_nm=(cfg.servos.friction_nm,) * 3,
-                rotor_inertia_kg_m2=(cfg.servos.rotor_inertia_kg_m2,) * 3,
                 **({} if cfg.pose.source == "mocap" else {"contact_force_n": CONTACT_FORCE_N}),
             ),
         ),  # fmt: skip

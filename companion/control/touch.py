@@ -6,11 +6,8 @@ The session moves that world goal each tick (the hold-world compensation stays o
 
 1. TARE (``tare_s``): the force estimate's offset while nothing touches, averaged;
 2. APPROACH: the goal advances along the direction at ``approach_speed_m_s``; contact is
-   the push below less what the joints' inertia asks (the rotors' J·θ̈ and the links', θ̈
-   from successive velocity reads), low-passed at ``contact_filter_hz``, its excess over a
-   ``contact_baseline_hz`` baseline and ``contact_force_n`` summed over time (a CUSUM)
-   reaching ``contact_impulse_n_s``; none
-   within ``max_approach_m``: stop, report, retract;
+   the estimated pressing force above ``contact_force_n``; none within ``max_approach_m``:
+   stop, report, retract;
 3. PRESS: an admittance law on top of the servos' position mode, the goal's depth along the
    direction s ← s + k·(F_set − F)·dt (rate-limited), for ``seconds``;
 4. RETRACT: the goal back to the point held before the touch (the mode machine's blend).
@@ -64,7 +61,7 @@ __all__ = [
 # XM430-W210 at 12 V: 3.0 N·m stall at 2.3 A; the torque per ampere of that point (N·m/A)
 DATASHEET_STALL_CURRENT_A = 2.3
 DATASHEET_KT_NM_A = 3.0 / DATASHEET_STALL_CURRENT_A
-CONTACT_FORCE_N = 0.3  # contact_force_n on a pose less exact than mocap's
+CONTACT_FORCE_N = 0.6  # contact: the estimate above this on a pose less exact than mocap's
 
 
 class TouchPhase(IntEnum):
@@ -79,32 +76,16 @@ class TouchSettings:
     """Limits and gains of a touch (SI units; forces at the plate, N)."""
 
     max_force_n: float = 5.0
-    # 3 cm/s: the first touch bounces (0.2–1.2 N for 10–30 ms); contact is seen 4–16 ms after
-    # it (lockstep bench, mocap, moderate wind, 18 seeds)
+    # 3 cm/s: the first touch bounces, the estimate passes contact_force_n 10–50 ms after
+    # it; the goal's lead at contact adds ~0.5 N to the first peak
     approach_speed_m_s: float = 0.03
     max_approach_m: float = 0.08
     max_penetration_m: float = 0.02
-    # contact: the push with the joints' inertia taken out (the rotors', rotor_inertia_kg_m2,
-    # and the links'; θ̈ from successive velocity reads), low-passed at contact_filter_hz, its
-    # excess over a contact_baseline_hz baseline and contact_force_n summed over time reaching
-    # contact_impulse_n_s (a CUSUM). The current alone shows a first touch late — the wall's
-    # push first decelerates the rotors (5.6e-3 kg·m² at each hip, a link ~1e-4) — and reads
-    # the rotors' accelerations in the wind as a push. On drawn servos (inertia ±30 %,
-    # friction 0.01–0.045 N·m, stiction, viscous: sitl.servos.model.draw_motor_params) the
-    # untouched sum reached 0.65 mN·s over 20 seeds (lockstep, moderate wind, mocap), contact
-    # seen 4–60 ms after the first touch (17 of 20 within 20 ms). Without the baseline, at any
-    # threshold that saw every first touch within 20 ms, two to seven seeds read contact early
-    contact_force_n: float = 0.25
-    contact_filter_hz: float = 35.0
-    contact_baseline_hz: float = 3.0
-    contact_impulse_n_s: float = 1.2e-3
-    # and contact when that push (before the baseline) stands above contact_level_n for
-    # contact_level_s: a compliant surface's force rises slower than the baseline follows
-    # (≤ 0.25 N/(2π·3 Hz)… below ~5 N/s); untouched it reached 0.49 N (the same 20 seeds)
-    contact_level_n: float = 0.7
-    contact_level_s: float = 0.02
-    # the servos' reflected rotor inertia at the hip (kg·m², ``servos.rotor_inertia_kg_m2``)
-    rotor_inertia_kg_m2: Vec3 = (5.6e-3, 5.6e-3, 5.6e-3)
+    # above the estimate's largest excursion untouched in moderate wind with a margin: with
+    # the mocap pose 0.19–0.37 N over the lockstep bench's five seeds (friction taken out);
+    # the autopilot's estimate moves the model's gravity and accelerations more (0.45 N once
+    # read 0.52 N 2 cm before the wall): CONTACT_FORCE_N for every pose source but mocap
+    contact_force_n: float = 0.45
     drift_limit_m: float = 0.15
     # pressing, the drone moving away from the surface faster than this (its estimated
     # velocity along −direction): let go at once. The arm reaches out after the wall at the
@@ -121,6 +102,7 @@ class TouchSettings:
     # pose stale: the drone, pushed back while pressing, lurches toward the surface when let go
     retract_body_m: float = 0.08
     force_filter_hz: float = 12.0
+    contact_dwell_s: float = 0.01  # the force above contact_force_n this long: contact
     # pressing, the force below contact_lost_n this long: contact lost (the drone blown away);
     # not in the press's first contact_settle_s (a first touch bounces: the hold's error on
     # the autopilot's estimate is millimetres, a wall of ~3000 N/m turns that into newtons)
@@ -196,14 +178,7 @@ class TouchSession:
         self._n_tare = 0
         self._f_lp: Vec3 | None = None
         self._d_base: Vec3 = (0.0, 0.0, -1.0)
-        self._bias_acc: list[float] = [0.0, 0.0, 0.0]  # f_acc's mean over the tare
-        self._impulse_n_s = 0.0  # the contact CUSUM: Σ (F_detect − contact_force_n)·dt ≥ 0
-        self._detect_lp: float | None = None  # the detection's low-passed pushing force (N)
-        self._detect_base: float | None = None  # its slow baseline (N)
-        self._level_since: float | None = None  # since when it stands above contact_level_n
-        self.detect_force_n = 0.0
-        # the last new servo read (θ, θ̇, current), its tick's time and its _accel_force_base
-        self._w_prev: tuple[tuple[Vec3, Vec3, Vec3 | None], float, Vec3] | None = None
+        self._above_since: float | None = None
         self._below_since: float | None = None
         self._reach_lost_since: float | None = None
         self.last_result = ""
@@ -247,13 +222,7 @@ class TouchSession:
         self._f_lp = None
         self._t0 = now_s
         self._t_last = None
-        self._bias_acc = [0.0, 0.0, 0.0]
-        self._impulse_n_s = 0.0
-        self._detect_lp = None
-        self._detect_base = None
-        self._level_since = None
-        self.detect_force_n = 0.0
-        self._w_prev = None
+        self._above_since = None
         self._below_since = None
         self._reach_lost_since = None
         self.phase = TouchPhase.TARE
@@ -301,12 +270,10 @@ class TouchSession:
         if f_base is None:
             self._release("touch let go: no servo current reading", ev)
             return ev
-        f_acc = self._accel_force_base(inp)
         if self.phase == TouchPhase.TARE:
             n = self._n_tare = self._n_tare + 1
             for i in range(3):
                 self._bias[i] += (f_base[i] - self._bias[i]) / n
-                self._bias_acc[i] += (f_acc[i] - self._bias_acc[i]) / n
             if inp.now_s - self._t0 >= s.tare_s:
                 self.phase = TouchPhase.APPROACH
                 ev.append(f"touch: approaching (tare {self._norm(self._bias):.2f} N)")
@@ -349,29 +316,11 @@ class TouchSession:
             self._release("touch let go: the goal is out of the arm's reach", ev)
             return ev
         if self.phase == TouchPhase.APPROACH:
-            ba = self._bias_acc  # the detection's tare: the push without the inertia's
-            fa = tf.rotate(q_ned_from_base, (f_acc[0] - ba[0], f_acc[1] - ba[1], f_acc[2] - ba[2]))
-            y = -((fw[0] - fa[0]) * d[0] + (fw[1] - fa[1]) * d[1] + (fw[2] - fa[2]) * d[2])
-            b = 1.0 - math.exp(-2.0 * math.pi * s.contact_filter_hz * dt) if dt > 0 else 1.0
-            y0 = self._detect_lp
-            y = self._detect_lp = y if y0 is None else y0 + b * (y - y0)
-            self.detect_force_n = y
-            # its excess over a slow baseline (contact_baseline_hz): the friction the config
-            # does not know (a servo's own, its stiction, the viscous part) reads as a push
-            # that drifts with the joints' motion, not one that rises within milliseconds
-            base = y if self._detect_base is None else self._detect_base
-            self._impulse_n_s = max(0.0, self._impulse_n_s + (y - base - s.contact_force_n) * dt)
-            c = 1.0 - math.exp(-2.0 * math.pi * s.contact_baseline_hz * dt) if dt > 0 else 0.0
-            self._detect_base = base + c * (y - base)
-            # a push rising slower than the baseline follows (a compliant surface): its level
-            if y < s.contact_level_n:
-                self._level_since = None
-            elif self._level_since is None:
-                self._level_since = inp.now_s
-            level = self._level_since is not None and (
-                inp.now_s - self._level_since >= s.contact_level_s
-            )
-            if self._impulse_n_s >= s.contact_impulse_n_s or level:
+            if f < s.contact_force_n:
+                self._above_since = None
+            elif self._above_since is None:
+                self._above_since = inp.now_s
+            if self._above_since is not None and inp.now_s - self._above_since >= s.contact_dwell_s:
                 self.phase = TouchPhase.PRESS
                 # the goal leads the plate by the servos' lag: press on from where it is
                 self._s = min(self._s, self._plate_depth_m(inp) or self._s)
@@ -425,36 +374,6 @@ class TouchSession:
         p = world_from_base(inp.fk_base_m, inp.pose, inp.base_position_frd_m, inp.q_frd_from_base)
         g, d = self._start_goal, self._dir
         return (p[0] - g[0]) * d[0] + (p[1] - g[1]) * d[1] + (p[2] - g[2]) * d[2]
-
-    def _accel_force_base(self, inp: TouchInputs) -> Vec3:
-        """The push on the plate (N, base frame) that the joints' accelerations alone read as
-        (the rotors' J·θ̈ and the links' inertia: what the current holds to accelerate them),
-        θ̈ from this read's joint rates and the last different read's; zero without two; the
-        same read again (none new this tick): the same as for it."""
-        w, th, p = inp.omega_rad_s, inp.theta_rad, inp.fk_base_m
-        if w is None or th is None or p is None or not all(math.isfinite(x) for x in w):
-            return (0.0, 0.0, 0.0)
-        read, prev = (th, w, inp.current_a), self._w_prev
-        if prev is not None and prev[0] == read:
-            return prev[2]
-        h = 0.0 if prev is None else inp.now_s - prev[1]
-        f: Vec3 = (0.0, 0.0, 0.0)
-        if prev is not None and h > 0.0:
-            w0, j = prev[0][1], self.settings.rotor_inertia_kg_m2
-            wd = ((w[0] - w0[0]) / h, (w[1] - w0[1]) / h, (w[2] - w0[2]) / h)
-            try:
-                links = kd.joint_torques_at_pose(
-                    self.geometry, self.masses, p, th, (0.0, 0.0, 0.0), wd, (0.0, 0.0, 0.0)
-                )
-                fj = plate_force_from_joint_torques(
-                    self.geometry, p, th, [j[i] * wd[i] + float(links[i]) for i in range(3)]
-                )
-                if all(math.isfinite(c) for c in fj):
-                    f = fj
-            except (ValueError, ArithmeticError):
-                pass
-        self._w_prev = (read, inp.now_s, f)
-        return f
 
     def _raw_force_base(self, inp: TouchInputs) -> Vec3 | None:
         """The push on the plate (N, base frame) the currents hold beyond the arm's own

@@ -3,7 +3,6 @@ phases, its refusals and every way it lets go."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import pytest
@@ -23,8 +22,6 @@ Q_FB = (0.0, 1.0, 0.0, 0.0)  # base z up, FRD z down
 MOUNT = (0.0, 0.0, 0.12)
 G_BASE = tf.rotate(tf.conjugate(Q_FB), (0.0, 0.0, 9.80665))
 KT = 1.3
-J_ROTOR = TouchSettings().rotor_inertia_kg_m2[0]
-MASSES = dataclasses.replace(kd.THESIS_MASSES, motor_inertia_kg_m2=J_ROTOR)  # the rig's arm
 
 
 class Rig:
@@ -46,8 +43,6 @@ class Rig:
         self.velocity: tuple[float, float, float] | None = None  # the pose's, NED (m/s)
         self.omega = (0.0, 0.0, 0.0)  # joint rates (rad/s), the friction's sign
         self.friction_nm = 0.0  # the gearboxes' Coulomb friction the currents hold
-        self._reads = 0  # a µA of dither per read: no two reads alike, as a servo's are
-        self._last_read: tuple[float, tuple[float, float, float]] | None = None
         goal = world_from_base(self.p_base, self.pose, MOUNT, Q_FB)
         self.modes.set_goal_world(goal)
         assert self.modes.request_mode(ArmMode.HOLD_WORLD).ok
@@ -57,19 +52,12 @@ class Rig:
     def inputs(self) -> TouchInputs:
         th = ik(G, self.p_base)
         w = self.omega
-        # the joints' acceleration since the last read: the currents hold it too (the rotors'
-        # J·θ̈ and the links'), as a servo's would
-        last = self._last_read
-        wd = (0.0,) * 3 if last is None or self.t <= last[0] else tuple(
-            (w[i] - last[1][i]) / (self.t - last[0]) for i in range(3))  # fmt: skip
-        self._last_read = (self.t, w)
-        model = kd.joint_torques_at_pose(G, MASSES, self.p_base, th, w, wd, G_BASE)
+        model = kd.joint_torques_at_pose(G, kd.THESIS_MASSES, self.p_base, th, w, (0,) * 3,
+                                         G_BASE)  # fmt: skip
         f_base = tf.rotate(tf.conjugate(Q_FB), self.force_ned)  # level drone: NED = FRD
         ext = joint_torques_of_plate_force(G, self.p_base, th, f_base)
         fr = [math.copysign(self.friction_nm, x) if x else 0.0 for x in w]
-        self._reads += 1
-        dither = 1e-6 * (self._reads % 2)
-        cur = tuple((float(model[i]) + ext[i] + fr[i]) / KT + dither for i in range(3))
+        cur = tuple((float(model[i]) + ext[i] + fr[i]) / KT for i in range(3))
         return TouchInputs(self.t, self.pose, self.fresh, self.link_ok, th, w, cur,
                            self.p_base, G_BASE, Q_FB, MOUNT, self.pose_age_s,
                            self.out_of_reach)  # type: ignore[arg-type]  # fmt: skip
@@ -127,12 +115,12 @@ def test_reads_the_pushing_force_through_the_jacobian() -> None:
     _start(rig)
     rig.run(0.35)  # tare with nothing touching
     assert rig.touch.phase == TouchPhase.APPROACH
-    rig.force_ned = (-0.15, 0.1, 0.0)  # below contact_force_n, however long: approaching
+    rig.force_ned = (-0.4, 0.1, 0.0)  # below the contact threshold: still approaching
     rig.run(0.3)
     assert rig.touch.phase == TouchPhase.APPROACH
-    assert rig.touch.press_force_n == pytest.approx(0.15, abs=1e-3)
+    assert rig.touch.press_force_n == pytest.approx(0.4, abs=1e-3)
     f = rig.touch.force_world_n
-    assert f == pytest.approx((-0.15, 0.1, 0.0), abs=1e-3)
+    assert f == pytest.approx((-0.4, 0.1, 0.0), abs=1e-3)
 
 
 @pytest.mark.parametrize("compensated", [True, False])
@@ -152,115 +140,6 @@ def test_the_gearboxes_friction_while_the_joints_move_is_not_read_as_a_push(
         assert f < 0.01
     else:  # what the friction reads as: a tenth of a newton and more at the plate
         assert f > 0.1
-
-
-def _joint_torques_of_push(rig: Rig, push_ned: tuple[float, float, float]) -> list[float]:
-    """The joint torques (N·m) that hold a push on the plate (NED, the level rig's)."""
-    th = ik(G, rig.p_base)
-    return list(
-        joint_torques_of_plate_force(G, rig.p_base, th, tf.rotate(tf.conjugate(Q_FB), push_ned))
-    )
-
-
-def _approaching(settings: TouchSettings | None = None) -> Rig:
-    """A rig approaching north, its joints turning (0.5 rad/s each), 0.1 s past the tare."""
-    rig = Rig(settings)
-    _start(rig, seconds=30.0)
-    rig.run(0.35)
-    rig.omega = (0.5, 0.5, 0.5)
-    rig.run(0.1)
-    assert rig.touch.phase == TouchPhase.APPROACH
-    return rig
-
-
-@pytest.mark.parametrize("rotors", [True, False])
-def test_a_first_touch_the_rotors_take_as_deceleration_is_contact_within_20_ms(
-    rotors: bool,
-) -> None:
-    """The first touch: the wall's 0.6 N push decelerates the servos' rotors (J·θ̈ = −τ_push)
-    before their position loops' error builds any current — the current reads nothing new.
-    Contact from the rotors' deceleration within 20 ms; with no rotor inertia in the model,
-    not seen at all (the current's own estimate)."""
-    j = J_ROTOR if rotors else 0.0
-    rig = _approaching(TouchSettings(kt_nm_a=(KT,) * 3, rotor_inertia_kg_m2=(j, j, j)))
-    rig.force_ned = (-0.6, 0.0, 0.0)
-    tau = _joint_torques_of_push(rig, rig.force_ned)
-    dt, seen_after = 0.005, None
-    for k in range(1, 9):  # 40 ms, the rotors decelerated by the push: J·θ̈ = −τ_push
-        rig.omega = tuple(rig.omega[i] - tau[i] / J_ROTOR * dt for i in range(3))  # type: ignore[assignment]
-        rig.run(dt, dt)
-        if seen_after is None and rig.touch.phase == TouchPhase.PRESS:
-            seen_after = k * dt
-    assert rig.touch.press_force_n < 0.15  # the current's own estimate: no press read
-    if rotors:
-        assert seen_after is not None and seen_after <= 0.020
-    else:
-        assert seen_after is None
-
-
-@pytest.mark.parametrize("repeated_reads", [False, True])
-def test_the_rotors_accelerating_untouched_is_no_contact(repeated_reads: bool) -> None:
-    """Untouched, the joints accelerate (compensating the drone) and the currents hold the
-    rotors' J·θ̈ — as large as a 1 N push would ask: no contact, the detection reads ~0; and
-    so when the loop passes the same servo read twice (none new that tick)."""
-    rig = _approaching()
-    tau = _joint_torques_of_push(rig, (-1.0, 0.0, 0.0))
-    wd = [t / J_ROTOR for t in tau]  # the rotors alone ask what a 1 N push would
-    dt = 0.005
-    for k in range(40):  # 0.2 s
-        rig.omega = tuple(rig.omega[i] + wd[i] * dt for i in range(3))  # type: ignore[assignment]
-        rig.t += dt
-        rig.pose = BodyPose(rig.t, rig.pose.position_ned_m, rig.pose.q_ned_from_frd)
-        inp = rig.inputs()
-        rig.touch.update(inp)
-        if repeated_reads:  # half a tick later, the loop with no new servo read
-            rig.touch.update(dataclasses.replace(inp, now_s=rig.t + dt / 2))
-        rig.modes.update(_mode_inputs(rig.t))
-        assert rig.touch.phase == TouchPhase.APPROACH, k
-        assert abs(rig.touch.detect_force_n) < 0.05, k
-    assert rig.touch.press_force_n > 0.5  # what the current's own estimate reads
-
-
-def test_contact_is_a_push_held_not_a_one_tick_spike() -> None:
-    """0.45 N for one 5 ms tick: not contact (its excess over contact_force_n, filtered, sums
-    to less than contact_impulse_n_s); 0.5 N held: contact within 15 ms."""
-    rig = _approaching()
-    rig.force_ned = (-0.45, 0.0, 0.0)
-    rig.run(0.005)
-    rig.force_ned = (0.0, 0.0, 0.0)
-    rig.run(0.2)
-    assert rig.touch.phase == TouchPhase.APPROACH
-    rig.force_ned = (-0.5, 0.0, 0.0)
-    rig.run(0.015)
-    assert rig.touch.phase == TouchPhase.PRESS
-
-
-def _ramp(rig: Rig, rate_n_s: float, seconds: float, dt: float = 0.005) -> float | None:
-    """The push along north rising at ``rate_n_s`` from 0 for ``seconds``; when contact came
-    (s from the ramp's start) or None."""
-    for k in range(1, round(seconds / dt) + 1):
-        rig.force_ned = (-rate_n_s * k * dt, 0.0, 0.0)
-        rig.run(dt, dt)
-        if rig.touch.phase == TouchPhase.PRESS:
-            return k * dt
-    return None
-
-
-def test_a_push_drifting_up_slowly_below_the_level_is_no_contact() -> None:
-    """What unknown friction reads as while the joints move: 0 → 0.5 N over 1 s (the
-    drawn servos' untouched excursions reached 0.49 N). Above contact_force_n for most of a
-    second, but no faster than the baseline follows and below contact_level_n: no contact."""
-    rig = _approaching()
-    assert _ramp(rig, 0.5, 1.0) is None
-    assert rig.touch.detect_force_n > 0.45
-
-
-def test_a_compliant_surface_rising_slowly_is_contact_by_its_level() -> None:
-    """A soft surface: the push rises at 2 N/s, slower than the baseline lets the sum see;
-    contact once it stands above contact_level_n (0.7 N) for contact_level_s (20 ms)."""
-    rig = _approaching()
-    t = _ramp(rig, 2.0, 1.0)
-    assert t is not None and 0.35 + 0.02 <= t <= 0.35 + 0.02 + 0.05
 
 
 def test_approach_contact_press_then_back_to_the_start_point() -> None:
