@@ -81,10 +81,12 @@ class TouchSettings:
     approach_speed_m_s: float = 0.03
     max_approach_m: float = 0.08
     max_penetration_m: float = 0.02
-    # above the estimate's largest excursion untouched in moderate wind with a margin: with
-    # the mocap pose 0.19–0.37 N over the lockstep bench's five seeds (friction taken out);
-    # the autopilot's estimate moves the model's gravity and accelerations more (0.45 N once
-    # read 0.52 N 2 cm before the wall): CONTACT_FORCE_N for every pose source but mocap
+    # above the estimate's largest excursion untouched in moderate wind: with the mocap pose
+    # 0.19–0.37 N over the lockstep bench's five seeds on the nominal servos, up to 0.46 N for
+    # less than contact_dwell_s over 20 seeds of drawn servos (their friction unknown to the
+    # config: the margin is the dwell's); the autopilot's estimate moves the model's gravity
+    # and accelerations more (0.45 N once read 0.52 N 2 cm before the wall): CONTACT_FORCE_N
+    # for every pose source but mocap
     contact_force_n: float = 0.45
     drift_limit_m: float = 0.15
     # pressing, the drone moving away from the surface faster than this (its estimated
