@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 from typing import Any
 
@@ -201,27 +202,59 @@ def _tuned(seed: int) -> dict[str, Any]:
     return config_extra(tune_lockstep("ours", seed))
 
 
+def _seeds(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be integers joined by commas, got {text!r}"
+        ) from None
+
+
+def _noise(text: str) -> tuple[float, ...]:
+    try:
+        k = tuple(float(v) for v in text.split(":"))
+    except ValueError:
+        k = ()
+    if len(k) != 2 or not all(math.isfinite(v) and v >= 0.0 for v in k):
+        raise argparse.ArgumentTypeError(f"must be K_POS:K_ATT, two scales >= 0, got {text!r}")
+    return k
+
+
+def _tables(text: str) -> dict[str, Any]:
+    try:
+        t = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"must be a JSON object of tables: {e}") from None
+    if not (isinstance(t, dict) and all(isinstance(v, dict) for v in t.values())):
+        raise argparse.ArgumentTypeError('must be a JSON object of tables ({"pose": {...}})')
+    return t
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sitl.bench.hold_parts", description=__doc__)
-    p.add_argument("--seeds", default="1,2,3,4,5", help="worlds (and servo draws)")
+    p.add_argument("--seeds", type=_seeds, default=[1, 2, 3, 4, 5],
+                   help="worlds (and servo draws), e.g. 1,2,3")  # fmt: skip
     p.add_argument("--gains", default="both", choices=("factory", "tuned", "both"))
     p.add_argument("--oracle", action="store_true", help="also with the truth's pose path")
-    p.add_argument("--mocap-noise", default="", help="K_POS:K_ATT, the mocap's noise scaled")
-    p.add_argument("--config", default="", help="JSON config tables merged into each run's")
+    p.add_argument("--mocap-noise", type=_noise, default=None,
+                   help="K_POS:K_ATT, the mocap's noise scaled")  # fmt: skip
+    p.add_argument("--config", type=_tables, default={},
+                   help="JSON config tables merged into each run's")  # fmt: skip
     p.add_argument("--out", help="write the JSON here")
     a = p.parse_args(argv)
-    noise = tuple(float(v) for v in a.mocap_noise.split(":")) if a.mocap_noise else None
+    noise = a.mocap_noise
     variants = {"real": (False, False)}
     if a.oracle:
         variants |= {"oest": (True, False), "ocap": (False, True), "oboth": (True, True)}
     out: dict[str, Any] = {
         "command": "python -m sitl.bench.hold_parts " + " ".join(argv or sys.argv[1:])
     }
-    for seed in (int(s) for s in a.seeds.split(",")):
+    for seed in a.seeds:
         gains = ("factory", "tuned") if a.gains == "both" else (a.gains,)
         for g in gains:
             cfg = _tuned(seed) if g == "tuned" else {}
-            for table, keys in (json.loads(a.config) if a.config else {}).items():
+            for table, keys in a.config.items():
                 cfg[table] = {**cfg.get(table, {}), **keys}
             for name, (oe, oc) in variants.items():
                 r = hold_parts(seed, cfg or None, oracle_estimate=oe, oracle_capture=oc,
